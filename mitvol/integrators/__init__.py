@@ -1,0 +1,1 @@
+"""mitvol's integrator plugins (one per module)."""

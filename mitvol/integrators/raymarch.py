@@ -1,0 +1,377 @@
+from __future__ import annotations  # Delayed parsing of type annotations
+
+import math
+import warnings
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from mitsuba.ad.integrators.common import RBIntegrator
+
+from .. import media as ea_media
+from ..compositing import composite_step
+from ..geometry import box_edge_lengths, cube_to_world, slab_intersect
+
+#: AOV types: the channel suffixes each one writes, as Mitsuba's ``aov`` integrator names them.
+AOV_CHANNELS = {
+    "depth": ("T",),             # distance from the ray origin to the entry of the first volume
+    "opacity": ("A",),           # accumulated opacity 1 - T (mean over channels)
+    "entry": ("X", "Y", "Z"),    # world position where the ray enters the first volume
+    "exit": ("X", "Y", "Z"),     # world position where the march ends
+    "steps": ("N",),             # number of marching steps taken
+}
+
+
+def parse_aovs(spec: str) -> list[tuple[str, str]]:
+    """``"name:type,name:type"`` (the ``aov`` integrator's syntax) to ``[(name, type)]``."""
+    out = []
+    for item in filter(None, (s.strip() for s in spec.split(","))):
+        name, sep, kind = item.partition(":")
+        if not sep or not name or kind not in AOV_CHANNELS:
+            raise ValueError(
+                f'raymarch: aovs entry "{item}" is invalid: expected "name:type" with type '
+                f"one of {sorted(AOV_CHANNELS)}")
+        out.append((name, kind))
+    return out
+
+
+def _is_null(shape) -> bool:
+    bsdf = shape.bsdf()
+    return bsdf is not None and mi.has_flag(bsdf.flags(), mi.BSDFFlags.Null)
+
+
+class _Volume:
+    """One medium-filled shape of the scene, with what the marcher needs to enter it."""
+
+    def __init__(self, shape, medium, to_world: np.ndarray | None):
+        self.shape = shape
+        self.medium = medium
+        self.to_world = to_world
+        if to_world is not None:
+            # Opaque so that moving the box re-uses the compiled kernel.
+            self.to_local = mi.Transform4f(np.linalg.inv(to_world).astype(np.float32))
+            dr.make_opaque(self.to_local)
+            extent = box_edge_lengths(to_world)
+        else:
+            # Any other closed boundary: the shape's own intersection, in a scene of its own.
+            self.boundary = mi.load_dict({"type": "scene", "boundary": shape})
+            bb = shape.bbox()
+            extent = np.array(bb.max - bb.min, np.float64).ravel()
+        res = ea_media.voxel_resolution(medium)
+        self.default_step = (math.inf if res is None else
+                             0.5 * float(np.min(extent / np.asarray(res, np.float64))))
+
+    def interval(self, ray: mi.Ray3f, active: mi.Bool):
+        """``(hit, t_enter, t_exit)`` of ``ray`` through the volume's boundary."""
+        if self.to_world is not None:
+            return slab_intersect(self.to_local @ ray.o, self.to_local @ ray.d)
+        si = self.boundary.ray_intersect(ray, active)
+        entering = dr.dot(si.n, ray.d) < 0.0
+        si_exit = self.boundary.ray_intersect(si.spawn_ray(ray.d), active & si.is_valid() & entering)
+        t_enter = dr.select(entering, si.t, -math.inf)
+        t_exit = dr.select(entering, si.t + si_exit.t, si.t)
+        hit = si.is_valid() & (~entering | si_exit.is_valid())
+        return hit, t_enter, t_exit
+
+
+class RayMarchIntegrator(RBIntegrator):
+    r"""
+    .. _integrator-raymarch:
+
+    Emission–absorption ray marcher (:monosp:`raymarch`)
+    ----------------------------------------------------
+
+    .. pluginparameters::
+
+     * - step_size
+       - |float|
+       - Distance between samples along the ray, in world units. (Default: half the
+         smallest voxel extent over the scene's grid volumes; one step per segment
+         for homogeneous media, which is exact)
+     * - opacity_threshold
+       - |float|
+       - Early ray termination: a ray stops once its accumulated opacity ``1 - T``
+         reaches this value, in (0, 1]. (Default: 0.99)
+     * - jitter
+       - |bool|
+       - Start each ray at a random offset within its first step, trading
+         wood-grain artifacts for noise. Off: every step is sampled at its midpoint
+         and the image is deterministic. (Default: true)
+     * - aovs
+       - |string|
+       - Extra output channels, ``name:type`` separated by commas, with ``type`` one
+         of ``depth``, ``opacity``, ``entry``, ``exit``, ``steps``. (Default: none)
+     * - (nested)
+       - |integrator|
+       - Renders what the ray reaches behind the volumes, attenuated by their
+         transmittance. (Default: the emitters seen directly)
+
+    Volumes are the scene's shapes with an ``interior`` medium, usually a ``cube``
+    with a ``null`` BSDF. Mitsuba's own media are absorbing only; mitvol's media add
+    emission. Along each ray, per step of length ``Δt`` with extinction ``σ`` and
+    colour ``c`` sampled inside the step,
+
+    .. math::
+
+        α = 1 - e^{-σ Δt}, \qquad L \mathrel{+}= T α c, \qquad T \mathrel{*}= 1 - α,
+
+    and finally ``L += T·L_bg``. Steps never straddle a volume's entry or exit, so
+    the last step of each segment has its true length.
+
+    .. tabs::
+
+        .. code-tab:: xml
+
+            <integrator type="raymarch">
+                <float name="step_size" value="0.005"/>
+                <boolean name="jitter" value="false"/>
+            </integrator>
+    """
+
+    def __init__(self, props: mi.Properties):
+        super().__init__(props)
+
+        step = props.get("step_size", None)
+        if step is not None and not (float(step) > 0.0 and math.isfinite(float(step))):
+            raise ValueError(f"raymarch: step_size = {step} is invalid: expected a finite value > 0")
+        self.auto_step = step is None
+        self.step_size = mi.Float(0.0 if step is None else float(step))
+
+        threshold = float(props.get("opacity_threshold", 0.99))
+        self._check_threshold(threshold)
+        self.opacity_threshold = mi.Float(threshold)
+
+        self.jitter = mi.Bool(bool(props.get("jitter", True)))
+        self.aovs = parse_aovs(props.get("aovs", ""))
+        self._count_steps = "steps" in [kind for _, kind in self.aovs]
+
+        self.nested = None
+        for key in props.keys():
+            value = props[key]
+            if isinstance(value, mi.Integrator):
+                if self.nested is not None:
+                    raise ValueError("raymarch: at most one nested integrator is allowed")
+                self.nested = value
+
+        self._volumes = None
+        self._warned = set()
+        dr.make_opaque(self.step_size, self.opacity_threshold, self.jitter)
+
+    # ------------------------------------------------------------------ parameters
+
+    @staticmethod
+    def _check_threshold(value):
+        if not (0.0 < value <= 1.0):
+            raise ValueError(f"raymarch: opacity_threshold = {value} is invalid: expected a value in (0, 1]")
+
+    def traverse(self, cb):
+        super().traverse(cb)
+        cb.put("step_size", self.step_size, mi.ParamFlags.NonDifferentiable)
+        cb.put("opacity_threshold", self.opacity_threshold, mi.ParamFlags.NonDifferentiable)
+        cb.put("jitter", self.jitter, mi.ParamFlags.NonDifferentiable)
+
+    def parameters_changed(self, keys):
+        if "step_size" in keys:
+            step = float(dr.slice(self.step_size))
+            if not (step > 0.0):
+                raise ValueError(f"raymarch: step_size = {step} is invalid: expected a value > 0")
+            self.auto_step = False
+        if "opacity_threshold" in keys:
+            self._check_threshold(float(dr.slice(self.opacity_threshold)))
+        # Values written by params.update() are literals: make them opaque, or every
+        # new value would compile a new kernel.
+        dr.make_opaque(self.step_size, self.opacity_threshold, self.jitter)
+
+    def aov_names(self):
+        return [f"{name}.{c}" for name, kind in self.aovs for c in AOV_CHANNELS[kind]]
+
+    # ------------------------------------------------------------------ scene set-up
+
+    def prepare_scene(self, scene: mi.Scene):
+        """Find the volumes of ``scene`` and resolve the default step (once per render)."""
+        volumes = []
+        for shape in scene.shapes():
+            medium = shape.interior_medium()
+            if medium is None:
+                continue
+            if ea_media.scatters(medium) and id(medium) not in self._warned:
+                self._warned.add(id(medium))
+                warnings.warn(f"raymarch: the medium of shape \"{shape.id()}\" has a non-zero albedo; "
+                              "scattering is not modelled, it is rendered as absorbing only.")
+            volumes.append(_Volume(shape, medium, cube_to_world(shape)))
+        if not volumes:
+            raise ValueError("raymarch: the scene has no volume: expected a shape with an "
+                             "interior medium (e.g. a cube with a null BSDF and an <medium name=\"interior\">)")
+        if self.auto_step:
+            self.step_size = mi.Float(min(v.default_step for v in volumes))
+            dr.make_opaque(self.step_size)
+            self.auto_step = False
+
+        # Only a scene with visible surfaces pays for the search of what truncates the march.
+        self._has_surfaces = any(not _is_null(s) for s in scene.shapes())
+        self._volumes = volumes
+
+    def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+        self.prepare_scene(scene)
+        return super().render(scene, sensor, seed, spp, develop, evaluate)
+
+    # ------------------------------------------------------------------ light transport
+
+    @dr.syntax
+    def first_surface(self, scene: mi.Scene, ray: mi.Ray3f, active: mi.Bool):
+        """The first intersection that is not a null (invisible) boundary, and its distance."""
+        si = scene.ray_intersect(ray, active)
+        passing = active & si.is_valid() & mi.has_flag(si.bsdf().flags(), mi.BSDFFlags.Null)
+        while dr.hint(passing, label="raymarch: find surface"):
+            si[passing] = scene.ray_intersect(si.spawn_ray(ray.d), passing)
+            passing &= si.is_valid() & mi.has_flag(si.bsdf().flags(), mi.BSDFFlags.Null)
+        t = dr.select(si.is_valid(), dr.dot(si.p - ray.o, ray.d), math.inf)
+        return si, t
+
+    def background(self, scene, sampler, ray, si, active):
+        """Radiance that reaches the ray's origin from behind the volumes (unattenuated)."""
+        if self.nested is not None:
+            return mi.Spectrum(self.nested.sample(scene, sampler, ray, None, active)[0])
+        if si is not None:
+            return dr.select(active, si.emitter(scene).eval(si, active), 0.0)
+        env = scene.environment()
+        if env is None:
+            return mi.Spectrum(0.0)
+        si = dr.zeros(mi.SurfaceInteraction3f)
+        si.wi = -ray.d
+        si.p = ray.o
+        si.wavelengths = ray.wavelengths
+        return env.eval(si, active)
+
+    def aov_values(self, entered, t_begin, p_entry, p_exit, T, n_steps):
+        values = {
+            "depth": lambda: [dr.select(entered, t_begin, 0.0)],
+            "opacity": lambda: [1.0 - dr.mean(T)],
+            "entry": lambda: list(dr.select(entered, p_entry, 0.0)),
+            "exit": lambda: list(dr.select(entered, p_exit, 0.0)),
+            "steps": lambda: [mi.Float(n_steps)],
+        }
+        return [x for _, kind in self.aovs for x in values[kind]()]
+
+    @dr.syntax
+    def sample(self,
+               mode: dr.ADMode,
+               scene: mi.Scene,
+               sampler: mi.Sampler,
+               ray: mi.Ray3f,
+               δL: mi.Spectrum | None,
+               state_in: mi.Spectrum | None,
+               active: mi.Bool,
+               **kwargs  # Absorbs unused arguments
+    ) -> tuple[mi.Spectrum, mi.Bool, list[mi.Float], mi.Spectrum]:
+        if mode != dr.ADMode.Primal:
+            raise NotImplementedError("raymarch: differentiable rendering is not implemented yet "
+                                      "(primal rendering only)")
+        if self._volumes is None:
+            self.prepare_scene(scene)
+        volumes = self._volumes
+
+        ray = mi.Ray3f(ray)
+        active = mi.Bool(active)
+
+        # --------------------- What lies behind the volumes ----------------------
+
+        si_bg, t_surface = None, math.inf
+        if self._has_surfaces:
+            si_bg, t_surface = self.first_surface(scene, ray, active)
+
+        # -------- Segments: each volume's [t_enter, t_exit] clipped to [0, t_surface]
+
+        t0s, t1s = [], []
+        for v in volumes:
+            hit, t0, t1 = v.interval(ray, active)
+            t0 = dr.maximum(t0, 0.0)
+            t1 = dr.minimum(t1, t_surface)
+            hit &= active & (t0 < t1)
+            t0s.append(dr.select(hit, t0, math.inf))
+            t1s.append(dr.select(hit, t1, math.inf))
+        t_begin = t0s[0]
+        t_end = dr.select(t1s[0] < math.inf, t1s[0], -math.inf)
+        for t0, t1 in zip(t0s[1:], t1s[1:]):
+            t_begin = dr.minimum(t_begin, t0)
+            t_end = dr.maximum(t_end, dr.select(t1 < math.inf, t1, -math.inf))
+        march = active & (t_begin < t_end)
+
+        # March in u = t - t_begin from an origin re-based at the first entry, so that
+        # float32 keeps its precision for volumes far from the ray origin.
+        t_begin = dr.select(march, t_begin, 0.0)
+        o = ray(t_begin)
+        u0s = [t0 - t_begin for t0 in t0s]
+        u1s = [t1 - t_begin for t1 in t1s]
+        u_end = dr.select(march, t_end - t_begin, 0.0)
+
+        # --------------------- Configure loop state ----------------------
+
+        Δt = self.step_size
+        ξ = dr.select(self.jitter, sampler.next_1d(active), 0.5)   # Offset within each step
+        L = mi.Spectrum(0.0)          # Radiance emitted towards the origin so far
+        T = mi.Spectrum(1.0)          # Transmittance from the origin to u
+        u = mi.Float(0.0)             # Start of the current step
+        u_seg = mi.Float(0.0)         # Start of the current run of full steps
+        k = mi.Float(0.0)             # Steps taken since u_seg
+        count_steps = self._count_steps
+        n_steps = mi.UInt32(0)
+        threshold = self.opacity_threshold
+        wavelengths = ray.wavelengths
+
+        while dr.hint(march, label="raymarch"):
+            # Where the current step ends: a full step, cut at the next entry or exit
+            u_event = mi.Float(u_end)
+            in_any = mi.Bool(False)
+            for u0, u1 in zip(u0s, u1s):
+                u_event = dr.minimum(u_event, dr.select(u0 > u, u0, dr.select(u1 > u, u1, math.inf)))
+                in_any |= (u0 <= u) & (u < u1)
+            u_b = dr.select(in_any, dr.minimum(u_seg + (k + 1.0) * Δt, u_event), u_event)
+            u_b = dr.select(u_b > u, u_b, u_event)    # Δt below float32 resolution here
+
+            # Sample the media inside the step
+            Δ = u_b - u
+            p = o + (u + ξ * Δ) * ray.d
+            σ = mi.Spectrum(0.0)
+            σc = mi.Spectrum(0.0)
+            for v, u0, u1 in zip(volumes, u0s, u1s):
+                inside = march & (u0 <= u) & (u < u1)
+                σ_v, c_v = ea_media.eval_ea(v.medium, p, wavelengths, inside)
+                σ_v = dr.select(inside, σ_v, 0.0)
+                σ += σ_v
+                σc += σ_v * c_v
+            c = dr.select(σ > 0.0, σc / σ, 0.0)
+
+            L, T = composite_step(L, T, σ, c, Δ)
+
+            # Update loop variables
+            at_event = u_b >= u_event
+            u_seg = dr.select(at_event, u_b, u_seg)
+            k = dr.select(at_event, 0.0, k + 1.0)
+            u = mi.Float(u_b)
+            if count_steps:
+                n_steps += 1
+
+            # Stopping criterion: end of the last segment, or early ray termination
+            march &= (u < u_end) & (1.0 - dr.max(T) < threshold)
+
+        L += T * self.background(scene, sampler, ray, si_bg, active)
+
+        aovs = self.aov_values(u_end > 0.0, t_begin, o, o + u * ray.d, T, n_steps)
+        return (
+            L,              # Radiance estimate
+            active,         # Ray validity flag
+            aovs,           # Auxiliary outputs
+            L               # State for the differential phase
+        )
+
+    def to_string(self):
+        return (f"RayMarchIntegrator[step_size={self.step_size}, "
+                f"opacity_threshold={self.opacity_threshold}, jitter={self.jitter}, "
+                f"aovs={self.aovs}, nested={self.nested}]")
+
+
+mi.register_integrator("raymarch", lambda props: RayMarchIntegrator(props))
+
+del RBIntegrator

@@ -1,0 +1,63 @@
+"""Media as the ray marcher sees them: extinction and emitted colour at a point.
+
+Two kinds of media live in a mitvol scene:
+
+* Mitsuba's own (``homogeneous``, ``heterogeneous``): extinction ``σ_t`` only. The
+  marcher reads it with ``get_scattering_coefficients`` and renders them purely
+  absorbing (no emission, no scattering).
+* mitvol's own media, which follow the *emission–absorption protocol*: a method
+  ``eval_ea(p, active) -> (σ, c)`` giving the extinction (a ``Float`` or a
+  spectrum) and the emitted colour (``Color3f``) at world points ``p``, and
+  optionally ``voxel_resolution() -> (nx, ny, nz)`` for the default step size.
+  They are also ordinary Mitsuba media (absorbing, albedo 0), so Mitsuba's
+  ``volpath`` renders their transmittance.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+
+def has_emission(medium) -> bool:
+    """Whether ``medium`` follows mitvol's emission–absorption protocol."""
+    return hasattr(medium, "eval_ea")
+
+
+def eval_ea(medium, p, wavelengths, active):
+    """Extinction ``σ`` (a spectrum) and emitted colour ``c`` of ``medium`` at ``p``."""
+    if has_emission(medium):
+        sigma, c = medium.eval_ea(p, active)
+        return mi.Spectrum(sigma), mi.Color3f(c)
+    mei = dr.zeros(mi.MediumInteraction3f)
+    mei.p = p
+    mei.wavelengths = wavelengths
+    _, _, sigma_t = medium.get_scattering_coefficients(mei, active)
+    return sigma_t, mi.Color3f(0.0)
+
+
+def voxel_resolution(medium):
+    """``(nx, ny, nz)`` of the grid behind ``medium``, or None for a medium without one."""
+    if hasattr(medium, "voxel_resolution"):
+        return medium.voxel_resolution()
+    if medium.is_homogeneous():
+        return None
+    params = mi.traverse(medium)
+    for key in params.keys():
+        if key.endswith("sigma_t.data"):
+            shape = params[key].shape        # (z, y, x, channels)
+            return int(shape[2]), int(shape[1]), int(shape[0])
+    return None
+
+
+def scatters(medium) -> bool:
+    """Whether a Mitsuba medium has a non-zero albedo somewhere (mitvol ignores it)."""
+    if has_emission(medium):
+        return False
+    params = mi.traverse(medium)
+    for key in params.keys():
+        if key.split(".")[0] == "albedo":
+            if np.max(np.array(params[key])) > 0.0:
+                return True
+    return False

@@ -1,0 +1,29 @@
+"""Test set-up: the LLVM choice must precede the first import of drjit."""
+
+from mitvol.llvm import select_libllvm
+
+select_libllvm()
+
+import mitsuba as mi  # noqa: E402
+import pytest  # noqa: E402
+
+mi.set_variant("llvm_ad_rgb")
+
+import mitvol  # noqa: E402,F401  (registers the plugins)
+
+
+@pytest.fixture
+def kernel_history():
+    """Collects the kernels launched inside the ``with`` block of a test."""
+    import contextlib
+
+    import drjit as dr
+
+    @contextlib.contextmanager
+    def record():
+        dr.kernel_history()   # clear
+        kernels = []
+        with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+            yield kernels
+            kernels.extend(dr.kernel_history())
+    return record
