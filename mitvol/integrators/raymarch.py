@@ -318,7 +318,7 @@ class RayMarchIntegrator(RBIntegrator):
         count_steps = self._count_steps
         n_steps = mi.UInt32(0)
         threshold = self.opacity_threshold
-        wavelengths = ray.wavelengths
+        ctx = ea_media.EAContext(-ray.d, ray.wavelengths, scene)
 
         while dr.hint(march, label="raymarch"):
             # Where the current step ends: a full step, cut at the next entry or exit
@@ -337,7 +337,7 @@ class RayMarchIntegrator(RBIntegrator):
             σc = mi.Spectrum(0.0)
             for v, u0, u1 in zip(volumes, u0s, u1s):
                 inside = march & (u0 <= u) & (u < u1)
-                σ_v, c_v = ea_media.eval_ea(v.medium, p, wavelengths, inside)
+                σ_v, c_v = ea_media.eval_ea(v.medium, p, ctx, inside)
                 σ_v = dr.select(inside, σ_v, 0.0)
                 σ += σ_v
                 σc += σ_v * c_v

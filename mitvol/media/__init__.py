@@ -6,9 +6,11 @@ Two kinds of media live in a mitvol scene:
   marcher reads it with ``get_scattering_coefficients`` and renders them purely
   absorbing (no emission, no scattering).
 * mitvol's own media, which follow the *emission–absorption protocol*: a method
-  ``eval_ea(p, active) -> (σ, c)`` giving the extinction (a ``Float`` or a
+  ``eval_ea(p, ctx, active) -> (σ, c)`` giving the extinction (a ``Float`` or a
   spectrum) and the emitted colour (``Color3f``) at world points ``p``, and
   optionally ``voxel_resolution() -> (nx, ny, nz)`` for the default step size.
+  ``ctx`` is an :class:`EAContext`: what a medium may need beyond the point (the
+  direction towards the viewer, the scene's lights for shading).
   They are also ordinary Mitsuba media (absorbing, albedo 0), so Mitsuba's
   ``volpath`` renders their transmittance.
 """
@@ -20,19 +22,36 @@ import mitsuba as mi
 import numpy as np
 
 
+class EAContext:
+    """What the marcher knows at a sample besides its position.
+
+    ``wo``: unit direction from the sample towards the ray origin (the viewer);
+    ``wavelengths``: the ray's wavelengths; ``scene``: the scene being rendered;
+    ``lights``: the scene's lights as prepared once per render by the integrator
+    (None until shading exists). Built at trace time: a medium that ignores it
+    compiles to the same kernel as before.
+    """
+
+    def __init__(self, wo, wavelengths, scene=None, lights=None):
+        self.wo = wo
+        self.wavelengths = wavelengths
+        self.scene = scene
+        self.lights = lights
+
+
 def has_emission(medium) -> bool:
     """Whether ``medium`` follows mitvol's emission–absorption protocol."""
     return hasattr(medium, "eval_ea")
 
 
-def eval_ea(medium, p, wavelengths, active):
+def eval_ea(medium, p, ctx: EAContext, active):
     """Extinction ``σ`` (a spectrum) and emitted colour ``c`` of ``medium`` at ``p``."""
     if has_emission(medium):
-        sigma, c = medium.eval_ea(p, active)
+        sigma, c = medium.eval_ea(p, ctx, active)
         return mi.Spectrum(sigma), mi.Color3f(c)
     mei = dr.zeros(mi.MediumInteraction3f)
     mei.p = p
-    mei.wavelengths = wavelengths
+    mei.wavelengths = ctx.wavelengths
     _, _, sigma_t = medium.get_scattering_coefficients(mei, active)
     return sigma_t, mi.Color3f(0.0)
 
