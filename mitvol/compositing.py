@@ -12,17 +12,28 @@ piecewise-constant media; sampled at the midpoint of each step it is second orde
 
 from __future__ import annotations
 
+import math
+
 import drjit as dr
 
 
 def step_opacity(tau):
     """``α = 1 - exp(-τ)`` without the cancellation of float32 at small ``τ``.
 
-    Below ``τ = 1e-3`` the cubic Taylor series is accurate to float32 round-off,
-    where ``1 - exp(-τ)`` would keep only a few significant bits.
+    ``1 - exp(-τ)`` loses ``log2(1/τ)`` bits (a relative error of 1e-4 at
+    ``τ = 1e-3``). Below ``τ = 0.5`` the Taylor series to ``τ⁸`` is used instead; its
+    truncation error there is below 2e-8 relative, above it the subtraction loses
+    less than two bits.
     """
-    series = tau * (1.0 - tau * (0.5 - tau * (1.0 / 6.0)))
-    return dr.select(tau < 1e-3, series, 1.0 - dr.exp(-tau))
+    series = 1.0 / 40320.0
+    for k in range(8, 1, -1):
+        series = (1.0 / _factorial(k - 1)) - tau * series
+    series = tau * series
+    return dr.select(tau < 0.5, series, 1.0 - dr.exp(-tau))
+
+
+def _factorial(k: int) -> float:
+    return float(math.factorial(k))
 
 
 def composite_step(L, T, sigma, c, dt):

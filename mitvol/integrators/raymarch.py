@@ -36,6 +36,19 @@ def parse_aovs(spec: str) -> list[tuple[str, str]]:
     return out
 
 
+def distance_to_hit(ray: mi.Ray3f, si: mi.SurfaceInteraction3f):
+    """Distance along ``ray`` to the tangent plane at ``si`` (an intersection found by
+    another ray).
+
+    Mitsuba's hit positions can be off by 1e-5 *within* the surface (they are
+    rebuilt from surface parameters); the tangent plane is not, so the distance to
+    it is accurate. Grazing hits fall back to the projection onto the ray.
+    """
+    cos = dr.dot(ray.d, si.n)
+    along_normal = dr.dot(si.p - ray.o, si.n) / cos
+    return dr.select(dr.abs(cos) > 1e-3, along_normal, dr.dot(si.p - ray.o, ray.d))
+
+
 def _is_null(shape) -> bool:
     bsdf = shape.bsdf()
     return bsdf is not None and mi.has_flag(bsdf.flags(), mi.BSDFFlags.Null)
@@ -58,6 +71,7 @@ class _Volume:
             self.boundary = mi.load_dict({"type": "scene", "boundary": shape})
             bb = shape.bbox()
             extent = np.array(bb.max - bb.min, np.float64).ravel()
+            self.diagonal = 2.0 * float(np.linalg.norm(extent))
         res = ea_media.voxel_resolution(medium)
         self.default_step = (math.inf if res is None else
                              0.5 * float(np.min(extent / np.asarray(res, np.float64))))
@@ -68,10 +82,15 @@ class _Volume:
             return slab_intersect(self.to_local @ ray.o, self.to_local @ ray.d)
         si = self.boundary.ray_intersect(ray, active)
         entering = dr.dot(si.n, ray.d) < 0.0
-        si_exit = self.boundary.ray_intersect(si.spawn_ray(ray.d), active & si.is_valid() & entering)
+        # The exit is found from beyond the shape, looking back: a ray spawned on the
+        # surface itself loses three digits (its origin sits on the root it must skip).
+        # For a non-convex shape this spans first entry to last exit.
+        far = si.t + self.diagonal
+        back = mi.Ray3f(ray(far), -ray.d)
+        si_back = self.boundary.ray_intersect(back, active & si.is_valid() & entering)
         t_enter = dr.select(entering, si.t, -math.inf)
-        t_exit = dr.select(entering, si.t + si_exit.t, si.t)
-        hit = si.is_valid() & (~entering | si_exit.is_valid())
+        t_exit = dr.select(entering, distance_to_hit(ray, si_back), si.t)
+        hit = si.is_valid() & (~entering | si_back.is_valid())
         return hit, t_enter, t_exit
 
 
@@ -226,7 +245,7 @@ class RayMarchIntegrator(RBIntegrator):
         while dr.hint(passing, label="raymarch: find surface"):
             si[passing] = scene.ray_intersect(si.spawn_ray(ray.d), passing)
             passing &= si.is_valid() & mi.has_flag(si.bsdf().flags(), mi.BSDFFlags.Null)
-        t = dr.select(si.is_valid(), dr.dot(si.p - ray.o, ray.d), math.inf)
+        t = dr.select(si.is_valid(), distance_to_hit(ray, si), math.inf)
         return si, t
 
     def background(self, scene, sampler, ray, si, active):

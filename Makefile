@@ -1,0 +1,34 @@
+# Set-up and the two everyday commands (see README.md):
+#   make render   renders a shipped scene to out/heterogeneous_box.png
+#   make test     runs the whole test suite
+# Both install what they need on a fresh machine first (Debian's libllvm19 for
+# Dr.Jit's CPU backend, then a virtual environment with the pinned packages).
+
+VENV    := .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.installed
+PYTHON3 ?= python3
+SUDO    := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+
+.PHONY: setup render test bench bench-quick clean
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml
+	@# Dr.Jit needs an LLVM >= 16 (LLVM 15 aborts kernels that use dr.maximum).
+	@ls /usr/lib/*-linux-gnu/libLLVM.so.19* >/dev/null 2>&1 || \
+	  ( $(SUDO) apt-get update && $(SUDO) apt-get install -y libllvm19 )
+	$(PYTHON3) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[test]'
+	touch $@
+
+render: $(STAMP)
+	@mkdir -p out
+	$(BIN)/mitvol render scenes/heterogeneous_box.xml -o out/heterogeneous_box.png
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+clean:
+	rm -rf $(VENV) out

@@ -1,0 +1,95 @@
+"""Rays in, radiance out: driving the ``raymarch`` integrator with chosen rays, and
+float64 geometry to check it against."""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+T = mi.ScalarTransform4f
+
+
+def box_scene(medium: dict, to_world=None, integrator=None, extra=None, background=1.0) -> mi.Scene:
+    """A scene with one cube volume and a constant environment."""
+    scene = {
+        "type": "scene",
+        "integrator": integrator or {"type": "raymarch", "jitter": False},
+        "box": {"type": "cube", "bsdf": {"type": "null"}, "interior": medium,
+                "to_world": to_world if to_world is not None else T()},
+    }
+    if background is not None:
+        scene["env"] = {"type": "constant", "radiance": {"type": "rgb", "value": background}}
+    scene.update(extra or {})
+    return mi.load_dict(scene)
+
+
+def march(scene: mi.Scene, o: np.ndarray, d: np.ndarray, seed: int = 0):
+    """Radiance and AOVs of the scene's integrator along rays ``o + t·d`` (n×3 arrays)."""
+    integrator = scene.integrator()
+    integrator.prepare_scene(scene)
+    n = len(o)
+    sampler = mi.load_dict({"type": "independent"})
+    sampler.seed(seed, n)
+    o, d = float32_rays(o, d)
+    ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, i].astype(np.float32)) for i in range(3)]),
+                   mi.Vector3f(*[mi.Float(d[:, i].astype(np.float32)) for i in range(3)]))
+    L, valid, aovs, _ = integrator.sample(dr.ADMode.Primal, scene, sampler, ray, None, None, mi.Bool(True))
+    dr.eval(L, aovs)
+    return np.array(L).T.reshape(n, -1), [np.array(a) for a in aovs]
+
+
+def float32_rays(o, d):
+    """Origins and unit directions rounded to float32 (returned as float64), so that a
+    float64 reference sees exactly the rays the renderer marches."""
+    d = np.asarray(d, np.float64)
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    return (np.asarray(o, np.float32).astype(np.float64), d.astype(np.float32).astype(np.float64))
+
+
+def slab_chord(to_world: np.ndarray, o: np.ndarray, d: np.ndarray, t_max=np.inf) -> np.ndarray:
+    """Float64 length of each ray's path inside the box ``to_world·[-1, 1]³``, from t ≥ 0 to t_max."""
+    inv = np.linalg.inv(np.asarray(to_world, np.float64))
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    ol = o @ inv[:3, :3].T + inv[:3, 3]
+    dl = d @ inv[:3, :3].T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ta = (-1.0 - ol) / dl
+        tb = (1.0 - ol) / dl
+    lo = np.fmin(ta, tb)
+    hi = np.fmax(ta, tb)
+    t0 = np.maximum(np.nanmax(lo, axis=1), 0.0)
+    t1 = np.minimum(np.nanmin(hi, axis=1), t_max)
+    return np.maximum(t1 - t0, 0.0)
+
+
+def rays_through_box(to_world: np.ndarray, n: int, rng, distance=4.0):
+    """Rays from random points on a sphere around the box towards random points inside it."""
+    to_world = np.asarray(to_world, np.float64)
+    centre = to_world[:3, 3]
+    size = np.linalg.norm(to_world[:3, :3], axis=0).max()
+    u = rng.normal(size=(n, 3))
+    o = centre + distance * size * u / np.linalg.norm(u, axis=1, keepdims=True)
+    target = rng.uniform(-1.2, 1.2, size=(n, 3)) @ to_world[:3, :3].T + centre
+    return float32_rays(o, target - o)
+
+
+def to_matrix(t: mi.ScalarTransform4f) -> np.ndarray:
+    return np.array(t.matrix, np.float64)
+
+
+def chord_sensitivity(to_world: np.ndarray, o: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """How much each chord moves when the ray origin moves by a few float32 ulps.
+
+    Near-grazing rays are ill-conditioned: a float32 renderer cannot do better than
+    this, so tests add it to their tolerance (it is negligible for most rays).
+    """
+    base = slab_chord(to_world, o, d)
+    delta = 4 * np.spacing(np.float32(np.abs(o).max())).astype(np.float64)
+    worst = np.zeros(len(o))
+    for axis in range(3):
+        for sign in (-1.0, 1.0):
+            shifted = o.copy()
+            shifted[:, axis] += sign * delta
+            worst = np.maximum(worst, np.abs(slab_chord(to_world, shifted, d) - base))
+    return worst
