@@ -1,0 +1,84 @@
+"""Volume files in and out: ``.raw``, ``.nrrd``/``.nhdr``, Mitsuba ``.vol``, ``.npy``.
+
+::
+
+    vol = mitvol.io.load("bonsai_256x256x256_uint8.raw")        # dims and type from the name
+    vol = mitvol.io.load("scan.raw", dims=(512, 512, 300), dtype="int16",
+                         byte_order="big", spacing=(0.4, 0.4, 1.25))
+    vol = mitvol.io.load("ct.nrrd")                             # spacing from the header
+    vol.data            # numpy (Z, Y, X), the file's own values and type
+    vol.spacing         # (sx, sy, sz)
+    mitvol.io.save("ct.vol", vol)                               # for any Mitsuba scene
+
+:func:`load` and :func:`save` choose the format by the file's extension (or
+``format=``); the other keyword arguments are the format's options, listed in
+each module's docstring (:mod:`.raw`, :mod:`.nrrd`, :mod:`.vol`, :mod:`.npy`). An
+option the format does not have is an error. Every reader checks the file against
+what its header or the caller promises before it returns; every writer replaces
+its target atomically.
+
+Placement in a scene: :mod:`.placement` (pure numpy) and :mod:`.scene_dict`
+(Mitsuba objects and ``mi.load_dict`` fragments).
+"""
+
+from __future__ import annotations
+
+import inspect
+import os
+
+from . import npy, nrrd, raw, vol
+from .placement import box_to_world, grid_to_world, volume_box_to_world, voxel_center
+from .scene_dict import gridvolume_dict, medium_dict, normalized, shape_dict, volume_grid
+from .volume_data import DTYPES, VolumeData, VolumeInfo
+
+#: Format name → module with ``read``, ``read_info``, ``write`` and ``EXTENSIONS``.
+FORMATS = {"raw": raw, "nrrd": nrrd, "vol": vol, "npy": npy}
+
+__all__ = ["DTYPES", "FORMATS", "VolumeData", "VolumeInfo", "box_to_world", "format_of",
+           "grid_to_world", "gridvolume_dict", "load", "load_info", "medium_dict", "save",
+           "normalized", "shape_dict", "volume_box_to_world", "volume_grid", "voxel_center"]
+
+
+def format_of(path, format=None) -> str:
+    """The format name of ``path``: ``format`` if given, else from the extension."""
+    if format is not None:
+        key = str(format).strip().lower().lstrip(".")
+        if key == "nhdr":
+            key = "nrrd"
+        if key not in FORMATS:
+            raise ValueError(f"format = {format!r} is invalid: expected one of {', '.join(FORMATS)}")
+        return key
+    ext = os.path.splitext(os.fspath(path))[1].lower()
+    for name, module in FORMATS.items():
+        if ext in module.EXTENSIONS:
+            return name
+    known = ", ".join(e for m in FORMATS.values() for e in m.EXTENSIONS)
+    raise ValueError(f"{path}: extension {ext or '(none)'!r} is not a volume format mitvol knows: "
+                     f"expected one of {known} (or pass format=...)")
+
+
+def _call(function, path, what, options, *args):
+    """``function(path, *args, **options)``, refusing options it does not take by name."""
+    accepted = [p for p in inspect.signature(function).parameters if p not in ("path", "volume")]
+    unknown = sorted(set(options) - set(accepted))
+    if unknown:
+        fmt = function.__module__.rsplit(".", 1)[-1]
+        raise TypeError(f"{path}: option(s) {', '.join(unknown)} not understood by the .{fmt} "
+                        f"{what}: expected {', '.join(accepted) or 'none'}")
+    return function(path, *args, **options)
+
+
+def load(path, format=None, **options) -> VolumeData:
+    """Read the volume at ``path`` (see the format modules for ``options``)."""
+    return _call(FORMATS[format_of(path, format)].read, path, "reader", options)
+
+
+def load_info(path, format=None, **options) -> VolumeInfo:
+    """What ``path`` holds (dims, type, channels, spacing, origin), without its voxels."""
+    options.pop("progress", None)
+    return _call(FORMATS[format_of(path, format)].read_info, path, "reader", options)
+
+
+def save(path, volume: VolumeData, format=None, **options) -> None:
+    """Write ``volume`` to ``path``, atomically (see the format modules for ``options``)."""
+    _call(FORMATS[format_of(path, format)].write, path, "writer", options, volume)

@@ -1,0 +1,110 @@
+"""Byte-level file access shared by the readers and writers.
+
+Two guarantees hold for every format: a reader checks that the file holds exactly
+the bytes its header (or the caller) promises before it returns anything, and a
+writer never leaves a half-written file under the target name (it writes a
+temporary file in the same folder and renames it into place with ``os.replace``,
+which is atomic on POSIX and Windows).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+
+import numpy as np
+
+#: Bytes per read or write call: large enough to run at disk speed, small enough
+#: for a progress bar to move on a 512³ volume.
+CHUNK_BYTES = 16 << 20
+
+
+@contextlib.contextmanager
+def atomic_write(path: str):
+    """Yields a temporary path next to ``path``; moves it onto ``path`` on success.
+
+    The temporary name keeps ``path``'s extension, since some writers (pynrrd)
+    choose the layout from it. On any exception the temporary file is removed and
+    ``path`` is left as it was.
+    """
+    path = os.fspath(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    base = os.path.basename(path)
+    ext = ".nii.gz" if base.endswith(".nii.gz") else os.path.splitext(base)[1]
+    fd, tmp = tempfile.mkstemp(prefix=f".{base}.", suffix=ext, dir=folder)
+    os.close(fd)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def require_file(path: str) -> str:
+    """``path`` as a string, or a clear error when it is not a readable file."""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"{path}: no such file")
+    if not os.path.isfile(path):
+        raise ValueError(f"{path}: is not a regular file")
+    return path
+
+
+def describe_bytes(n: int) -> str:
+    """``n`` bytes for a message: exact, with a readable size where it helps."""
+    for unit, size in (("GiB", 1 << 30), ("MiB", 1 << 20), ("KiB", 1 << 10)):
+        if n >= size:
+            return f"{n} bytes ({n / size:.1f} {unit})"
+    return f"{n} bytes"
+
+
+def check_size(path: str, found: int, expected: int, what: str) -> None:
+    """Refuse a file whose size ``found`` is not ``expected``; ``what`` explains
+    where ``expected`` comes from (e.g. "256×256×256 uint8 voxels")."""
+    if found == expected:
+        return
+    if found < expected:
+        verdict = f"the file is truncated ({describe_bytes(expected - found)} missing)"
+    else:
+        verdict = f"the file is too long ({describe_bytes(found - expected)} extra)"
+    raise ValueError(f"{path}: file holds {describe_bytes(found)}, but {what} need "
+                     f"{describe_bytes(expected)}: {verdict}")
+
+
+def read_array(path: str, offset: int, dtype: np.dtype, count: int, progress=None) -> np.ndarray:
+    """``count`` items of ``dtype`` (any byte order) from ``path`` at byte ``offset``,
+    as a native-byte-order array. ``progress(n)`` is called with each chunk's size."""
+    out = np.empty(count, dtype)
+    view = memoryview(out).cast("B")
+    with open(path, "rb") as f:
+        f.seek(offset)
+        done = 0
+        while done < len(view):
+            n = f.readinto(view[done:done + CHUNK_BYTES])
+            if not n:
+                raise ValueError(f"{path}: file ended after {describe_bytes(offset + done)}, "
+                                 f"expected {describe_bytes(offset + len(view))}")
+            done += n
+            if progress is not None:
+                progress(n)
+    return to_native(out)
+
+
+def write_array(f, array: np.ndarray, progress=None) -> None:
+    """Write ``array``'s bytes (C order) to the open binary file ``f`` in chunks."""
+    view = memoryview(np.ascontiguousarray(array)).cast("B")
+    for start in range(0, len(view), CHUNK_BYTES):
+        chunk = view[start:start + CHUNK_BYTES]
+        f.write(chunk)
+        if progress is not None:
+            progress(len(chunk))
+
+
+def to_native(array: np.ndarray) -> np.ndarray:
+    """``array`` in the machine's byte order (a copy only when it has to swap)."""
+    if array.dtype.byteorder in ("=", "|") or array.dtype.isnative:
+        return array
+    return array.byteswap().view(array.dtype.newbyteorder("="))

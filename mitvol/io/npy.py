@@ -1,0 +1,75 @@
+"""numpy ``.npy`` arrays.
+
+The array is the volume in mitvol's own order: shape ``(Z, Y, X)`` or
+``(Z, Y, X, C)``; a Fortran-ordered file is read into C order with the same
+indices. An ``.npy`` file has no spacing: give it as the ``spacing`` option
+(default ``(1, 1, 1)``). Object arrays (pickles) are refused, never executed.
+
+=============  ==============  ==============================================
+option         default         meaning
+=============  ==============  ==============================================
+spacing        ``(1, 1, 1)``   ``(sx, sy, sz)``, voxel size in world units
+=============  ==============  ==============================================
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from .files import atomic_write, check_size, read_array, require_file, write_array
+from .volume_data import VolumeData, VolumeInfo, dtype_name
+
+EXTENSIONS = (".npy",)
+
+
+def _header(path: str):
+    """``(shape, dtype, fortran_order, data_offset)`` of the ``.npy`` file at ``path``."""
+    with open(path, "rb") as f:
+        try:
+            version = np.lib.format.read_magic(f)
+            if version == (1, 0):
+                shape, fortran, dtype = np.lib.format.read_array_header_1_0(f)
+            elif version == (2, 0):
+                shape, fortran, dtype = np.lib.format.read_array_header_2_0(f)
+            else:
+                raise ValueError(f"format version {version} is not supported: expected 1.0 or 2.0")
+        except ValueError as e:
+            raise ValueError(f"{path}: not a readable .npy file: {e}") from None
+        return shape, dtype, fortran, f.tell()
+
+
+def read_info(path, spacing=(1.0, 1.0, 1.0)) -> VolumeInfo:
+    path = require_file(path)
+    shape, dtype, _, offset = _header(path)
+    if dtype.hasobject:
+        raise ValueError(f"{path}: holds Python objects (dtype {dtype}): expected a numeric array")
+    if len(shape) not in (3, 4):
+        raise ValueError(f"{path}: array of shape {shape}: expected (Z, Y, X) or (Z, Y, X, C)")
+    try:
+        name = dtype_name(dtype)
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}") from None
+    z, y, x = shape[:3]
+    channels = shape[3] if len(shape) == 4 else 1
+    info = VolumeInfo((x, y, z), name, channels, spacing, source=path)
+    check_size(path, os.path.getsize(path), offset + info.voxel_count * dtype.itemsize,
+               f"the header (shape {shape}, {dtype_name(dtype)}, {offset} header bytes)")
+    return info
+
+
+def read(path, spacing=(1.0, 1.0, 1.0), progress=None) -> VolumeData:
+    info = read_info(path, spacing)
+    shape, dtype, fortran, offset = _header(info.source)
+    data = read_array(info.source, offset, dtype, info.voxel_count, progress)
+    data = data.reshape(shape, order="F" if fortran else "C")
+    return VolumeData(np.ascontiguousarray(data), info.spacing, source=info.source)
+
+
+def write(path, volume: VolumeData, progress=None) -> None:
+    """Write ``volume.data`` as a C-ordered ``.npy`` (the spacing is not stored)."""
+    data = np.ascontiguousarray(volume.data)
+    with atomic_write(path) as tmp, open(tmp, "wb") as f:
+        np.lib.format.write_array_header_1_0(f, np.lib.format.header_data_from_array_1_0(data))
+        write_array(f, data, progress)
