@@ -34,6 +34,8 @@ __version__ = "0.1.0"
 #: defining its classes against the active variant's Mitsuba types.
 PLUGIN_MODULES = (
     "mitvol.integrators.raymarch",
+    "mitvol.volumes.datavolume",
+    "mitvol.shapes.volumebox",
 )
 
 DEFAULT_VARIANT = "llvm_ad_rgb"

@@ -1,0 +1,85 @@
+"""Reading a volume file from a Mitsuba plugin's properties.
+
+The ``datavolume`` volume and the ``volumebox`` shape take the same file
+parameters; this module turns them into a call of :func:`mitvol.io.load`:
+
+===========  ===============  ================================================================
+name         type             meaning
+===========  ===============  ================================================================
+filename     |string|         the file (.raw, .nrrd, .nhdr, .vol, .npy), resolved like any
+                              Mitsuba file: relative to the scene file's folder
+format       |string|         the format, when the extension does not say it
+dims         |string|/vector  ``.raw``: ``"256x256x178"``, ``"256 256 178"`` or a vector
+dtype        |string|         ``.raw``: uint8, int8, uint16, int16, uint32, int32, float32, float64
+byte_order   |string|         ``.raw``: little (default) or big
+channels     |int|            ``.raw``: values per voxel (default 1)
+offset       |int|            ``.raw``: header bytes to skip (default 0)
+spacing      vector/|float|   ``.raw``, ``.npy``: voxel size ``sx, sy, sz`` (default 1, 1, 1);
+                              the other formats carry their own
+===========  ===============  ================================================================
+
+A parameter the file's format does not take (``dims`` for a ``.nrrd``) is an error.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+
+import mitsuba as mi
+import numpy as np
+
+from . import format_of
+
+#: The read options a plugin may forward, and how each is parsed.
+_STRING_OPTIONS = ("dtype", "byte_order")
+_INT_OPTIONS = ("channels", "offset")
+
+
+def triple(value, parameter: str, plugin: str) -> tuple[float, float, float]:
+    """A vector, a scalar (all three equal) or a string ``"a b c"``/``"a,b,c"``/``"axbxc"``."""
+    if isinstance(value, str):
+        parts = [p for p in re.split(r"[\s,x×]+", value.strip()) if p]
+    elif isinstance(value, (int, float)):
+        parts = [value] * 3
+    else:
+        parts = list(value)
+    try:
+        values = tuple(float(p) for p in parts)
+    except (TypeError, ValueError):
+        values = ()
+    if len(values) != 3:
+        raise ValueError(f"{plugin}: {parameter} = {value!r} is invalid: expected three numbers, "
+                         f'e.g. "256x256x178" or <vector name="{parameter}" value="1, 1, 2"/>')
+    return values
+
+
+def read_request(props: mi.Properties, plugin: str):
+    """``(path, format, options)`` for :func:`mitvol.io.load` from ``props``."""
+    if not props.has_property("filename"):
+        raise ValueError(f'{plugin}: the parameter "filename" is required (a .raw, .nrrd, .nhdr, '
+                         ".vol or .npy file)")
+    name = str(props["filename"])
+    path = str(mi.file_resolver().resolve(name))
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f'{plugin}: filename = "{name}" was not found (resolved to {path})')
+    fmt = format_of(path, props["format"] if props.has_property("format") else None)
+    options = {}
+    if props.has_property("dims"):
+        options["dims"] = triple(props["dims"], "dims", plugin)
+    if props.has_property("spacing"):
+        options["spacing"] = triple(props["spacing"], "spacing", plugin)
+    for key in _STRING_OPTIONS:
+        if props.has_property(key):
+            options[key] = str(props[key])
+    for key in _INT_OPTIONS:
+        if props.has_property(key):
+            options[key] = int(props[key])
+    return path, fmt, options
+
+
+def matrix(props: mi.Properties, key: str = "to_world"):
+    """The 4×4 numpy matrix of a transform property, or None when absent."""
+    if not props.has_property(key):
+        return None
+    return np.array(props[key].matrix, np.float64)

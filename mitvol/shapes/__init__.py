@@ -1,0 +1,1 @@
+"""Shapes: mitvol's Mitsuba shape plugins."""

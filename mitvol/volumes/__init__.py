@@ -1,0 +1,1 @@
+"""Volumes: mitvol's Mitsuba volume plugins and its procedural demo volumes."""
