@@ -93,16 +93,18 @@ def read_info(path) -> VolumeInfo:
     header = _read_header(path)
     spatial = _spatial_axes(path, header)
     sizes = [int(s) for s in header["sizes"]]
+    supported = "expected uchar, signed char, ushort, short, uint, int, float or double"
     try:
         dtype = pynrrd.reader._determine_datatype(header)
-    except (pynrrd.NRRDError, KeyError) as e:
-        raise ValueError(f"{path}: NRRD type {header.get('type')!r} / endian "
-                         f"{header.get('endian')!r} is not readable: {e}") from None
+    except KeyError:
+        raise ValueError(f"{path}: NRRD type {header.get('type')!r} is not supported: {supported}") from None
+    except pynrrd.NRRDError as e:
+        raise ValueError(f"{path}: NRRD header is invalid: {e}") from None
     try:
         name = dtype_name(dtype)
     except ValueError:
         raise ValueError(f"{path}: NRRD type {header['type']!r} ({dtype.newbyteorder('=')}) is not "
-                         "supported: expected uchar, signed char, ushort, short, uint, int, float or double") from None
+                         f"supported: {supported}") from None
     spacing, origin, axes = _placement(path, header, spatial)
     channels = sizes[0] if len(sizes) == 4 else 1
     dims = tuple(sizes[i] for i in spatial)
