@@ -40,10 +40,12 @@ def sample(dtype, shape=SHAPE, seed=0) -> np.ndarray:
 
 def float32_exact(dtype, shape=SHAPE) -> np.ndarray:
     """Values of ``dtype`` that float32 represents exactly (what a .vol can hold)."""
+    dt = np.dtype(dtype)
+    if dt == np.float64:
+        return sample("float32", shape).astype(dt)
     a = sample(dtype, shape)
-    if np.dtype(dtype).itemsize > 2 and np.dtype(dtype) != np.float32:
-        a = (a.astype(np.float64) % (1 << 24)).astype(dtype) if np.dtype(dtype).kind in "iu" else \
-            a.astype(np.float32).astype(dtype)
+    if dt.itemsize > 2 and dt.kind in "iu":
+        a = a % (1 << 24)
     return a
 
 
