@@ -12,6 +12,7 @@ from mitsuba.ad.integrators.common import RBIntegrator
 from .. import media as ea_media
 from ..compositing import composite_step
 from ..geometry import box_edge_lengths, cube_to_world, slab_intersect
+from ..skipping import BRICK_SIZE, BrickGrid, dilated_brick_reduce
 
 #: AOV types: the channel suffixes each one writes, as Mitsuba's ``aov`` integrator names them.
 AOV_CHANNELS = {
@@ -55,26 +56,52 @@ def _is_null(shape) -> bool:
 
 
 class _Volume:
-    """One medium-filled shape of the scene, with what the marcher needs to enter it."""
+    """One medium-filled shape of the scene, with what the marcher needs to enter it
+    and, where known, which parts of it are empty."""
 
-    def __init__(self, shape, medium, to_world: np.ndarray | None):
+    def __init__(self, shape, medium, to_world: np.ndarray | None, boundary=None, skip_cache=None):
         self.shape = shape
         self.medium = medium
         self.to_world = to_world
+        self.bricks = None
         if to_world is not None:
             # Opaque so that moving the box re-uses the compiled kernel.
             self.to_local = mi.Transform4f(np.linalg.inv(to_world).astype(np.float32))
             dr.make_opaque(self.to_local)
             extent = box_edge_lengths(to_world)
+            if skip_cache is not None:
+                self.bricks = self._brick_grid(skip_cache)
         else:
             # Any other closed boundary: the shape's own intersection, in a scene of its own.
-            self.boundary = mi.load_dict({"type": "scene", "boundary": shape})
+            self.boundary = boundary
             bb = shape.bbox()
             extent = np.array(bb.max - bb.min, np.float64).ravel()
             self.diagonal = 2.0 * float(np.linalg.norm(extent))
         res = ea_media.voxel_resolution(medium)
         self.default_step = (math.inf if res is None else
                              0.5 * float(np.min(extent / np.asarray(res, np.float64))))
+
+    def _brick_grid(self, cache: dict):
+        """Brick occupancy: the medium's own (mitvol media, which classify it), or,
+        for a Mitsuba grid medium that fills the box, from its extinction data."""
+        if hasattr(self.medium, "brick_grid"):
+            return self.medium.brick_grid()
+        data = ea_media.extinction_grid(self.medium)
+        if data is None:
+            return None
+        key = (id(self.medium), data.array.index)
+        if key not in cache:
+            corners = np.array([[x, y, z, 1.0] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
+            world = corners @ self.to_world.T
+            box = np.array([world[:, :3].min(0), world[:, :3].max(0)])
+            grid = ea_media.world_bounds(self.medium, self.to_world[:3, 3])
+            fills = grid is not None and np.allclose(grid, box, atol=1e-4 * np.ptp(box, axis=0).max())
+            if fills:
+                sigma_max = np.array(data).max(axis=3)
+                cache[key] = BrickGrid(dilated_brick_reduce(sigma_max, BRICK_SIZE) > 0.0)
+            else:
+                cache[key] = None     # grid placed otherwise: march every step
+        return cache[key]
 
     def interval(self, ray: mi.Ray3f, active: mi.Bool):
         """``(hit, t_enter, t_exit)`` of ``ray`` through the volume's boundary."""
@@ -117,6 +144,12 @@ class RayMarchIntegrator(RBIntegrator):
        - Start each ray at a random offset within its first step, trading
          wood-grain artifacts for noise. Off: every step is sampled at its midpoint
          and the image is deterministic. (Default: true)
+     * - skip_empty
+       - |bool|
+       - Empty-space skipping: jump over bricks of 8³ voxels where the extinction is
+         zero (known for Mitsuba grid media that fill their cube, and for mitvol's
+         media, which classify bricks by their transfer function). It does not
+         change the image. (Default: true)
      * - aovs
        - |string|
        - Extra output channels, ``name:type`` separated by commas, with ``type`` one
@@ -173,8 +206,12 @@ class RayMarchIntegrator(RBIntegrator):
                     raise ValueError("raymarch: at most one nested integrator is allowed")
                 self.nested = value
 
+        self.skip_empty = bool(props.get("skip_empty", True))   # structural: set at load time
+
         self._volumes = None
         self._warned = set()
+        self._boundaries = {}      # shape id -> one-shape scene for its own intersection
+        self._brick_cache = {}     # (medium id, data version) -> BrickGrid of a Mitsuba grid
         dr.make_opaque(self.step_size, self.opacity_threshold, self.jitter)
 
     # ------------------------------------------------------------------ parameters
@@ -218,7 +255,14 @@ class RayMarchIntegrator(RBIntegrator):
                 self._warned.add(id(medium))
                 warnings.warn(f"raymarch: the medium of shape \"{shape.id()}\" has a non-zero albedo; "
                               "scattering is not modelled, it is rendered as absorbing only.")
-            volumes.append(_Volume(shape, medium, cube_to_world(shape)))
+            to_world = cube_to_world(shape)
+            boundary = None
+            if to_world is None:
+                if id(shape) not in self._boundaries:
+                    self._boundaries[id(shape)] = mi.load_dict({"type": "scene", "boundary": shape})
+                boundary = self._boundaries[id(shape)]
+            volumes.append(_Volume(shape, medium, to_world, boundary,
+                                   self._brick_cache if self.skip_empty else None))
         if not volumes:
             raise ValueError("raymarch: the scene has no volume: expected a shape with an "
                              "interior medium (e.g. a cube with a null BSDF and an <medium name=\"interior\">)")
@@ -339,6 +383,11 @@ class RayMarchIntegrator(RBIntegrator):
         threshold = self.opacity_threshold
         ctx = ea_media.EAContext(-ray.d, ray.wavelengths, scene)
 
+        # Empty-space skipping, where the scene's one volume knows its empty bricks
+        bricks = volumes[0].bricks if len(volumes) == 1 else None
+        o_local = volumes[0].to_local @ o if bricks is not None else None
+        d_local = volumes[0].to_local @ ray.d if bricks is not None else None
+
         while dr.hint(march, label="raymarch"):
             # Where the current step ends: a full step, cut at the next entry or exit
             u_event = mi.Float(u_end)
@@ -349,13 +398,27 @@ class RayMarchIntegrator(RBIntegrator):
             u_b = dr.select(in_any, dr.minimum(u_seg + (k + 1.0) * Δt, u_event), u_event)
             u_b = dr.select(u_b > u, u_b, u_event)    # Δt below float32 resolution here
 
-            # Sample the media inside the step
             Δ = u_b - u
-            p = o + (u + ξ * Δ) * ray.d
+            u_s = u + ξ * Δ                           # where this step is sampled
+
+            # Sampled in an empty brick: this step and all that follow with their
+            # samples in that brick see σ = 0. Jump to the first sampled beyond it.
+            skip = mi.Bool(False)
+            if dr.hint(bricks is not None, mode="scalar"):
+                p_local = o_local + u_s * d_local
+                brick = bricks.brick_of(p_local)
+                skip = march & in_any & bricks.is_empty(brick, march)
+                u_exit = u_s + bricks.exit_distance(brick, p_local, d_local)
+                k_next = dr.maximum(dr.ceil((u_exit - u_seg) / Δt - ξ), k + 1.0)
+                u_b[skip] = dr.minimum(u_seg + k_next * Δt, u_event)
+                k[skip] = k_next - 1.0
+
+            # Sample the media inside the step
+            p = o + u_s * ray.d
             σ = mi.Spectrum(0.0)
             σc = mi.Spectrum(0.0)
             for v, u0, u1 in zip(volumes, u0s, u1s):
-                inside = march & (u0 <= u) & (u < u1)
+                inside = march & ~skip & (u0 <= u) & (u < u1)
                 σ_v, c_v = ea_media.eval_ea(v.medium, p, ctx, inside)
                 σ_v = dr.select(inside, σ_v, 0.0)
                 σ += σ_v
@@ -369,7 +432,7 @@ class RayMarchIntegrator(RBIntegrator):
             u_seg = dr.select(at_event, u_b, u_seg)
             k = dr.select(at_event, 0.0, k + 1.0)
             u = mi.Float(u_b)
-            if count_steps:
+            if dr.hint(count_steps, mode="scalar"):
                 n_steps += 1
 
             # Stopping criterion: end of the last segment, or early ray termination
