@@ -56,30 +56,30 @@ def triple(value, parameter: str, plugin: str) -> tuple[float, float, float]:
 
 def read_request(props: mi.Properties, plugin: str):
     """``(path, format, options)`` for :func:`mitvol.io.load` from ``props``."""
-    if not props.has_property("filename"):
+    if "filename" not in props:
         raise ValueError(f'{plugin}: the parameter "filename" is required (a .raw, .nrrd, .nhdr, '
                          ".vol or .npy file)")
     name = str(props["filename"])
     path = str(mi.file_resolver().resolve(name))
     if not os.path.isfile(path):
         raise FileNotFoundError(f'{plugin}: filename = "{name}" was not found (resolved to {path})')
-    fmt = format_of(path, props["format"] if props.has_property("format") else None)
+    fmt = format_of(path, props["format"] if "format" in props else None)
     options = {}
-    if props.has_property("dims"):
+    if "dims" in props:
         options["dims"] = triple(props["dims"], "dims", plugin)
-    if props.has_property("spacing"):
+    if "spacing" in props:
         options["spacing"] = triple(props["spacing"], "spacing", plugin)
     for key in _STRING_OPTIONS:
-        if props.has_property(key):
+        if key in props:
             options[key] = str(props[key])
     for key in _INT_OPTIONS:
-        if props.has_property(key):
+        if key in props:
             options[key] = int(props[key])
     return path, fmt, options
 
 
 def matrix(props: mi.Properties, key: str = "to_world"):
     """The 4×4 numpy matrix of a transform property, or None when absent."""
-    if not props.has_property(key):
+    if key not in props:
         return None
     return np.array(props[key].matrix, np.float64)

@@ -23,7 +23,7 @@ def _nested(props: mi.Properties, kind, names, plugin):
 
 
 def _albedo(props: mi.Properties):
-    if not props.has_property("albedo"):
+    if "albedo" not in props:
         return 0.0
     value = props["albedo"]
     if isinstance(value, (int, float)):
@@ -93,7 +93,7 @@ def create(props: mi.Properties):
     to_world = matrix(props)
     medium = _nested(props, mi.Medium, ("interior",), plugin)
     bsdf = _nested(props, mi.BSDF, ("bsdf",), plugin)
-    if props.has_property("exterior"):
+    if "exterior" in props:
         raise ValueError(f"{plugin}: an exterior medium is not supported (the box is a volume's boundary)")
     if medium is None:
         normalize = str(props.get("normalize", "none")).strip().lower()
@@ -106,7 +106,7 @@ def create(props: mi.Properties):
         placed = volume
     else:
         for key in ("scale", "albedo", "normalize", "filter_type"):
-            if props.has_property(key):
+            if key in props:
                 raise ValueError(f"{plugin}: {key} is a parameter of the default medium: set it on "
                                  "the nested interior medium instead")
         placed = io.load_info(path, format=fmt, **options)
