@@ -15,6 +15,7 @@ import sys
 import tempfile
 import time
 
+from .io.convert import add_convert_parser
 from .llvm import select_libllvm
 
 
@@ -94,7 +95,7 @@ def cmd_render(args) -> int:
     return 0
 
 
-PARSERS = [add_render_parser]
+PARSERS = [add_render_parser, add_convert_parser]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -424,3 +424,14 @@ def test_volume_data_validates_itself():
     v = io.VolumeData(np.zeros((3, 4, 5), np.uint8), spacing=(1, 2, 3))
     assert v.dims == (5, 4, 3) and v.extent == (5.0, 8.0, 9.0)
     assert v.describe() == "5x4x3 uint8, spacing 1×2×3"
+
+
+def test_written_files_get_the_usual_permissions(tmp_path):
+    umask = os.umask(0o022)
+    try:
+        for ext in (".raw", ".nrrd", ".vol", ".npy"):
+            path = tmp_path / f"p{ext}"
+            io.save(path, io.VolumeData(sample("uint8")))
+            assert path.stat().st_mode & 0o777 == 0o644, ext
+    finally:
+        os.umask(umask)
