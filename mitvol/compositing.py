@@ -36,15 +36,21 @@ def _factorial(k: int) -> float:
     return float(math.factorial(k))
 
 
-def composite_step(L, T, sigma, c, dt):
-    """One front-to-back step: returns the updated ``(L, T)``.
+def step_terms(T, sigma, c, dt):
+    """What one step adds and passes on: its emission reaching the ray origin,
+    ``T·α·c``, and its transmittance ``exp(-σ·Δt)``.
 
     ``sigma`` may be a spectrum (per-channel extinction); ``c`` is the emitted colour
     of the step, not premultiplied by opacity.
     """
     tau = sigma * dt
-    alpha = step_opacity(tau)
-    return L + T * alpha * c, T * dr.exp(-tau)
+    return T * step_opacity(tau) * c, dr.exp(-tau)
+
+
+def composite_step(L, T, sigma, c, dt):
+    """One front-to-back step: returns the updated ``(L, T)``."""
+    emitted, transmittance = step_terms(T, sigma, c, dt)
+    return L + emitted, T * transmittance
 
 
 def opacity_correction(alpha, dt, dt0):

@@ -10,7 +10,7 @@ import numpy as np
 from mitsuba.ad.integrators.common import RBIntegrator
 
 from .. import media as ea_media
-from ..compositing import composite_step
+from ..compositing import step_terms
 from ..geometry import box_edge_lengths, cube_to_world, slab_intersect
 from ..skipping import BRICK_SIZE, BrickGrid, dilated_brick_reduce
 
@@ -328,9 +328,7 @@ class RayMarchIntegrator(RBIntegrator):
                active: mi.Bool,
                **kwargs  # Absorbs unused arguments
     ) -> tuple[mi.Spectrum, mi.Bool, list[mi.Float], mi.Spectrum]:
-        if mode != dr.ADMode.Primal:
-            raise NotImplementedError("raymarch: differentiable rendering is not implemented yet "
-                                      "(primal rendering only)")
+        primal = mode == dr.ADMode.Primal
         if self._volumes is None:
             self.prepare_scene(scene)
         volumes = self._volumes
@@ -373,7 +371,8 @@ class RayMarchIntegrator(RBIntegrator):
 
         Δt = self.step_size
         ξ = dr.select(self.jitter, sampler.next_1d(active), 0.5)   # Offset within each step
-        L = mi.Spectrum(0.0)          # Radiance emitted towards the origin so far
+        L = mi.Spectrum(0.0 if primal else state_in)   # Primal: radiance so far; adjoint: still to come
+        δL = mi.Spectrum(δL if δL is not None else 0.0)   # Differential radiance
         T = mi.Spectrum(1.0)          # Transmittance from the origin to u
         u = mi.Float(0.0)             # Start of the current step
         u_seg = mi.Float(0.0)         # Start of the current run of full steps
@@ -383,8 +382,9 @@ class RayMarchIntegrator(RBIntegrator):
         threshold = self.opacity_threshold
         ctx = ea_media.EAContext(-ray.d, ray.wavelengths, scene)
 
-        # Empty-space skipping, where the scene's one volume knows its empty bricks
-        bricks = volumes[0].bricks if len(volumes) == 1 else None
+        # Empty-space skipping, where the scene's one volume knows its empty bricks.
+        # Not in the differential phase: zero density still has a gradient.
+        bricks = volumes[0].bricks if len(volumes) == 1 and primal else None
         o_local = volumes[0].to_local @ o if bricks is not None else None
         d_local = volumes[0].to_local @ ray.d if bricks is not None else None
 
@@ -417,15 +417,32 @@ class RayMarchIntegrator(RBIntegrator):
             p = o + u_s * ray.d
             σ = mi.Spectrum(0.0)
             σc = mi.Spectrum(0.0)
-            for v, u0, u1 in zip(volumes, u0s, u1s):
-                inside = march & ~skip & (u0 <= u) & (u < u1)
-                σ_v, c_v = ea_media.eval_ea(v.medium, p, ctx, inside)
-                σ_v = dr.select(inside, σ_v, 0.0)
-                σ += σ_v
-                σc += σ_v * c_v
-            c = dr.select(σ > 0.0, σc / σ, 0.0)
+            with dr.resume_grad(when=not primal):
+                for v, u0, u1 in zip(volumes, u0s, u1s):
+                    inside = march & ~skip & (u0 <= u) & (u < u1)
+                    σ_v, c_v = ea_media.eval_ea(v.medium, p, ctx, inside)
+                    σ_v = dr.select(inside, σ_v, 0.0)
+                    σ += σ_v
+                    σc += σ_v * c_v
+                c = dr.select(σ > 0.0, σc / σ, 0.0)
+                # This step's emission reaching the origin, and its transmittance
+                Le, T_step = step_terms(T, σ, c, Δ)
 
-            L, T = composite_step(L, T, σ, c, Δ)
+            if dr.hint(primal, mode="scalar"):
+                L += Le
+            else:
+                # Replay (radiative backpropagation): L holds what the rest of the ray
+                # adds; the step's parameters act on its own emission and, through
+                # its transmittance, on everything behind it.
+                L -= dr.detach(Le)
+                with dr.resume_grad():
+                    Lo = Le + L * T_step / dr.detach(T_step)
+                    Lo = dr.select(march & dr.isfinite(Lo), Lo, 0.0)
+                    if dr.hint(mode == dr.ADMode.Backward, mode="scalar"):
+                        dr.backward_from(δL * Lo)
+                    else:
+                        δL += dr.forward_to(Lo)
+            T *= dr.detach(T_step)
 
             # Update loop variables
             at_event = u_b >= u_event
@@ -438,14 +455,15 @@ class RayMarchIntegrator(RBIntegrator):
             # Stopping criterion: end of the last segment, or early ray termination
             march &= (u < u_end) & (1.0 - dr.max(T) < threshold)
 
-        L += T * self.background(scene, sampler, ray, si_bg, active)
+        if dr.hint(primal, mode="scalar"):
+            L += T * self.background(scene, sampler, ray, si_bg, active)
 
         aovs = self.aov_values(u_end > 0.0, t_begin, o, o + u * ray.d, T, n_steps)
         return (
-            L,              # Radiance estimate
-            active,         # Ray validity flag
-            aovs,           # Auxiliary outputs
-            L               # State for the differential phase
+            L if primal else δL,    # Radiance or differential radiance
+            active,                 # Ray validity flag
+            aovs,                   # Auxiliary outputs
+            L                       # State for the differential phase
         )
 
     def to_string(self):
