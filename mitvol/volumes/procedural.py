@@ -37,10 +37,11 @@ def texel_centres(n: int) -> np.ndarray:
 
 
 def grid(n: int):
-    """``(x, y, z)``: float64 coordinate arrays of shape ``(n, n, n)``, indexed ``[z, y, x]``."""
+    """``(x, y, z)``: float64 texel-centre coordinates, indexed ``[z, y, x]``, as open
+    (broadcasting) arrays of shapes ``(1, 1, n)``, ``(1, n, 1)`` and ``(n, 1, 1)``, so
+    that a 512³ volume costs one full-size array per operation, not three."""
     c = texel_centres(n)
-    z, y, x = np.meshgrid(c, c, c, indexing="ij")
-    return x, y, z
+    return c[None, None, :], c[None, :, None], c[:, None, None]
 
 
 def as_volume(data: np.ndarray, source: str = "<procedural>") -> VolumeData:
@@ -77,7 +78,8 @@ def marschner_lobb_function(x, y, z, f_m: float = 6.0, alpha: float = 0.25):
 def marschner_lobb(n: int = 41, f_m: float = 6.0, alpha: float = 0.25) -> np.ndarray:
     """The Marschner–Lobb signal sampled at the texel centres of an ``n³`` grid."""
     x, y, z = grid(n)
-    return marschner_lobb_function(x, y, z, f_m, alpha).astype(np.float32)
+    rho = marschner_lobb_function(x, y, z, f_m, alpha)
+    return np.broadcast_to(rho, (n, n, n)).astype(np.float32)
 
 
 # ------------------------------------------------------------------ spheres and sheets
