@@ -36,6 +36,8 @@ PLUGIN_MODULES = (
     "mitvol.integrators.raymarch",
     "mitvol.volumes.datavolume",
     "mitvol.shapes.volumebox",
+    "mitvol.volumes.implicit",
+    "mitvol.shading.blinn_phong",
 )
 
 DEFAULT_VARIANT = "llvm_ad_rgb"

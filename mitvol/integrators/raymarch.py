@@ -12,6 +12,7 @@ from mitsuba.ad.integrators.common import RBIntegrator
 from .. import media as ea_media
 from ..compositing import step_terms
 from ..geometry import box_edge_lengths, cube_to_world, slab_intersect
+from ..shading.lights import SceneLights
 from ..skipping import BRICK_SIZE, BrickGrid, dilated_brick_reduce
 
 #: AOV types: the channel suffixes each one writes, as Mitsuba's ``aov`` integrator names them.
@@ -274,6 +275,7 @@ class RayMarchIntegrator(RBIntegrator):
         # Only a scene with visible surfaces pays for the search of what truncates the march.
         self._has_surfaces = any(not _is_null(s) for s in scene.shapes())
         self._volumes = volumes
+        self._lights = SceneLights(scene)    # Python-side: traced only by a medium that shades
 
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         self.prepare_scene(scene)
@@ -380,7 +382,7 @@ class RayMarchIntegrator(RBIntegrator):
         count_steps = self._count_steps
         n_steps = mi.UInt32(0)
         threshold = self.opacity_threshold
-        ctx = ea_media.EAContext(-ray.d, ray.wavelengths, scene)
+        ctx = ea_media.EAContext(-ray.d, ray.wavelengths, scene, self._lights)
 
         # Empty-space skipping, where the scene's one volume knows its empty bricks.
         # Not in the differential phase: zero density still has a gradient.
