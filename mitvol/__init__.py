@@ -36,6 +36,11 @@ PLUGIN_MODULES = (
     "mitvol.integrators.raymarch",
     "mitvol.volumes.datavolume",
     "mitvol.shapes.volumebox",
+    "mitvol.transfer.base",
+    "mitvol.transfer.piecewise",
+    "mitvol.transfer.three_colour",
+    "mitvol.transfer.colour_map",
+    "mitvol.media.classified",
     "mitvol.volumes.implicit",
     "mitvol.shading.blinn_phong",
 )
@@ -50,7 +55,8 @@ def register() -> None:
                            f"call mi.set_variant(...) first (e.g. '{DEFAULT_VARIANT}')")
     if not supports(mi.variant()):
         raise RuntimeError(f"mitvol.register(): variant '{mi.variant()}' is not supported: "
-                           "mitvol needs a JIT variant with AD, e.g. 'llvm_ad_rgb' or 'cuda_ad_rgb'")
+                           "mitvol needs a JIT variant with AD in RGB or mono, e.g. 'llvm_ad_rgb' or 'cuda_ad_rgb'")
+    _refresh_mitsuba_ad()
     for name in PLUGIN_MODULES:
         if name in sys.modules:
             importlib.reload(sys.modules[name])
@@ -58,10 +64,23 @@ def register() -> None:
             importlib.import_module(name)
 
 
+def _refresh_mitsuba_ad() -> None:
+    """Make Mitsuba's Python AD integrators (our base class) those of the active variant.
+
+    Mitsuba 3.9 does not re-import ``mitsuba.ad.integrators`` on ``mi.set_variant``:
+    after a switch its ``RBIntegrator`` still derives from the previous variant's
+    C++ base, and plugins built on it would not be integrators of the new one.
+    """
+    import mitsuba.ad.integrators as ad_integrators
+    if ad_integrators.common.ADIntegrator.__mro__[1] is not mi.CppADIntegrator:
+        importlib.reload(ad_integrators)
+
+
 def supports(variant: str | None) -> bool:
-    """Whether mitvol's plugins can run on ``variant`` (JIT, AD, not polarized)."""
+    """Whether mitvol's plugins can run on ``variant``: JIT with AD, RGB or monochrome
+    (emitted colours are RGB; spectral variants would need spectral upsampling)."""
     return (variant is not None and variant.split("_")[0] in ("llvm", "cuda")
-            and "_ad_" in variant and "polarized" not in variant)
+            and "_ad_" in variant and variant.split("_")[-1] in ("rgb", "mono"))
 
 
 def _on_variant_change(old, new) -> None:

@@ -48,12 +48,20 @@ def eval_ea(medium, p, ctx: EAContext, active):
     """Extinction ``σ`` (a spectrum) and emitted colour ``c`` of ``medium`` at ``p``."""
     if has_emission(medium):
         sigma, c = medium.eval_ea(p, ctx, active)
-        return mi.Spectrum(sigma), mi.Color3f(c)
+        return mi.Spectrum(sigma), colour_to_spectrum(c)
     mei = dr.zeros(mi.MediumInteraction3f)
     mei.p = p
     mei.wavelengths = ctx.wavelengths
     _, _, sigma_t = medium.get_scattering_coefficients(mei, active)
-    return sigma_t, mi.Color3f(0.0)
+    return sigma_t, mi.Spectrum(0.0)
+
+
+def colour_to_spectrum(c):
+    """An RGB colour in the active variant's ``Spectrum``: itself in RGB variants,
+    its luminance in monochrome ones."""
+    if mi.is_rgb:
+        return mi.Spectrum(c)
+    return mi.Spectrum(mi.luminance(mi.Color3f(c)))
 
 
 def voxel_resolution(medium):
