@@ -17,6 +17,7 @@ import time
 
 from .io.convert import add_convert_parser
 from .llvm import select_libllvm
+from .viewer.cli import add_view_parser
 
 
 def parse_defines(items: list[str]) -> dict[str, str]:
@@ -30,15 +31,33 @@ def parse_defines(items: list[str]) -> dict[str, str]:
     return out
 
 
+def error_chain(e: BaseException) -> str:
+    """An exception and its causes as one line: mi.render wraps plugin errors."""
+    parts = []
+    while e is not None:
+        parts.append(str(e).strip())
+        e = e.__cause__ or e.__context__
+    return " <- ".join(p for p in parts if p and "see above" not in p) or "unknown error"
+
+
+IMAGE_EXTENSIONS = (".exr", ".png", ".jpg", ".jpeg", ".hdr", ".pfm")
+
+
+def check_image_path(path: str) -> str:
+    """The lower-case extension of an output image path; refuses unknown formats."""
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in IMAGE_EXTENSIONS:
+        raise SystemExit(f"mitvol: output {path!r} has an unsupported extension: "
+                         f"expected one of {', '.join(IMAGE_EXTENSIONS)}")
+    return ext
+
+
 def write_image_atomic(bitmap, path: str) -> None:
     """Write ``bitmap`` to ``path`` (format from the extension) via a temporary file,
     so that a failed write never leaves a half-written image behind."""
     import mitsuba as mi
 
-    ext = os.path.splitext(path)[1].lower()
-    if ext not in (".exr", ".png", ".jpg", ".jpeg", ".hdr", ".pfm"):
-        raise SystemExit(f"mitvol: output {path!r} has an unsupported extension: "
-                         "expected .exr, .png, .jpg, .hdr or .pfm")
+    ext = check_image_path(path)
     if ext in (".png", ".jpg", ".jpeg"):
         # 8-bit formats: tonemap to sRGB and drop AOV channels.
         bitmap = bitmap.split()[0][1] if len(bitmap.split()) > 1 else bitmap
@@ -72,6 +91,7 @@ def cmd_render(args) -> int:
         raise SystemExit(f"mitvol: scene {args.scene!r} does not exist")
     if args.spp < 0:
         raise SystemExit(f"mitvol: --spp {args.spp} is invalid: expected a value >= 0")
+    check_image_path(args.output)
     import drjit as dr
     import mitsuba as mi
 
@@ -82,20 +102,24 @@ def cmd_render(args) -> int:
     import mitvol
     mitvol.register()
 
-    t0 = time.perf_counter()
-    scene = mi.load_file(args.scene, **parse_defines(args.defines))
-    t1 = time.perf_counter()
-    image = mi.render(scene, spp=args.spp, seed=args.seed)
-    dr.eval(image)
-    dr.sync_thread()
-    t2 = time.perf_counter()
+    defines = parse_defines(args.defines)
+    try:
+        t0 = time.perf_counter()
+        scene = mi.load_file(args.scene, **defines)
+        t1 = time.perf_counter()
+        image = mi.render(scene, spp=args.spp, seed=args.seed)
+        dr.eval(image)
+        dr.sync_thread()
+        t2 = time.perf_counter()
+    except Exception as e:
+        raise SystemExit(f"mitvol: rendering {args.scene} failed: {error_chain(e)}")
     write_image_atomic(scene.sensors()[0].film().bitmap(), args.output)
     print(f"mitvol: loaded {args.scene} in {t1 - t0:.3f} s, rendered in {t2 - t1:.3f} s "
           f"(including JIT compilation), wrote {args.output}")
     return 0
 
 
-PARSERS = [add_render_parser, add_convert_parser]
+PARSERS = [add_render_parser, add_convert_parser, add_view_parser]
 
 
 def main(argv: list[str] | None = None) -> int:

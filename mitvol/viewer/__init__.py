@@ -1,0 +1,28 @@
+"""mitvol's interactive viewer: a local web page that re-renders the scene as the
+camera, the marching parameters and the transfer function change.
+
+From the command line::
+
+    mitvol view scenes/heterogeneous_box.xml
+
+From a script or a notebook::
+
+    import mitvol.viewer
+    viewer = mitvol.viewer.serve("scenes/heterogeneous_box.xml", block=False)
+    print(viewer.url)        # open it in a browser
+    ...
+    viewer.stop()
+
+Modules: :mod:`.server` (the Flask application and :class:`Viewer`), :mod:`.render`
+(the render worker: newest request wins), :mod:`.state` (validation and the state
+file), :mod:`.scenexml` (saving the scene as XML), :mod:`.camera`, :mod:`.transfer`
+(the transfer function's part of the state), ``static/`` (the page).
+"""
+
+from __future__ import annotations
+
+
+def serve(scene_path: str, **kwargs):
+    """Serve the viewer for ``scene_path``; see :func:`mitvol.viewer.server.serve`."""
+    from .server import serve as _serve     # Flask is imported only when a viewer starts
+    return _serve(scene_path, **kwargs)

@@ -1,0 +1,45 @@
+"""``mitvol view SCENE.xml``: the viewer's command line.
+
+Kept apart from the server so that ``mitvol render`` does not import Flask.
+"""
+
+from __future__ import annotations
+
+import os
+
+
+def add_view_parser(sub) -> None:
+    p = sub.add_parser("view", help="interactive viewer in the browser (loopback only)")
+    p.add_argument("scene", help="Mitsuba XML scene file")
+    p.add_argument("-D", dest="defines", action="append", default=[], metavar="KEY=VALUE",
+                   help="scene parameter, as $KEY in the scene file (repeatable)")
+    p.add_argument("--port", type=int, default=0, help="port (default: a free one)")
+    p.add_argument("--host", default="127.0.0.1", help="loopback address to listen on (default: 127.0.0.1)")
+    p.add_argument("--state", default=None, metavar="FILE",
+                   help="where to keep what you set (default: SCENE.view.json beside the scene)")
+    p.add_argument("--no-state", action="store_true", help="keep no state file")
+    p.add_argument("--open", action="store_true", help="open the page in the default browser")
+    p.add_argument("--variant", default=None, help="Mitsuba variant (default: llvm_ad_rgb)")
+    p.set_defaults(func=cmd_view)
+
+
+def cmd_view(args) -> int:
+    from ..cli import parse_defines
+    from .server import serve
+    if not os.path.isfile(args.scene):
+        raise SystemExit(f"mitvol: scene {args.scene!r} does not exist")
+    if not 0 <= args.port <= 65535:
+        raise SystemExit(f"mitvol: --port {args.port} is invalid: expected 0 (a free port) to 65535")
+    import mitsuba as mi
+    if args.variant:
+        try:
+            mi.set_variant(args.variant)
+        except Exception as e:
+            raise SystemExit(f"mitvol: --variant {args.variant!r} is not available: {e}")
+    state = False if args.no_state else (args.state or True)
+    try:
+        serve(args.scene, host=args.host, port=args.port, defines=parse_defines(args.defines),
+              state_path=state, open_browser=args.open)
+    except (ValueError, OSError) as e:
+        raise SystemExit(f"mitvol view: {e}")
+    return 0

@@ -1,0 +1,317 @@
+"""The render service: one worker thread that owns the Mitsuba scene and renders
+the newest request.
+
+Why one thread: Dr.Jit kernels for one scene are launched one at a time anyway,
+and keeping every Mitsuba call in one thread keeps the scene's parameters
+consistent between ``params.update()`` and ``mi.render``. HTTP handler threads
+only validate, submit a :class:`Ticket` and wait for it.
+
+Newest wins: at most one render waits behind the one in progress. A new request
+replaces the waiting one, whose ticket is answered :class:`Superseded` at once
+(stale renders are dropped, never queued). The render already in progress cannot
+be interrupted (it is one kernel launch); it completes and is delivered, and the
+page shows an image only if it is newer than the one it shows. Saves are jobs that
+are never dropped: they run before the next render, in order.
+
+Camera, step size, jitter and transfer function changes reach the kernels as
+opaque Dr.Jit values (``dr.make_opaque``), so they re-use the compiled kernel; only
+a new image size compiles (once per size: Dr.Jit caches kernels by content).
+"""
+
+from __future__ import annotations
+
+import collections
+import os
+import threading
+import time
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from .camera import camera_from_sensor, look_at_transform
+from .scenexml import SceneDocument
+from .state import Schema, StateFile
+
+#: Longest side of the reduced-resolution image rendered while the user drags.
+PREVIEW_SIDE = 160
+#: Samples per pixel of a preview, at most.
+PREVIEW_SPP = 4
+
+
+class Superseded(Exception):
+    """A newer request arrived before this one was rendered; it was dropped."""
+
+
+class ServiceStopped(Exception):
+    """The service stopped before the request was rendered."""
+
+
+class Frame:
+    """A rendered image (linear RGB, float32) with how it was made."""
+
+    def __init__(self, seq: int, rgb: np.ndarray, preview: bool, render_ms: float, compiled: int):
+        self.seq = seq
+        self.rgb = rgb
+        self.preview = preview
+        self.render_ms = render_ms
+        self.compiled = compiled      # JIT kernels compiled (not found in Dr.Jit's cache)
+
+    @property
+    def height(self) -> int:
+        return self.rgb.shape[0]
+
+    @property
+    def width(self) -> int:
+        return self.rgb.shape[1]
+
+    def srgb8(self) -> mi.Bitmap:
+        """The image as the page shows it: sRGB, 8 bits (the same conversion ``mitvol render`` uses for PNG)."""
+        return mi.Bitmap(self.rgb).convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=True)
+
+    def png(self) -> bytes:
+        stream = mi.MemoryStream()
+        # Fastest zlib level: the page re-fetches images while dragging.
+        self.srgb8().write(stream, mi.Bitmap.FileFormat.PNG, quality=1)
+        return stream.raw_buffer()[:stream.size()]
+
+
+class Ticket:
+    """One request to the worker; ``wait()`` returns its result or raises."""
+
+    def __init__(self, seq: int, kind: str, state: dict, preview: bool = False, path: str | None = None):
+        self.seq, self.kind, self.state, self.preview, self.path = seq, kind, state, preview, path
+        self._done = threading.Event()
+        self._result = None
+        self._error = None
+
+    def finish(self, result=None, error: BaseException | None = None) -> None:
+        self._result, self._error = result, error
+        self._done.set()
+
+    def wait(self, timeout: float | None = None):
+        if not self._done.wait(timeout):
+            raise TimeoutError(f"request {self.seq} was not rendered within {timeout} s")
+        if self._error is not None:
+            raise self._error
+        return self._result
+
+
+def _volume_bbox(scene) -> tuple[np.ndarray, np.ndarray]:
+    """The bounding box of the scene's volumes (shapes with an interior medium), or of
+    the whole scene if it has none."""
+    boxes = [s.bbox() for s in scene.shapes() if s.interior_medium() is not None] or [scene.bbox()]
+    lo = np.min([np.array(b.min, np.float64).ravel() for b in boxes], axis=0)
+    hi = np.max([np.array(b.max, np.float64).ravel() for b in boxes], axis=0)
+    return lo, hi
+
+
+class RenderService:
+    """The scene, its current state and the worker that renders it.
+
+    ``transfer``: an optional adapter for the scene's transfer function (see
+    :mod:`mitvol.viewer.transfer`), which adds a ``transfer`` section to the state.
+    """
+
+    def __init__(self, scene_path: str, defines: dict[str, str] | None = None,
+                 state_path: str | None = None, transfer_factory=None):
+        self.scene_path = os.path.abspath(scene_path)
+        self.folder = os.path.dirname(self.scene_path)
+        self.document = SceneDocument(self.scene_path, defines)
+        self.scene = mi.load_file(self.scene_path, **(defines or {}))
+        self.sensor = self.scene.sensors()[0]
+        self.sensor_params = mi.traverse(self.sensor)
+        if "to_world" not in self.sensor_params:
+            raise ValueError(f"scene {scene_path!r}: its sensor has no to_world: the viewer cannot move it")
+        integrator = self.scene.integrator()
+        if hasattr(integrator, "prepare_scene"):
+            # Resolves raymarch's default step size; it replaces the step's Dr.Jit
+            # variable, so the parameters are traversed after it.
+            integrator.prepare_scene(self.scene)
+        self.integrator_params = mi.traverse(integrator)
+        self.marches = "step_size" in self.integrator_params
+
+        lo, hi = _volume_bbox(self.scene)
+        self.extent = float(np.linalg.norm(hi - lo)) or 1.0
+        self.transfer = transfer_factory(self) if transfer_factory is not None else None
+        sections = {"transfer": self.transfer.validate} if self.transfer is not None else {}
+        self.schema = Schema(self.extent, sections)
+        self.default_state = self._scene_state(0.5 * (lo + hi))
+        self.state_file = StateFile(state_path)
+        self.state = self.state_file.load(self.schema, self.default_state)
+
+        self.last_values = None
+        self.stats = {"renders": 0, "dropped": 0, "compiled": 0, "saves": 0}
+        self._seq = 0
+        self._pending: Ticket | None = None
+        self._jobs: collections.deque[Ticket] = collections.deque()
+        self._cond = threading.Condition()
+        self._stopping = False
+        self._worker = threading.Thread(target=self._run, name="mitvol-view-render", daemon=True)
+        self._worker.start()
+
+    # ------------------------------------------------------------------ the scene's own state
+
+    def _scene_state(self, center) -> dict:
+        size = self.sensor.film().size()
+        if self.marches:
+            step = float(dr.slice(self.integrator_params["step_size"]))
+            jitter = bool(dr.slice(self.integrator_params["jitter"]))
+        else:
+            step, jitter = self.schema.step_range[1], False
+        step = min(max(step, self.schema.step_range[0]), self.schema.step_range[1])
+        state = {
+            "camera": camera_from_sensor(self.sensor, center),
+            "render": {"width": int(size[0]), "height": int(size[1]),
+                       "spp": int(self.sensor.sampler().sample_count()),
+                       "step_size": step, "jitter": jitter},
+        }
+        if self.transfer is not None:
+            state["transfer"] = self.transfer.default_state()
+        return self.schema.validate({}, state)
+
+    # ------------------------------------------------------------------ requests (any thread)
+
+    def submit_render(self, state: dict, preview: bool = False) -> Ticket:
+        """Queue a render of ``state`` (already validated), replacing a waiting one."""
+        with self._cond:
+            self._check_running()
+            self._seq += 1
+            ticket = Ticket(self._seq, "render", state, preview)
+            if self._pending is not None:
+                self._pending.finish(error=Superseded(
+                    f"request {self._pending.seq} was superseded by request {ticket.seq}"))
+                self.stats["dropped"] += 1
+            self._pending = ticket
+            self.state = state
+            self._cond.notify()
+        return ticket
+
+    def submit_save(self, state: dict, kind: str, path: str) -> Ticket:
+        """Queue a save (``kind``: "image" or "scene") of ``state`` to ``path``; never dropped."""
+        with self._cond:
+            self._check_running()
+            self._seq += 1
+            ticket = Ticket(self._seq, kind, state, path=path)
+            self._jobs.append(ticket)
+            self.state = state
+            self._cond.notify()
+        return ticket
+
+    def _check_running(self):
+        if self._stopping:
+            raise ServiceStopped("the viewer is stopping")
+
+    def stop(self, timeout: float = 60.0) -> None:
+        """Finish the render in progress, refuse the rest, save the state, end the worker."""
+        with self._cond:
+            self._stopping = True
+            waiting = ([self._pending] if self._pending else []) + list(self._jobs)
+            self._pending = None
+            self._jobs.clear()
+            self._cond.notify()
+        for t in waiting:
+            t.finish(error=ServiceStopped("the viewer stopped before this request was rendered"))
+        self._worker.join(timeout)
+        self.state_file.save(self.state)
+
+    # ------------------------------------------------------------------ the worker
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while not (self._stopping or self._pending or self._jobs):
+                    self._cond.wait()
+                if self._stopping:
+                    return
+                ticket = self._jobs.popleft() if self._jobs else self._pending
+                if ticket is self._pending:
+                    self._pending = None
+            try:
+                if ticket.kind == "render":
+                    result = self.render(ticket.state, ticket.preview, ticket.seq)
+                    if not ticket.preview:
+                        self.state_file.save(ticket.state)
+                else:
+                    result = self._save(ticket)
+                ticket.finish(result)
+            except Exception as e:       # reported to the request; the worker goes on
+                ticket.finish(error=e)
+
+    def render(self, state: dict, preview: bool = False, seq: int = 0) -> Frame:
+        """Render ``state`` now, in the calling thread (the worker, or a script with no server)."""
+        w, h, spp = self.image_size(state, preview)
+        self.apply(state, (w, h))
+        dr.kernel_history()     # clear what others left
+        with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+            t0 = time.perf_counter()
+            image = mi.render(self.scene, sensor=self.sensor, spp=spp, seed=0)
+            dr.eval(image)
+            dr.sync_thread()
+            ms = 1000.0 * (time.perf_counter() - t0)
+            history = dr.kernel_history()
+        compiled = sum(1 for k in history if k["type"] == dr.KernelType.JIT and not k["cache_hit"])
+        self.stats["renders"] += 1
+        self.stats["compiled"] += compiled
+        self.last_values = self.scene_values()
+        return Frame(seq, np.array(image)[..., :3], preview, ms, compiled)
+
+    @staticmethod
+    def image_size(state: dict, preview: bool) -> tuple[int, int, int]:
+        r = state["render"]
+        w, h, spp = r["width"], r["height"], r["spp"]
+        if preview:
+            f = max(1.0, max(w, h) / PREVIEW_SIDE)
+            w, h, spp = max(8, round(w / f)), max(8, round(h / f)), min(spp, PREVIEW_SPP)
+        return w, h, spp
+
+    def apply(self, state: dict, size: tuple[int, int]) -> None:
+        """Write ``state`` into the scene's parameters, as opaque values."""
+        cam = state["camera"]
+        p = self.sensor_params
+        p["to_world"] = look_at_transform(cam["origin"], cam["target"], cam["up"])
+        p["x_fov"] = cam["fov"]
+        if tuple(p["film.size"]) != tuple(size):
+            p["film.size"] = mi.ScalarVector2u(*size)
+        p.update()
+        # params.update() leaves literals: opaque values keep the kernel when they change.
+        dr.make_opaque(p["to_world"], p["x_fov"])
+        if self.marches:
+            q = self.integrator_params
+            q["step_size"] = state["render"]["step_size"]
+            q["jitter"] = state["render"]["jitter"]
+            q.update()
+        if self.transfer is not None:
+            self.transfer.apply(state["transfer"])
+
+    def _save(self, ticket: Ticket) -> dict:
+        from ..cli import write_image_atomic
+        state, path = ticket.state, ticket.path
+        if ticket.kind == "image":
+            frame = self.render(state, False, ticket.seq)
+            write_image_atomic(self.sensor.film().bitmap(), path)
+            result = {"path": path, "width": frame.width, "height": frame.height}
+        else:
+            edit = self.transfer.edit_xml if self.transfer is not None else None
+            self.document.write_scene(path, state["camera"], state["render"], edit)
+            result = {"path": path}
+        self.stats["saves"] += 1
+        self.state_file.save(state)
+        return result
+
+    # ------------------------------------------------------------------ what the scene holds now
+
+    def scene_values(self) -> dict:
+        """The values the scene's plugins hold now (read back from ``mi.traverse``, not
+        from the state). Called by the worker after each render (``last_values``): what
+        that render used."""
+        m = np.array(self.sensor.world_transform().matrix, np.float64).reshape(4, 4)
+        out = {"sensor": {"to_world": m.tolist(), "origin": m[:3, 3].tolist(),
+                          "x_fov": float(dr.slice(self.sensor_params["x_fov"])),
+                          "film_size": [int(x) for x in self.sensor.film().size()]}}
+        if self.marches:
+            out["integrator"] = {"step_size": float(dr.slice(self.integrator_params["step_size"])),
+                                 "jitter": bool(dr.slice(self.integrator_params["jitter"]))}
+        if self.transfer is not None:
+            out["transfer"] = self.transfer.values()
+        return out

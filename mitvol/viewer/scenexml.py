@@ -1,0 +1,164 @@
+"""The scene file as an XML document: read once, rewritten to save the viewer's scene.
+
+The viewer saves "the current scene" by editing the user's own file rather than
+serialising Mitsuba objects: everything the viewer does not control (film, filter,
+sampler type, media, emitters, comments) stays as the user wrote it. The edits are
+the sensor (camera, image size, samples), the integrator's marching parameters and,
+where the scene has one, the transfer function.
+
+``$name`` references are resolved with the scene's ``<default>`` values (overridden
+by the ``-D`` defines the viewer was started with) and the defaults dropped, so the
+saved file renders the same image with a plain ``mi.load_file(path)``. Relative file
+names are rewritten relative to where the file is saved.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+import re
+import tempfile
+import xml.etree.ElementTree as ET
+
+# Element tags whose "filename"-like attributes/properties name files on disk.
+_FILE_PROPERTIES = ("filename",)
+
+
+def _parse(path: str) -> ET.ElementTree:
+    # Keep the user's comments: the saved file should read like the one they wrote.
+    parser = ET.XMLParser(target=ET.TreeBuilder(insert_comments=True))
+    return ET.parse(path, parser)
+
+
+class SceneDocument:
+    """The parsed scene file with its ``$name`` references resolved."""
+
+    def __init__(self, path: str, defines: dict[str, str] | None = None):
+        self.path = os.path.abspath(path)
+        self.folder = os.path.dirname(self.path)
+        self.tree = _parse(self.path)
+        root = self.tree.getroot()
+        if root.tag != "scene":
+            raise ValueError(f"scene file {path!r}: root element is <{root.tag}>: expected <scene>")
+        values = {}
+        for d in root.findall("default"):
+            values[d.get("name")] = d.get("value")
+            root.remove(d)
+        values.update(defines or {})
+        self.values = values
+        # Longest names first, so that $resolution is not read as $res + "olution".
+        names = sorted(values, key=len, reverse=True)
+        pattern = re.compile("|".join(r"\$" + re.escape(n) for n in names)) if names else None
+        for el in root.iter():
+            for key, value in el.attrib.items():
+                if pattern is not None and "$" in value:
+                    el.set(key, pattern.sub(lambda m: values[m.group(0)[1:]], value))
+
+    # ------------------------------------------------------------------ lookups
+
+    def sensor(self) -> ET.Element:
+        el = self.tree.getroot().find("sensor")
+        if el is None:
+            raise ValueError(f"scene file {self.path!r} has no <sensor>: the viewer needs one")
+        return el
+
+    def integrator(self) -> ET.Element | None:
+        return self.tree.getroot().find("integrator")
+
+    # ------------------------------------------------------------------ edits
+
+    def scene_xml(self, camera: dict, render: dict, folder: str,
+                  edit_extra=None) -> str:
+        """The whole scene as it is shown, with relative file names valid from ``folder``.
+
+        ``edit_extra(root)`` may edit the copy further (the transfer function)."""
+        root = copy.deepcopy(self.tree.getroot())
+        _edit_sensor(root.find("sensor"), camera, render["width"], render["height"], render["spp"])
+        integrator = root.find("integrator")
+        if integrator is not None and integrator.get("type") == "raymarch":
+            set_property(integrator, "float", "step_size", _num(render["step_size"]))
+            set_property(integrator, "boolean", "jitter", "true" if render["jitter"] else "false")
+        if edit_extra is not None:
+            edit_extra(root)
+        _relocate_files(root, self.folder, folder)
+        root.insert(0, ET.Comment(" saved by mitvol view from "
+                                  f"{os.path.relpath(self.path, folder)} "))
+        ET.indent(root, space="    ")
+        return ET.tostring(root, encoding="unicode") + "\n"
+
+    def write_scene(self, path: str, camera: dict, render: dict, edit_extra=None) -> None:
+        """Write :meth:`scene_xml` to ``path`` atomically (a temporary file, then a rename)."""
+        folder = os.path.dirname(os.path.abspath(path))
+        write_text_atomic(path, self.scene_xml(camera, render, folder, edit_extra))
+
+
+def set_property(parent: ET.Element, tag: str, name: str, value: str) -> ET.Element:
+    """Set the ``<tag name=... value=...>`` child of ``parent``, replacing one of the
+    same name whatever its type tag was."""
+    for child in list(parent):
+        if child.get("name") == name and child.tag not in ("transform",):
+            parent.remove(child)
+    el = ET.SubElement(parent, tag, {"name": name, "value": value})
+    return el
+
+
+def _num(x: float) -> str:
+    return repr(float(x))
+
+
+def _vec(v) -> str:
+    return ", ".join(_num(x) for x in v)
+
+
+def _edit_sensor(sensor: ET.Element, camera: dict, width: int, height: int, spp: int) -> None:
+    for child in list(sensor):
+        if child.tag == "transform" and child.get("name") == "to_world":
+            sensor.remove(child)
+        elif child.get("name") in ("fov", "fov_axis", "focal_length"):
+            sensor.remove(child)
+    # Mitsuba's perspective sensors interpret `fov` along x by default; the viewer
+    # keeps x_fov, so the axis is written explicitly.
+    ET.SubElement(sensor, "string", {"name": "fov_axis", "value": "x"})
+    ET.SubElement(sensor, "float", {"name": "fov", "value": _num(camera["fov"])})
+    tr = ET.SubElement(sensor, "transform", {"name": "to_world"})
+    ET.SubElement(tr, "lookat", {"origin": _vec(camera["origin"]), "target": _vec(camera["target"]),
+                                 "up": _vec(camera["up"])})
+    film = sensor.find("film")
+    if film is None:
+        film = ET.SubElement(sensor, "film", {"type": "hdrfilm"})
+    set_property(film, "integer", "width", str(int(width)))
+    set_property(film, "integer", "height", str(int(height)))
+    for name in ("crop_offset_x", "crop_offset_y", "crop_width", "crop_height"):
+        for child in film.findall(f"*[@name='{name}']"):
+            film.remove(child)
+    sampler = sensor.find("sampler")
+    if sampler is None:
+        sampler = ET.SubElement(sensor, "sampler", {"type": "independent"})
+    set_property(sampler, "integer", "sample_count", str(int(spp)))
+
+
+def _relocate_files(root: ET.Element, src_folder: str, dst_folder: str) -> None:
+    """Rewrite relative file names, resolved from ``src_folder``, relative to ``dst_folder``."""
+    if os.path.abspath(src_folder) == os.path.abspath(dst_folder):
+        return
+    for el in root.iter():
+        if el.get("name") in _FILE_PROPERTIES or el.tag == "include":
+            attr = "value" if el.tag != "include" else "filename"
+            value = el.get(attr)
+            if value and not os.path.isabs(value):
+                full = os.path.normpath(os.path.join(src_folder, value))
+                el.set(attr, os.path.relpath(full, dst_folder))
+
+
+def write_text_atomic(path: str, text: str) -> None:
+    """Write ``text`` to ``path`` via a temporary file in the same folder and a rename."""
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(suffix=".tmp", dir=folder)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
