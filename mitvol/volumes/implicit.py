@@ -227,6 +227,11 @@ class ImplicitSphere(mi.Volume):
     def max(self) -> float:
         return max(float(dr.slice(self.value)), 0.0)
 
+    def min(self) -> float:
+        """The smallest value of the field (0 outside the sphere, or ``value`` if
+        negative): the bottom of a classified medium's default intensity range."""
+        return min(float(dr.slice(self.value)), 0.0)
+
     def max_per_channel(self):
         return [self.max()]
 
