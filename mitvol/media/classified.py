@@ -1,0 +1,443 @@
+"""The ``classified`` medium: an intensity volume seen through a transfer function."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from ..transfer.base import clamp_unit
+
+CLASSIFICATIONS = ("post", "pre")
+
+#: volpath needs a majorant that no sample exceeds; float32 rounding in the kernel can
+#: exceed the float64 bound by an ulp or two.
+MAJORANT_MARGIN = 1.0 + 1e-5
+
+
+# ---------------------------------------------------------------------- intensity normalisation
+
+
+def normalise(v, range_min, range_max):
+    """``u = (v - min)/(max - min)`` clamped to [0, 1], NaN intensities to 0."""
+    return clamp_unit((v - range_min) / (range_max - range_min))
+
+
+def data_range(volume, plugin: str = "classified") -> tuple[float, float]:
+    """``(min, max)`` of a volume's data, ignoring NaNs (numpy, at the edges).
+
+    A grid volume exposes its voxels as the parameter ``data``; trilinear
+    interpolation stays within their range, so their min and max bound the
+    volume. Other volumes must provide ``min()`` (``mi.Volume`` provides ``max()``).
+    """
+    params = mi.traverse(volume)
+    if "data" in params.keys():
+        values = np.array(params["data"].array, np.float64)
+        if values.size == 0 or np.all(np.isnan(values)):
+            raise ValueError(f"{plugin}: the volume's data is empty or all NaN")
+        return float(np.nanmin(values)), float(np.nanmax(values))
+    if hasattr(volume, "min"):
+        return float(volume.min()), float(volume.max())
+    raise ValueError(f"{plugin}: cannot find the data range of {volume.class_name()}: it has no 'data' "
+                     "parameter and no min() method; give range_min and range_max")
+
+
+# ---------------------------------------------------------------------- pre-classification
+
+
+def grid_to_local(volume, plugin: str = "classified", lattice: int = 16) -> np.ndarray:
+    """The affine map (4×4, float64) from world points to the texture coordinates in
+    ``[0, 1]³`` at which a grid volume looks up its voxels.
+
+    Mitsuba exposes neither a grid volume's ``to_world`` nor its ``to_local``, so the
+    map is measured, once: the grid's data is swapped in turn for the ramps
+    ``(i_k + 0.5)/N_k`` along each axis ``k``, which texel-centred linear
+    interpolation reproduces exactly as the coordinate ``x_k`` wherever it does not
+    clamp (``0.5/N_k < x_k < 1 - 0.5/N_k``), and the original data is put back. An
+    affine fit over a lattice of points in the volume's bounding box gives row ``k``.
+    Measuring the grid itself, rather than re-deriving its transform, keeps pre- and
+    post-classification on exactly the same geometry.
+    """
+    params = mi.traverse(volume)
+    data = params["data"]
+    shape = tuple(data.shape)                          # (z, y, x, 1)
+    original = mi.TensorXf(dr.copy(data.array), shape)   # params["data"] is replaced in place
+
+    bbox = volume.bbox()
+    lo, hi = np.array(bbox.min, np.float64), np.array(bbox.max, np.float64)
+    g = (np.arange(lattice) + 0.5) / lattice
+    grid = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    points = lo + grid * (hi - lo)
+    it = dr.zeros(mi.Interaction3f, len(points))
+    it.p = mi.Point3f(points.T.astype(np.float32))
+    design = np.hstack([points, np.ones((len(points), 1))])
+
+    m = np.zeros((4, 4))
+    m[3, 3] = 1.0
+    try:
+        for k, axis in enumerate((2, 1, 0)):          # x, y, z are tensor axes 2, 1, 0
+            n = shape[axis]
+            if n == 1:                                 # no variation to place: any coordinate works
+                m[k, 3] = 0.5
+                continue
+            ramp_shape = [1, 1, 1, 1]
+            ramp_shape[axis] = n
+            ramp = np.broadcast_to(((np.arange(n) + 0.5) / n).reshape(ramp_shape), shape)
+            params["data"] = mi.TensorXf(np.ascontiguousarray(ramp, np.float32))
+            params.update()
+            x = np.array(volume.eval_1(it), np.float64)
+            margin = 1e-3 / n
+            inside = (x > 0.5 / n + margin) & (x < 1.0 - 0.5 / n - margin)
+            if np.count_nonzero(inside) < 4 or np.linalg.matrix_rank(design[inside]) < 4:
+                raise ValueError(f"{plugin}: pre-classification cannot locate the grid's voxels along "
+                                 f"axis {'xyz'[k]}: too few points of its bounding box fall inside it")
+            row, *_ = np.linalg.lstsq(design[inside], x[inside], rcond=None)
+            if np.max(np.abs(design[inside] @ row - x[inside])) > 1e-4 / n:
+                raise ValueError(f"{plugin}: pre-classification needs a trilinear grid volume "
+                                 f"(gridvolume, filter_type=trilinear): {volume.class_name()} does not "
+                                 "interpolate a ramp linearly")
+            m[k] = row
+    finally:
+        params["data"] = original
+        params.update()
+    return m
+
+
+def preclassify(data, tf, range_min, range_max):
+    """The classified voxels: a ``(z, y, x, 4)`` tensor of ``(σ·c, σ)`` per voxel.
+
+    The colour is stored premultiplied by the extinction (opacity-weighted, as in
+    Wittenbrink et al. 1998), so that interpolation between a dense voxel and a clear
+    one keeps the dense voxel's colour instead of blending towards the clear one's
+    (usually meaningless) colour.
+    """
+    u = normalise(data.array, range_min, range_max)
+    σ = tf.eval_extinction(u)
+    c = tf.eval_colour(u)
+    n = dr.width(u)
+    out = dr.zeros(mi.Float, 4 * n)
+    index = dr.arange(mi.UInt32, n) * 4
+    for k, value in enumerate((σ * c.x, σ * c.y, σ * c.z, σ)):
+        dr.scatter(out, value, index + k)
+    return mi.TensorXf(out, (*data.shape[:3], 4))
+
+
+# ---------------------------------------------------------------------- the plugin
+
+
+class ClassifiedMedium(mi.Medium):
+    r"""
+    .. _medium-classified:
+
+    Classified volume (:monosp:`classified`)
+    ----------------------------------------
+
+    .. pluginparameters::
+
+     * - volume
+       - |volume|
+       - The intensity, one channel: a ``gridvolume`` (e.g. a CT scan) or any
+         Mitsuba volume. (Required)
+       - |exposed| (e.g. ``volume.data``)
+     * - transfer_function
+       - |texture|
+       - One of mitvol's transfer functions: ``threecolour``, ``piecewise``,
+         ``colourmap``. (Default: white, opacity ``u``)
+       - |exposed|
+     * - scale
+       - |float|
+       - Multiplies the transfer function's extinction: ``σ(x) = scale·σ_TF(u(x))``.
+         (Default: 1)
+       - |exposed|
+     * - range_min, range_max
+       - |float|
+       - The intensities that map to ``u = 0`` and ``u = 1``. (Default: the data's
+         own min and max, NaNs ignored)
+       - |exposed|
+     * - classification
+       - |string|
+       - ``post``: interpolate the intensity, then classify (default); ``pre``:
+         classify every voxel, then interpolate colour and extinction (grid
+         volumes only).
+
+    At a point ``x`` the medium looks up the intensity ``v(x)``, normalises it,
+
+    .. math::
+
+        u(x) = \operatorname{clamp}\Big(\frac{v(x) - v_\text{min}}{v_\text{max} - v_\text{min}}, 0, 1\Big),
+
+    and classifies it by the transfer function into the emitted colour ``c(u)`` and
+    the extinction ``σ(x) = scale·σ_TF(u)``. The ``raymarch`` integrator renders it
+    emission–absorption (``eval_ea``). For Mitsuba's integrators (``volpath``) it is a
+    purely absorbing medium with the same extinction (albedo 0, majorant the largest
+    extinction the transfer function reaches over the data), so that they render its
+    transmittance.
+
+    Intensities outside the range classify as its ends, NaN intensities as
+    ``u = 0``. Constant data has an empty range: it is widened to ``[v, v + 1]``
+    (with a warning), so that every sample classifies as ``u = 0``. For integer
+    data give the range explicitly so that the transfer function means the same
+    for every scan: ``0, 255`` for uint8, ``0, 4095`` for 12-bit CT stored as uint16,
+    ``-1024, 3071`` for Hounsfield units.
+
+    .. tabs::
+
+        .. code-tab:: xml
+
+            <medium type="classified" name="interior">
+                <volume type="gridvolume" name="volume">
+                    <string name="filename" value="data/ct.vol"/>
+                </volume>
+                <texture type="colourmap" name="transfer_function">
+                    <string name="name" value="bone"/>
+                    <string name="opacity" value="0 0, 0.3 0, 1 1"/>
+                </texture>
+                <float name="scale" value="20"/>
+                <float name="range_min" value="0"/>
+                <float name="range_max" value="255"/>
+            </medium>
+    """
+
+    def __init__(self, props: mi.Properties):
+        super().__init__(props)
+        self.plugin = props.plugin_name() or "classified"
+        self.volume = props.get("volume", None)
+        if not isinstance(self.volume, mi.Volume):
+            raise ValueError(f'{self.plugin}: "volume" = {self.volume!r} is invalid: expected a nested '
+                             '<volume name="volume"> holding the intensity (e.g. a gridvolume)')
+        if self.volume.channel_count() != 1:
+            raise ValueError(f"{self.plugin}: the volume has {self.volume.channel_count()} channels: "
+                             "expected one (the intensity)")
+
+        self.transfer_function = props.get("transfer_function", None)
+        if self.transfer_function is None:
+            self.transfer_function = mi.load_dict({"type": "piecewise", "colour": "0 1 1 1"})
+        for method in ("eval_colour", "eval_extinction", "max_extinction"):
+            if not hasattr(self.transfer_function, method):
+                raise ValueError(f"{self.plugin}: transfer_function = {self.transfer_function.class_name()} "
+                                 "is invalid: expected one of mitvol's transfer functions "
+                                 "(threecolour, piecewise, colourmap)")
+
+        scale = float(props.get("scale", 1.0))
+        self._check_scale(scale)
+        self.scale = mi.Float(scale)
+
+        self.classification = props.get("classification", "post")
+        if self.classification not in CLASSIFICATIONS:
+            raise ValueError(f'{self.plugin}: classification = "{self.classification}" is invalid: '
+                             f"expected one of {CLASSIFICATIONS}")
+
+        # None: follow the data's own min/max (also after the data changes)
+        self._user_range = [props.get("range_min", None), props.get("range_max", None)]
+        self.range_min = mi.Float(0.0)
+        self.range_max = mi.Float(1.0)
+        self.majorant = mi.Float(0.0)
+
+        if self.classification == "pre":
+            if "data" not in mi.traverse(self.volume).keys():
+                raise ValueError(f'{self.plugin}: classification = "pre" needs a grid volume (with '
+                                 f"voxel data): {self.volume.class_name()} has none")
+            self._to_local = mi.Transform4f(grid_to_local(self.volume, self.plugin).astype(np.float32))
+            self._texture = None
+
+        self.m_is_homogeneous = False
+        self.m_has_spectral_extinction = False
+        self._update()
+
+    # ------------------------------------------------------------------ set-up at the edges
+
+    def _check_scale(self, scale):
+        if not (math.isfinite(scale) and scale >= 0.0):
+            raise ValueError(f"{self.plugin}: scale = {scale} is invalid: expected a finite value >= 0")
+
+    def _resolve_range(self) -> tuple[float, float, float, float]:
+        """The range in use and the data's own: ``(min, max, data_min, data_max)``."""
+        user_min, user_max = self._user_range
+        for name, value in zip(("range_min", "range_max"), self._user_range):
+            if value is not None and not math.isfinite(value):
+                raise ValueError(f"{self.plugin}: {name} = {value} is invalid: expected a finite value")
+        if user_min is not None and user_max is not None:
+            if not user_min < user_max:
+                raise ValueError(f"{self.plugin}: range_min = {user_min} >= range_max = {user_max}: "
+                                 "expected range_min < range_max")
+            try:
+                data_min, data_max = data_range(self.volume, self.plugin)
+            except ValueError:                      # the range is known; data only tightens the majorant
+                data_min, data_max = user_min, user_max
+            return float(user_min), float(user_max), data_min, data_max
+        data_min, data_max = data_range(self.volume, self.plugin)
+        lo = data_min if user_min is None else float(user_min)
+        hi = data_max if user_max is None else float(user_max)
+        if not lo < hi:
+            warnings.warn(f"{self.plugin}: the intensity range [{lo}, {hi}] is empty (constant data?); "
+                          f"it is widened to [{lo}, {lo + 1.0}] and every sample classifies as the "
+                          "bottom of the transfer function. Give range_min/range_max to choose.",
+                          stacklevel=3)
+            if user_max is None:
+                hi = lo + 1.0
+            else:
+                lo = hi - 1.0
+        return lo, hi, data_min, data_max
+
+    def _update(self):
+        """Range, pre-classified voxels and majorant, from the current parameters."""
+        lo, hi, data_min, data_max = self._resolve_range()
+        # In place: mi.traverse() handed these very objects out, and later edits go to them
+        mi.set_property(self.range_min, mi.Float(lo))
+        mi.set_property(self.range_max, mi.Float(hi))
+        dr.make_opaque(self.range_min, self.range_max, self.scale)
+        scale = float(dr.slice(self.scale))
+
+        if self.classification == "pre":
+            voxels = preclassify(mi.traverse(self.volume)["data"], self.transfer_function,
+                                 self.range_min, self.range_max)
+            if self._texture is None or tuple(self._texture.shape) != tuple(voxels.shape):
+                self._texture = mi.Texture3f(voxels, use_accel=True, migrate=False,
+                                             filter_mode=dr.FilterMode.Linear,
+                                             wrap_mode=dr.WrapMode.Clamp)
+            else:
+                self._texture.set_tensor(voxels)
+            σ_max = float(np.max(np.array(voxels)[..., 3]))   # interpolation stays below it
+        else:
+            u_lo = min(max((data_min - lo) / (hi - lo), 0.0), 1.0)
+            u_hi = min(max((data_max - lo) / (hi - lo), 0.0), 1.0)
+            σ_max = self.transfer_function.max_extinction(u_lo, u_hi)
+        self.majorant = mi.Float(scale * σ_max * MAJORANT_MARGIN)
+        dr.make_opaque(self.majorant)
+
+    # ------------------------------------------------------------------ classification
+
+    def classify(self, p, active=True):
+        """Extinction ``σ`` (``mi.Float``) and emitted colour ``c`` (``mi.Color3f``) at world points ``p``."""
+        if self.classification == "pre":
+            return self._classify_pre(p, active)
+        u = self.intensity(p, active)
+        σ = self.transfer_function.eval_extinction(u, active) * self.scale
+        return σ, self.transfer_function.eval_colour(u, active)
+
+    def intensity(self, p, active=True):
+        """Normalised intensity ``u(x)`` at world points ``p``."""
+        it = dr.zeros(mi.Interaction3f)
+        it.p = p
+        return normalise(self.volume.eval_1(it, active), self.range_min, self.range_max)
+
+    def _classify_pre(self, p, active):
+        σc_r, σc_g, σc_b, σ = self._texture.eval(self._to_local @ p, active)
+        c = mi.Color3f(σc_r, σc_g, σc_b) / dr.select(σ > 0.0, σ, 1.0)
+        return σ * self.scale, dr.select(σ > 0.0, c, 0.0)
+
+    def extinction(self, p, active=True):
+        """Extinction ``σ`` only (what volpath needs)."""
+        if self.classification == "pre":
+            return self._classify_pre(p, active)[0]
+        return self.transfer_function.eval_extinction(self.intensity(p, active), active) * self.scale
+
+    # ------------------------------------------------------------------ emission–absorption protocol
+
+    def eval_ea(self, p, ctx, active):
+        σ, c = self.classify(p, active)
+        return σ, c
+
+    def voxel_resolution(self):
+        return tuple(int(n) for n in self.volume.resolution())
+
+    # ------------------------------------------------------------------ Mitsuba medium interface
+
+    def get_majorant(self, mei, active=True):
+        return mi.UnpolarizedSpectrum(self.majorant)
+
+    def get_scattering_coefficients(self, mei, active=True):
+        σt = mi.UnpolarizedSpectrum(self.extinction(mei.p, active))
+        σn = mi.UnpolarizedSpectrum(self.majorant) - σt
+        return mi.UnpolarizedSpectrum(0.0), σn, σt
+
+    def intersect_aabb(self, ray):
+        bbox = self.volume.bbox()
+        return mi.BoundingBox3f(bbox.min, bbox.max).ray_intersect(ray)
+
+    # ------------------------------------------------------------------ parameters
+
+    def traverse(self, cb):
+        cb.put("volume", self.volume, mi.ParamFlags.Differentiable)
+        cb.put("transfer_function", self.transfer_function, mi.ParamFlags.Differentiable)
+        cb.put("scale", self.scale, mi.ParamFlags.NonDifferentiable)
+        cb.put("range_min", self.range_min, mi.ParamFlags.NonDifferentiable)
+        cb.put("range_max", self.range_max, mi.ParamFlags.NonDifferentiable)
+
+    def parameters_changed(self, keys):
+        # An edited range end is the user's from now on; an untouched one follows the data
+        for k, name in enumerate(("range_min", "range_max")):
+            if name in keys:
+                value = getattr(self, name)
+                if dr.width(value) != 1:
+                    raise ValueError(f"{self.plugin}: {name} has {dr.width(value)} entries: expected one value")
+                self._user_range[k] = float(dr.slice(value))
+        if "scale" in keys:
+            self._check_scale(float(dr.slice(self.scale)))
+        self._update()
+
+    def to_string(self):
+        return (f"ClassifiedMedium[classification={self.classification}, scale={self.scale}, "
+                f"range=[{self.range_min}, {self.range_max}], majorant={self.majorant},\n"
+                f"  volume={self.volume},\n  transfer_function={self.transfer_function}]")
+
+
+mi.register_medium("classified", lambda props: ClassifiedMedium(props))
+
+
+# ---------------------------------------------------------------------- Python API
+
+
+def classified_volume(data, transfer_function=None, to_world=None, value_range=None, scale=1.0,
+                      classification="post") -> dict:
+    """A box of classified intensity, as a dictionary for ``mi.load_dict`` (a scene entry).
+
+    ``data``: numpy intensities indexed ``[z, y, x]`` (any real dtype; stored as
+    float32), filling the box. ``transfer_function``: from :mod:`mitvol.transfer`
+    (an object or its dictionary). ``to_world``: where the box goes, as for a Mitsuba
+    ``cube`` (it maps ``[-1, 1]³``; default identity), an ``mi.ScalarTransform4f`` or
+    a 4×4 array. ``value_range``: ``(min, max)``, ``"dtype"`` (the full range of an
+    integer dtype, e.g. 0..255 for uint8) or None (the data's own min and max).
+    Returns ``{"type": "cube", …, "interior": {"type": "classified", …}}``::
+
+        scene = mi.load_dict({"type": "scene", "integrator": {"type": "raymarch"},
+                              "sensor": ..., "volume": classified_volume(ct, tf)})
+    """
+    array = np.asarray(data)
+    if array.ndim == 4 and array.shape[3] == 1:
+        array = array[..., 0]
+    if array.ndim != 3:
+        raise ValueError(f"classified_volume: data has shape {array.shape}: expected (z, y, x)")
+    if not (np.issubdtype(array.dtype, np.integer) or np.issubdtype(array.dtype, np.floating)):
+        raise ValueError(f"classified_volume: data has dtype {array.dtype}: expected integers or floats")
+
+    if to_world is None:
+        box = np.eye(4)
+    else:
+        box = np.array(to_world.matrix if hasattr(to_world, "matrix") else to_world, np.float64)
+        if box.shape != (4, 4):
+            raise ValueError(f"classified_volume: to_world has shape {box.shape}: expected 4×4")
+    unit_to_cube = np.diag([2.0, 2.0, 2.0, 1.0])
+    unit_to_cube[:3, 3] = -1.0                              # [0, 1]³ of the grid onto [-1, 1]³
+
+    medium = {"type": "classified",
+              "volume": {"type": "gridvolume",
+                         "data": mi.TensorXf(np.ascontiguousarray(array[..., None], np.float32)),
+                         "to_world": mi.ScalarTransform4f(box @ unit_to_cube)},
+              "scale": float(scale),
+              "classification": classification}
+    if transfer_function is not None:
+        medium["transfer_function"] = transfer_function
+    if isinstance(value_range, str):
+        if value_range != "dtype" or not np.issubdtype(array.dtype, np.integer):
+            raise ValueError(f'classified_volume: value_range = "{value_range}" is invalid: expected '
+                             '(min, max), None, or "dtype" for integer data')
+        info = np.iinfo(array.dtype)
+        value_range = (info.min, info.max)
+    if value_range is not None:
+        medium["range_min"], medium["range_max"] = (float(x) for x in value_range)
+    return {"type": "cube", "to_world": mi.ScalarTransform4f(box), "bsdf": {"type": "null"},
+            "interior": medium}

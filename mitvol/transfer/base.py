@@ -1,0 +1,89 @@
+"""What every transfer function is: colour and extinction of a normalised intensity.
+
+A transfer function classifies a normalised intensity ``u ∈ [0, 1]`` into
+
+* an emitted colour ``c(u)`` (``mi.Color3f``, linear RGB, not premultiplied), and
+* an extinction ``σ(u)`` (``mi.Float``, inverse world units) from its
+  :class:`~mitvol.transfer.opacity.OpacityFunction`.
+
+The classified medium calls :meth:`TransferFunction.eval_colour` and
+:meth:`TransferFunction.eval_extinction` inside the rendering kernel, and
+:meth:`TransferFunction.max_extinction` at the edges for volpath's majorant. All
+parameters are Dr.Jit arrays, opaque after every ``parameters_changed``, so that
+editing them between renders compiles no new kernel.
+
+Transfer functions are Mitsuba textures, which is what lets XML and ``mi.load_dict``
+nest them in a medium. As a texture a transfer function is a colour bar: ``eval``
+gives ``c(u)`` and ``eval_1`` gives ``σ(u)`` at ``u = uv.x``.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from .opacity import OpacityFunction
+
+
+def check_colour(plugin: str, name: str, value) -> np.ndarray:
+    """A colour: three finite entries ``>= 0`` (values above 1 are allowed: HDR emission)."""
+    c = np.asarray(value, np.float64).ravel()
+    if c.size == 1:
+        c = np.repeat(c, 3)
+    if c.size != 3 or not np.all(np.isfinite(c)) or np.any(c < 0.0):
+        raise ValueError(f"{plugin}: {name} = {np.asarray(value).tolist()} is invalid: expected "
+                         "an RGB colour of three finite values >= 0")
+    return c
+
+
+def clamp_unit(u):
+    """``u`` clamped to ``[0, 1]``, with NaN mapped to 0 (``fmax`` drops the NaN first)."""
+    return dr.fmin(dr.fmax(u, 0.0), 1.0)
+
+
+class TransferFunction(mi.Texture):
+    """Base of mitvol's transfer functions: the opacity part and the texture interface.
+
+    Subclasses implement :meth:`eval_colour` and extend :meth:`traverse` /
+    :meth:`parameters_changed` with their colour parameters.
+    """
+
+    def __init__(self, props: mi.Properties):
+        super().__init__(props)
+        self.plugin = props.plugin_name() or type(self).__name__
+        self.opacity = OpacityFunction.from_props(props, self.plugin)
+
+    # ------------------------------------------------------------------ classification
+
+    def eval_colour(self, u, active=True):
+        """Emitted colour ``c(u)`` (``mi.Color3f``) of normalised intensities ``u`` (not NaN)."""
+        raise NotImplementedError(f"{type(self).__name__}.eval_colour()")
+
+    def eval_extinction(self, u, active=True):
+        """Extinction ``σ(u)`` (``mi.Float``, inverse world units) of intensities ``u`` (not NaN)."""
+        return self.opacity.eval(u)
+
+    def max_extinction(self, lo: float = 0.0, hi: float = 1.0) -> float:
+        """Upper bound of ``σ(u)`` for ``u ∈ [lo, hi]`` (a Python float)."""
+        return self.opacity.max_extinction(lo, hi)
+
+    # ------------------------------------------------------------------ texture interface
+
+    def eval(self, si, active=True):
+        return self.eval_colour(clamp_unit(si.uv.x), active)
+
+    def eval_1(self, si, active=True):
+        return self.eval_extinction(clamp_unit(si.uv.x), active)
+
+    def is_spatially_varying(self):
+        return True
+
+    # ------------------------------------------------------------------ parameters
+
+    def traverse(self, cb):
+        self.opacity.traverse(cb)
+
+    def parameters_changed(self, keys):
+        self.opacity.parameters_changed(keys)
+
