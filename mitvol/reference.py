@@ -59,8 +59,9 @@ the preceding exact optical depths. Gauss's error on ``e^{-λt}`` over a stretch
 of optical depth ``λh`` is about ``(λh)^{2q}(q!)^4 / ((2q+1)((2q)!)^3)``, round-off
 for ``λh ≤ 1`` and ``q = 12``, so a sub-interval whose optical depth can exceed
 ``tau_max`` (bounded above by its Bernstein coefficients) is split into equal
-parts first. Sub-intervals entered with ``T < 1e-20`` are skipped: what they could
-add is below ``1e-20 · max c``.
+parts first. Emission is integrated only while ``T ≥ 1e-20`` in some channel
+(sub-intervals entered below it are skipped, one that crosses it is cut there):
+what is left out is below ``1e-20 · max c``.
 
 Implicit media have no lattice: the chord is cut into ``panels`` equal pieces, on
 each ``σ`` and ``c`` are sampled at the Gauss nodes, and ``τ`` at the nodes comes
@@ -537,7 +538,10 @@ def integrate(medium, origins, directions, background=0.0, t_max=None, *,
         _fail("tau_max", tau_max, "a finite value > 0")
     if not (isinstance(chunk, (int, np.integer)) and chunk >= 1):
         _fail("chunk", chunk, "an integer >= 1")
-    tmax = np.broadcast_to(np.asarray(np.inf if t_max is None else t_max, np.float64), lead).reshape(-1)
+    try:
+        tmax = np.broadcast_to(np.asarray(np.inf if t_max is None else t_max, np.float64), lead).reshape(-1)
+    except ValueError:
+        _fail("t_max.shape", np.shape(t_max), f"a scalar or the rays' leading shape {lead}")
     if np.any(np.isnan(tmax)):
         _fail("t_max", "NaN", "values >= 0 or inf")
 
@@ -773,20 +777,41 @@ def _emission(ray, h, sigma, color, n, order, tau_max):
     tau_sub = np.broadcast_to(tau_sub, (len(h), 3)).copy()
     tau_before = _exclusive_cumsum(ray, tau_sub, n)
     tau = _per_ray_sum(ray, tau_sub, n)
-    live = np.flatnonzero(np.exp(-tau_before.min(axis=1)) > NEGLIGIBLE_T)
-    bound = h[live] * np.maximum(_bernstein_max(sigma[live]).max(axis=1), 0.0)
+    cut = -math.log(NEGLIGIBLE_T)
+    live = np.flatnonzero(tau_before.min(axis=1) < cut)
+    # Only [0, y_end] of a sub-interval can matter: beyond it every channel's T < 1e-20.
+    y_end = _depth_reached(Q[live], h[live], tau_before[live], cut)
+    bound = h[live] * y_end * np.maximum(_bernstein_max(sigma[live]).max(axis=1), 0.0)
     parts = np.clip(np.ceil(bound / tau_max), 1, MAX_PARTS).astype(np.int64)
     sub, j = _ragged(parts)
     sub_id = live[sub]
     x, w = _gauss(order)
-    y = (j[:, None] + x[None, :]) / parts[sub][:, None]                         # (P, q)
+    y = y_end[sub][:, None] * (j[:, None] + x[None, :]) / parts[sub][:, None]   # (P, q)
     yy = y[:, None, :]
     T = np.exp(-(tau_before[sub_id][:, :, None] + h[sub_id, None, None] * _polyval(Q[sub_id][:, :, None, :], yy)))
     sig = _polyval(sigma[sub_id][:, :, None, :], yy)                            # (P, K, q)
     col = _polyval(color[sub_id][:, :, None, :], yy)                            # (P, 3, q)
     integrand = T * sig * col
-    part_sum = (h[sub_id] / parts[sub])[:, None] * (integrand @ w)              # (P, 3)
+    part_sum = (h[sub_id] * y_end[sub] / parts[sub])[:, None] * (integrand @ w)  # (P, 3)
     return tau, _per_ray_sum(ray[sub_id], part_sum, n)
+
+
+def _depth_reached(Q, h, tau_before, cut, iterations=50):
+    """Per sub-interval, the ``y ∈ (0, 1]`` where the optical depth of its least
+    attenuated channel, ``τ_before + h·Q(y)``, reaches ``cut`` (1 if it does not).
+    ``Q`` is increasing (σ ≥ 0), so bisection brackets it."""
+    def depth(i, y):
+        return (tau_before[i] + h[i, None] * _polyval(Q[i], y[:, None])).min(axis=1)
+    y_end = np.ones(len(h))
+    deep = np.flatnonzero(depth(slice(None), y_end) > cut)
+    lo, hi = np.zeros(deep.size), np.ones(deep.size)
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        over = depth(deep, mid) > cut
+        hi = np.where(over, mid, hi)
+        lo = np.where(over, lo, mid)
+    y_end[deep] = hi
+    return y_end
 
 
 def _exclusive_cumsum(ray, values, n):

@@ -131,6 +131,30 @@ def test_interpolant_is_mitsubas_gridvolume():
     assert np.abs(vertex - theirs).max() > 0.05
 
 
+def test_interpolant_of_an_rgb_grid():
+    rng = np.random.default_rng(12)
+    data = rng.random((3, 4, 5, 3)).astype(np.float32)
+    vol = mi.load_dict({"type": "gridvolume", "grid": mi.VolumeGrid(data)})
+    p = rng.uniform(-0.3, 1.3, (1000, 3))
+    theirs = np.array(vol.eval(interaction_at(p)), np.float64).T
+    assert np.abs(R.grid_interpolate(data, np.eye(4), p) - theirs).max() < 2e-6
+
+
+def test_rgb_grid_medium_is_three_grey_ones():
+    """Per-channel σ (an RGB grid) integrates each channel as its own grey medium."""
+    rng = np.random.default_rng(13)
+    box = sheared_box()
+    data = rng.random((5, 6, 4, 3))
+    o, d = rays_at_box(box, 300, rng)
+    colour = np.array([0.2, 0.4, 0.8])
+    rgb = R.integrate(R.GridMedium(data, box, 2.0, colour), o, d, BG)
+    for k in range(3):
+        grey = R.integrate(R.GridMedium(data[..., k], box, 2.0, colour), o, d, BG)
+        assert np.abs(rgb.tau[:, k] - grey.tau[:, k]).max() < 1e-14
+        assert np.abs(rgb.L[:, k] - grey.L[:, k]).max() < 1e-14
+    assert np.abs(rgb.L - (colour * (1 - rgb.T) + rgb.T * BG)).max() < 1e-14
+
+
 def test_interpolant_is_the_heterogeneous_medium_sigma_t():
     rng = np.random.default_rng(2)
     data = rng.random((6, 5, 7))
@@ -265,7 +289,7 @@ def test_constant_colour_with_any_sigma():
     tf = R.TransferFunction([0.1, 0.25, 0.3, 0.6, 0.61, 0.9], [0.0, 5.0, 0.2, 3.0, 0.0, 9.0],
                             [0.0, 1.0], [colour, colour])
     o, d = rays_at_box(box, 1500, rng)
-    for scale in (0.3, 3.0, 300.0):           # nearly transparent to opaque in a few voxels
+    for scale in (0.3, 3.0, 300.0, 1e7):      # nearly transparent to opaque within a voxel
         res = R.integrate(R.ClassifiedMedium(data, box, tf, (-1.0, 3.0), scale), o, d, BG)
         assert np.abs(res.L - (colour * (1.0 - res.T) + res.T * BG)).max() < 1e-13
 
@@ -416,6 +440,8 @@ def test_bad_input_is_refused_with_the_parameter_named():
         R.HomogeneousMedium(np.diag([1.0, 1.0, 0.0, 1.0]), 1.0)
     with pytest.raises(ValueError, match="fov_axis"):
         R.pixel_rays(4, 4, np.eye(4), 30.0, "z")
+    with pytest.raises(ValueError, match="t_max.shape"):
+        R.integrate(medium, np.zeros((2, 3)), np.tile([1.0, 0, 0], (2, 1)), t_max=[1.0, 2.0, 3.0])
     with pytest.raises(ValueError, match="background.shape"):
         R.integrate(medium, np.zeros((2, 3)), np.tile([1.0, 0, 0], (2, 1)), np.zeros((3, 3)))
 
