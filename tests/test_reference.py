@@ -528,3 +528,46 @@ def test_raymarch_converges_to_the_reference_at_second_order(blob_scene):
     slope = np.polyfit(np.log(steps[:4]), np.log(rmse[:4]), 1)[0]
     assert 1.8 < slope < 2.2, (steps, rmse)
     assert rmse[-1] < 5e-6, rmse           # the float32 floor is about 1e-6
+
+
+def test_raymarch_emission_converges_to_the_reference_on_a_classified_medium():
+    """The emission term: mitvol's ``classified`` medium with a ``piecewise`` TF
+    (several colour and opacity points, all in [0, 1], where its clamping of the
+    normalised intensity and ours agree) against the reference's classified medium
+    with the same control points. Second order down to float32 round-off."""
+    from mitvol.media.classified import classified_volume
+    from mitvol.transfer import Piecewise
+
+    n = 24
+    x = (np.arange(n) + 0.5) / n * 2 - 1
+    Z, Y, X = np.meshgrid(x, x, x, indexing="ij")
+    r = np.sqrt(X ** 2 + Y ** 2)
+    data = ((1 - np.sin(np.pi * Z / 2) + 0.25 * (1 + np.cos(6 * np.pi * np.cos(np.pi * r / 2)))) / 2.5
+            ).astype(np.float32)                         # a Marschner–Lobb-like signal at f_M = 3
+    c_pos, c_val = [0.0, 0.4, 0.6, 1.0], [[0.1, 0.2, 1.0], [0.2, 1.0, 0.3], [1.0, 0.9, 0.1], [1.0, 0.2, 0.1]]
+    o_pos, o_val = [0.0, 0.3, 0.5, 0.7, 1.0], [0.0, 0.5, 4.0, 1.0, 6.0]
+    box_t = ST().rotate(list(np.array([1.0, 1.0, 0.0]) / math.sqrt(2.0)), 30.0) @ ST().scale([0.7, 0.5, 0.6])
+    box = np.array(box_t.matrix, np.float64)
+    env = np.array([0.2, 0.2, 0.25])
+    volume = classified_volume(data, Piecewise(colour=list(zip(c_pos, c_val)), opacity=list(zip(o_pos, o_val))),
+                               box_t, (0.0, 1.0), 2.0)
+    medium = R.ClassifiedMedium(data, box, R.TransferFunction(o_pos, o_val, c_pos, c_val), (0.0, 1.0), 2.0)
+    o, d = R.pixel_rays(RES, RES, R.look_at(**CAMERA), FOV)
+    ref = R.integrate(medium, o, d, env)
+    assert ref.T[ref.hit].min() < 0.01 and np.ptp(ref.L[ref.hit]) > 0.5    # opaque parts and colour
+
+    steps = 0.05 / 2.0 ** np.arange(5)
+    rmse = []
+    for h in steps:
+        scene = mi.load_dict({
+            "type": "scene",
+            "integrator": {"type": "raymarch", "step_size": float(h), "jitter": False, "opacity_threshold": 1.0},
+            "sensor": {"type": "perspective", "fov": FOV, "to_world": ST().look_at(**CAMERA),
+                       "sampler": {"type": "stratified", "sample_count": 1, "jitter": False},
+                       "film": {"type": "hdrfilm", "width": RES, "height": RES, "rfilter": {"type": "box"}}},
+            "box": volume, "env": {"type": "constant", "radiance": {"type": "rgb", "value": env.tolist()}}})
+        err = np.array(mi.render(scene, spp=1), np.float64) - ref.L
+        rmse.append(float(np.sqrt((err[ref.hit] ** 2).mean())))
+    slope = np.polyfit(np.log(steps), np.log(rmse), 1)[0]
+    assert 1.8 < slope < 2.2, (steps, rmse)
+    assert rmse[-1] < 3e-5, rmse
