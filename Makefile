@@ -16,8 +16,9 @@ setup: $(STAMP)
 
 $(STAMP): pyproject.toml
 	@# Dr.Jit needs an LLVM >= 16 (LLVM 15 aborts kernels that use dr.maximum).
-	@ls /usr/lib/*-linux-gnu/libLLVM.so.19* >/dev/null 2>&1 || \
-	  ( $(SUDO) apt-get update && $(SUDO) apt-get install -y libllvm19 )
+	@# Chromium and its driver: the viewer's end-to-end tests (Playwright drives Debian's browser).
+	@( ls /usr/lib/*-linux-gnu/libLLVM.so.19* && command -v chromium && command -v chromedriver ) >/dev/null 2>&1 || \
+	  ( $(SUDO) apt-get update && $(SUDO) apt-get install -y libllvm19 chromium chromium-driver )
 	$(PYTHON3) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[test]'

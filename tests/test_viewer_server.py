@@ -1,0 +1,371 @@
+"""The viewer's server without a browser: state, bad requests, newest-wins, saves,
+persistence, kernel re-use and a clean stop."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+from viewer_tools import copy_scenes, decode_png, request, srgb8
+
+import mitvol.viewer
+from mitvol.viewer.render import RenderService, ServiceStopped, Superseded
+from mitvol.viewer.state import StateError
+
+RES = 48      # small renders: the test machine is shared
+
+
+@pytest.fixture(scope="module")
+def scenes(tmp_path_factory):
+    return copy_scenes(tmp_path_factory.mktemp("viewer"))
+
+
+@pytest.fixture(scope="module")
+def viewer(scenes):
+    v = mitvol.viewer.serve(os.path.join(scenes, "heterogeneous_box.xml"), defines={"res": str(RES)},
+                            state_path=False, block=False, quiet=True)
+    yield v
+    v.stop()
+
+
+def render(viewer, state=None, preview=False):
+    return request(viewer.url + "api/render", "POST", {"state": state or {}, "preview": preview})
+
+
+def values(viewer):
+    return request(viewer.url + "api/values").json()
+
+
+# ---------------------------------------------------------------------- state and rendering
+
+def test_state_comes_from_the_scene(viewer):
+    info = request(viewer.url + "api/state").json()
+    s = info["state"]
+    assert s["camera"]["origin"] == [2.2, 1.8, 2.6]
+    assert s["camera"]["target"] == [0.0, 0.0, 0.0]
+    assert s["camera"]["up"] == [0.0, 0.0, 1.0]          # the scene's <lookat up="0, 0, 1">
+    assert s["camera"]["fov"] == 35.0
+    assert s["render"] == {"width": RES, "height": RES, "spp": 4,
+                           "step_size": pytest.approx(s["render"]["step_size"]), "jitter": True}
+    # raymarch's default step: half the smallest voxel extent of the 32³ grid.
+    assert 0.005 < s["render"]["step_size"] < 0.05
+    assert info["default"] == s
+    assert info["marches"] is True
+
+
+def test_render_returns_png_with_frame_time_and_size(viewer):
+    r = render(viewer, {"render": {"width": 40, "height": 24}})
+    assert r.status == 200 and r.headers["Content-Type"] == "image/png"
+    assert r.headers["X-Image-Size"] == "40x24"
+    assert float(r.headers["X-Render-Ms"]) > 0
+    img = decode_png(r.body)
+    assert img.shape == (24, 40, 3)
+    assert img.std() > 1.0                              # the volume shows
+    preview = render(viewer, {"render": {"width": 400, "height": 240}}, preview=True)
+    assert preview.headers["X-Preview"] == "1"
+    assert decode_png(preview.body).shape == (96, 160, 3)   # longest side 160
+    assert render(viewer, {"render": {"width": RES, "height": RES}}).status == 200
+
+
+def test_the_scene_holds_what_was_rendered(viewer):
+    r = render(viewer, {"camera": {"origin": [2.0, -1.5, 1.0]}, "render": {"step_size": 0.02, "jitter": False}})
+    assert r.status == 200
+    v = values(viewer)["values"]
+    assert v["sensor"]["origin"] == pytest.approx([2.0, -1.5, 1.0], abs=1e-6)
+    assert v["integrator"] == {"step_size": pytest.approx(0.02), "jitter": False}
+
+
+def test_camera_and_marching_changes_compile_no_kernel(viewer):
+    render(viewer, {"render": {"width": RES, "height": RES}})          # warm: this size is compiled
+    render(viewer, {}, preview=True)
+    for i, origin in enumerate(([2.5, 1.0, 2.0], [-1.0, 2.4, 1.5], [0.3, -2.8, -1.0])):
+        for preview in (False, True):
+            r = render(viewer, {"camera": {"origin": origin}, "render": {"step_size": 0.01 + 0.005 * i,
+                                                                           "jitter": bool(i % 2)}}, preview)
+            assert r.status == 200
+            assert r.headers["X-Kernels-Compiled"] == "0", (origin, preview)
+
+
+# ---------------------------------------------------------------------- bad input
+
+BAD_STATES = [
+    ({"render": {"width": 100000}}, "render.width = 100000 is invalid: expected an integer in [8, 2048]"),
+    ({"render": {"height": 0}}, "render.height"),
+    ({"render": {"width": 12.5}}, "render.width"),
+    ({"render": {"width": "512"}}, "render.width"),
+    ({"render": {"spp": 100000}}, "render.spp"),
+    ({"render": {"spp": True}}, "render.spp"),
+    ({"render": {"step_size": -1}}, "render.step_size"),
+    ({"render": {"step_size": 1e-9}}, "render.step_size"),
+    ({"render": {"jitter": "yes"}}, "render.jitter"),
+    ({"render": {"colour": "#ff0000"}}, "render.colour"),
+    ({"camera": {"origin": [1, 2]}}, "camera.origin"),
+    ({"camera": {"origin": [1, 2, "x"]}}, "camera.origin"),
+    ({"camera": {"origin": [1e30, 0, 0]}}, "camera.origin"),
+    ({"camera": {"origin": [0, 0, 0], "target": [0, 0, 0]}}, "camera.target"),
+    ({"camera": {"origin": [0, 0, 2], "target": [0, 0, 0], "up": [0, 0, 1]}}, "camera.up"),
+    ({"camera": {"fov": 180}}, "camera.fov"),
+    ({"lights": {}}, "lights"),
+    ([1, 2, 3], "state"),
+]
+
+
+@pytest.mark.parametrize("state,message", BAD_STATES, ids=[m.split(" ")[0] for _, m in BAD_STATES])
+def test_bad_state_is_refused_with_a_clear_message(viewer, state, message):
+    before = request(viewer.url + "api/state").json()["state"]
+    r = render(viewer, state)
+    assert r.status == 400
+    assert message in r.json()["error"]
+    assert "is invalid: expected" in r.json()["error"]
+    assert request(viewer.url + "api/state").json()["state"] == before      # nothing changed
+    assert render(viewer).status == 200                                      # still serving
+
+
+def test_non_finite_json_numbers_are_refused(viewer):
+    # Python's json reads NaN and 1e999 (inf): they must not reach the renderer.
+    for text in ('{"state": {"render": {"step_size": NaN}}}', '{"state": {"camera": {"fov": 1e999}}}',
+                 '{"state": {"render": {"width": 1e999}}}'):
+        r = request(viewer.url + "api/render", "POST", raw=text.encode(),
+                    headers={"Content-Type": "application/json"})
+        assert r.status == 400, text
+        assert "is invalid" in r.json()["error"]
+
+
+@pytest.mark.parametrize("body,headers,status,message", [
+    (b"not json", {"Content-Type": "application/json"}, 400, "not a JSON object"),
+    (b'{"state": {}}', {"Content-Type": "text/plain"}, 415, "expected a JSON body"),
+    (b'{"state": {}, "preview": "yes"}', {"Content-Type": "application/json"}, 400, "preview"),
+    (b'{"state": {}, "colour": 1}', {"Content-Type": "application/json"}, 400, "not a parameter"),
+    (b'{"state": {"x": "' + b"a" * (2 << 20) + b'"}}', {"Content-Type": "application/json"}, 413, "Too Large"),
+])
+def test_malformed_requests_are_refused(viewer, body, headers, status, message):
+    r = request(viewer.url + "api/render", "POST", raw=body, headers=headers)
+    assert r.status == status
+    assert message in r.json()["error"]
+    assert render(viewer).status == 200
+
+
+@pytest.mark.parametrize("path,message", [
+    ("../outside.png", "outside the scene's folder"),
+    ("data/../../outside.xml", "outside the scene's folder"),
+    ("/etc/passwd.png", "outside the scene's folder"),
+    ("escape/x.png", "outside the scene's folder"),              # a symbolic link out of the folder
+    ("image.jpg", "unknown extension"),
+    ("no_such_folder/x.png", "folder does not exist"),
+    ("heterogeneous_box.xml", "the scene being viewed"),
+    ("", "is invalid"),
+    (42, "is invalid"),
+])
+def test_saving_outside_the_scene_folder_is_refused(viewer, scenes, tmp_path, path, message):
+    link = os.path.join(scenes, "escape")
+    if not os.path.islink(link):
+        os.symlink(str(tmp_path), link)
+    r = request(viewer.url + "api/save", "POST", {"path": path})
+    assert r.status == 400
+    assert message in r.json()["error"]
+    assert os.listdir(tmp_path) == []
+    assert not os.path.exists(os.path.join(os.path.dirname(scenes), "outside.png"))
+
+
+def test_only_its_own_assets_are_served(viewer):
+    assert request(viewer.url).status == 200
+    assert b"mitvol view" in request(viewer.url).body
+    for asset in ("viewer.js", "camera.js", "viewer.css"):
+        assert request(viewer.url + "static/" + asset).status == 200
+    for path in ("static/../server.py", "static/%2e%2e/server.py", "static/..%2fserver.py",
+                 "static/%2e%2e/%2e%2e/scenes/heterogeneous_box.xml", "heterogeneous_box.xml",
+                 "data/blobs_32.vol", "etc/passwd", "static/../../../../etc/passwd"):
+        r = request(viewer.url + path)
+        assert r.status == 404, path
+        assert b"import" not in r.body and b"<scene" not in r.body
+    assert request(viewer.url + "api/nothing").json()["error"].startswith("Not Found")
+    assert request(viewer.url + "api/state", "DELETE").status == 405
+
+
+def test_requests_for_other_host_names_are_refused(viewer):
+    # DNS rebinding: a page of another site reaching the loopback port under its own name.
+    r = request(viewer.url + "api/state", headers={"Host": "attacker.example:80"})
+    assert r.status == 403 and "loopback" in r.json()["error"]
+    assert request(viewer.url + "api/state", headers={"Host": f"localhost:{viewer.port}"}).status == 200
+
+
+def test_listening_off_loopback_is_refused(scenes):
+    with pytest.raises(ValueError, match="host = '0.0.0.0' is invalid: expected a loopback address"):
+        mitvol.viewer.serve(os.path.join(scenes, "heterogeneous_box.xml"), host="0.0.0.0", block=False)
+
+
+# ---------------------------------------------------------------------- newest wins
+
+def test_newest_request_wins_waiting_ones_are_dropped(scenes):
+    service = RenderService(os.path.join(scenes, "heterogeneous_box.xml"), {"res": str(RES)})
+    try:
+        states = [service.schema.validate({"camera": {"origin": [2.2, 1.8 - 0.3 * i, 2.6]}}, service.state)
+                  for i in range(6)]
+        # Six requests arrive while the worker is busy (it waits for the lock held here).
+        with service._cond:
+            tickets = [service.submit_render(s) for s in states]
+        last = tickets[-1].wait(60)
+        assert last.seq == tickets[-1].seq
+        for t in tickets[:-1]:
+            with pytest.raises(Superseded, match=f"request {t.seq} was superseded by request {t.seq + 1}"):
+                t.wait(0)       # answered at once, not after a render
+        assert service.stats == {"renders": 1, "dropped": 5, "compiled": service.stats["compiled"], "saves": 0}
+        assert service.last_values["sensor"]["origin"] == pytest.approx([2.2, 1.8 - 1.5, 2.6], abs=1e-6)
+    finally:
+        service.stop()
+
+
+def test_concurrent_requests_newest_wins_no_crash(viewer):
+    render(viewer)
+    start = threading.Barrier(8)
+    results = {}
+
+    def client(i):
+        start.wait()
+        results[i] = render(viewer, {"camera": {"origin": [2.2 + 0.05 * i, 1.8, 2.6]},
+                                     "render": {"width": 96, "height": 96, "spp": 8}})
+
+    threads = [threading.Thread(target=client, args=(i,)) for i in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(120)
+    assert sorted(results) == list(range(8))
+    assert {r.status for r in results.values()} <= {200, 409}
+    seq = {i: int(r.headers["X-Request"]) if r.status == 200 else r.json()["request"] for i, r in results.items()}
+    newest = max(seq, key=seq.get)
+    assert results[newest].status == 200                    # the newest is always rendered
+    assert any(r.status == 409 for r in results.values())    # stale ones were dropped
+    for r in results.values():
+        if r.status == 409:
+            assert r.json()["superseded"] is True
+    cam = values(viewer)["values"]["sensor"]["origin"]
+    assert cam == pytest.approx([2.2 + 0.05 * newest, 1.8, 2.6], abs=1e-6)
+    assert render(viewer).status == 200
+
+
+# ---------------------------------------------------------------------- saves
+
+def test_saved_scene_renders_the_shown_image(viewer, scenes):
+    state = {"camera": {"origin": [1.7, -2.1, 1.4], "target": [0.1, 0.05, -0.05]},
+             "render": {"width": 40, "height": 32, "spp": 4, "step_size": 0.013, "jitter": True}}
+    shown = decode_png(render(viewer, state).body)
+    os.makedirs(os.path.join(scenes, "saved"), exist_ok=True)
+    for name in ("viewed.xml", "saved/viewed.xml"):       # relative data paths are rewritten
+        r = request(viewer.url + "api/save", "POST", {"state": state, "path": name})
+        assert r.status == 200, r.body
+        assert r.json()["relative"] == name
+        path = os.path.join(scenes, name)
+        scene = mi.load_file(path)
+        image = srgb8(mi.render(scene))
+        assert image.shape == shown.shape == (32, 40, 3)
+        np.testing.assert_array_equal(image, shown)
+    assert "data/blobs_32.vol" in open(os.path.join(scenes, "viewed.xml")).read()
+    assert "../data/blobs_32.vol" in open(os.path.join(scenes, "saved/viewed.xml")).read()
+    assert not [f for f in os.listdir(scenes) if f.endswith(".tmp")]
+
+
+def test_saved_images_png_and_exr(viewer, scenes):
+    state = {"render": {"width": 36, "height": 20}}
+    shown = decode_png(render(viewer, state).body)
+    for name in ("shot.png", "shot.exr"):
+        r = request(viewer.url + "api/save", "POST", {"state": state, "path": name})
+        assert r.status == 200 and r.json()["width"] == 36 and r.json()["height"] == 20
+    png = np.array(mi.Bitmap(os.path.join(scenes, "shot.png")))
+    np.testing.assert_array_equal(png, shown)
+    exr = mi.Bitmap(os.path.join(scenes, "shot.exr"))
+    assert list(exr.size()) == [36, 20]
+    np.testing.assert_array_equal(srgb8(np.array(exr)), shown)
+    assert not [f for f in os.listdir(scenes) if f.startswith("tmp")]
+
+
+# ---------------------------------------------------------------------- persistence and stop
+
+def test_state_survives_a_restart(scenes):
+    scene = os.path.join(scenes, "heterogeneous_box.xml")
+    state_file = os.path.join(scenes, "heterogeneous_box.view.json")
+    if os.path.exists(state_file):
+        os.unlink(state_file)
+    moved = {"camera": {"origin": [0.5, 2.9, 1.1]}, "render": {"width": 24, "height": 16, "jitter": False}}
+    with mitvol.viewer.serve(scene, defines={"res": str(RES)}, block=False, quiet=True) as v:
+        assert render(v, moved).status == 200
+        assert render(v, {"camera": {"origin": [9.0, 9.0, 9.0]}}, preview=True).status == 200
+        assert render(v, {"camera": {"origin": [0.5, 2.9, 1.1]}}).status == 200
+    saved = json.load(open(state_file))
+    assert saved["version"] == 1 and saved["state"]["camera"]["origin"] == [0.5, 2.9, 1.1]
+    with mitvol.viewer.serve(scene, defines={"res": str(RES)}, block=False, quiet=True) as v:
+        s = request(v.url + "api/state").json()["state"]
+        assert s["camera"]["origin"] == [0.5, 2.9, 1.1]
+        assert s["render"]["width"] == 24 and s["render"]["jitter"] is False
+        assert decode_png(render(v).body).shape == (16, 24, 3)
+    # A state file that no longer fits is ignored, with a warning, not fatal.
+    with open(state_file, "w") as f:
+        f.write('{"version": 1, "state": {"render": {"width": -5}}}')
+    with pytest.warns(UserWarning, match="ignoring the saved state"):
+        with mitvol.viewer.serve(scene, defines={"res": str(RES)}, block=False, quiet=True) as v:
+            assert request(v.url + "api/state").json()["state"]["render"]["width"] == RES
+    os.unlink(state_file)
+
+
+def test_stop_is_clean(scenes):
+    v = mitvol.viewer.serve(os.path.join(scenes, "heterogeneous_box.xml"), defines={"res": str(RES)},
+                            state_path=False, block=False, quiet=True)
+    port = v.port
+    assert render(v).status == 200
+    # Requests waiting when the viewer stops are answered, not left hanging.
+    service = v.service
+    t1 = service.submit_render(service.state)
+    t2 = service.submit_render(service.state)
+    v.stop()
+    for t in (t1, t2):
+        try:
+            t.wait(5)
+        except (Superseded, ServiceStopped):
+            pass
+    assert not service._worker.is_alive()
+    with pytest.raises(ServiceStopped):
+        service.submit_render(service.state)
+    with pytest.raises(OSError):
+        socket.create_connection(("127.0.0.1", port), timeout=2).close()
+    v.stop()       # twice is harmless
+
+
+def test_command_line_view_prints_the_address_and_stops_on_interrupt(scenes):
+    scene = os.path.join(scenes, "heterogeneous_box.xml")
+    proc = subprocess.Popen([sys.executable, "-m", "mitvol.cli", "view", scene, "-D", f"res={RES}", "--no-state"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        assert "http://127.0.0.1:" in line, (line, proc.stderr.read() if proc.poll() is not None else "")
+        url = line[line.index("http://"):].split()[0]
+        assert request(url + "api/state").json()["scene"] == "heterogeneous_box.xml"
+        assert render(type("V", (), {"url": url}), {}).status == 200
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(60) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert not os.path.exists(os.path.join(scenes, "heterogeneous_box.view.json"))
+
+
+def test_schema_messages_name_parameter_value_and_expectation(viewer):
+    schema = viewer.service.schema
+    with pytest.raises(StateError, match=r"^render.spp = 0 is invalid: expected an integer in \[1, 256\]$"):
+        schema.validate({"render": {"spp": 0}}, viewer.service.state)
+    with pytest.raises(StateError, match=r"camera.fov = \"wide\" is invalid: expected a number in \[1, 170\]"):
+        schema.validate({"camera": {"fov": "wide"}}, viewer.service.state)
+
+
+def test_kernel_history_flag_is_restored():
+    # The worker records kernels in its own scope only.
+    assert not dr.flag(dr.JitFlag.KernelHistory)

@@ -1,0 +1,60 @@
+"""Helpers of the viewer tests: a copy of the shipped scenes, HTTP calls, PNG decoding."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import urllib.error
+import urllib.request
+
+import mitsuba as mi
+import numpy as np
+
+SCENES = os.path.join(os.path.dirname(__file__), "..", "scenes")
+
+
+def copy_scenes(folder) -> str:
+    """A private copy of ``scenes/`` (the viewer writes its state file beside the scene)."""
+    dst = os.path.join(str(folder), "scenes")
+    shutil.copytree(SCENES, dst, ignore=shutil.ignore_patterns("*.view.json"))
+    return dst
+
+
+class Response:
+    def __init__(self, status: int, headers, body: bytes):
+        self.status, self.headers, self.body = status, headers, body
+
+    def json(self):
+        return json.loads(self.body)
+
+
+def request(url: str, method: str = "GET", data=None, headers=None, raw: bytes | None = None,
+            timeout: float = 120.0) -> Response:
+    """One HTTP request; error statuses are returned, not raised."""
+    hdrs = dict(headers or {})
+    body = raw
+    if data is not None:
+        body = json.dumps(data).encode()
+        hdrs.setdefault("Content-Type", "application/json")
+    req = urllib.request.Request(url, data=body, headers=hdrs, method=method)
+    try:
+        with urllib.request.urlopen(req, timeout=timeout) as r:
+            return Response(r.status, r.headers, r.read())
+    except urllib.error.HTTPError as e:
+        return Response(e.code, e.headers, e.read())
+
+
+def decode_png(data: bytes) -> np.ndarray:
+    """PNG bytes to a uint8 (h, w, 3) array, read by Mitsuba."""
+    stream = mi.MemoryStream()
+    stream.write(data)
+    stream.seek(0)
+    return np.array(mi.Bitmap(stream))
+
+
+def srgb8(image) -> np.ndarray:
+    """A linear RGB render as the viewer shows it (sRGB, 8 bits)."""
+    rgb = np.array(image)[..., :3]
+    bmp = mi.Bitmap(rgb).convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=True)
+    return np.array(bmp)
