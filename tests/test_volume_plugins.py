@@ -248,7 +248,10 @@ def test_volumebox_with_its_own_medium_reads_only_the_header(tmp_path, monkeypat
 
 
 @pytest.mark.parametrize("params, match", [
-    ("", 'datavolume: the parameter "filename" is required'),
+    ("", 'datavolume: exactly one of "filename" .* and "dataset" .* is required'),
+    ('<string name="filename" value="$f"/><string name="dataset" value="mni152_t1"/>',
+     'datavolume: exactly one of "filename"'),
+    ('<string name="dataset" value="bonsai"/>', "dataset = 'bonsai' is not known: expected one of mni152_t1"),
     ('<string name="filename" value="nowhere.raw"/>', 'filename = "nowhere.raw" was not found'),
     ('<string name="filename" value="$f"/><string name="dims" value="1x2"/>',
      "dims = '1x2' is invalid: expected three numbers"),

@@ -1,4 +1,5 @@
-"""Volume files in and out: ``.raw``, ``.nrrd``/``.nhdr``, Mitsuba ``.vol``, ``.npy``.
+"""Volume files in and out: ``.raw``, ``.nrrd``/``.nhdr``, Mitsuba ``.vol``, ``.npy``, and
+NIfTI ``.nii``/``.nii.gz`` when nibabel is installed (the ``datasets`` extra).
 
 ::
 
@@ -12,7 +13,8 @@
 
 :func:`load` and :func:`save` choose the format by the file's extension (or
 ``format=``); the other keyword arguments are the format's options, listed in
-each module's docstring (:mod:`.raw`, :mod:`.nrrd`, :mod:`.vol`, :mod:`.npy`). An
+each module's docstring (:mod:`.raw`, :mod:`.nrrd`, :mod:`.vol`, :mod:`.npy`,
+:mod:`.nifti`). An
 option the format does not have is an error. Every reader checks the file against
 what its header or the caller promises before it returns; every writer replaces
 its target atomically.
@@ -26,13 +28,13 @@ from __future__ import annotations
 import inspect
 import os
 
-from . import npy, nrrd, raw, vol
+from . import nifti, npy, nrrd, raw, vol
 from .placement import box_to_world, grid_to_world, volume_box_to_world, voxel_center
 from .scene_dict import gridvolume_dict, medium_dict, normalized, shape_dict, volume_grid
 from .volume_data import DTYPES, VolumeData, VolumeInfo
 
 #: Format name → module with ``read``, ``read_info``, ``write`` and ``EXTENSIONS``.
-FORMATS = {"raw": raw, "nrrd": nrrd, "vol": vol, "npy": npy}
+FORMATS = {"raw": raw, "nrrd": nrrd, "vol": vol, "npy": npy, "nifti": nifti}
 
 __all__ = ["DTYPES", "FORMATS", "VolumeData", "VolumeInfo", "box_to_world", "format_of",
            "grid_to_world", "gridvolume_dict", "load", "load_info", "medium_dict", "save",
@@ -43,15 +45,15 @@ def format_of(path, format=None) -> str:
     """The format name of ``path``: ``format`` if given, else from the extension."""
     if format is not None:
         key = str(format).strip().lower().lstrip(".")
-        if key == "nhdr":
-            key = "nrrd"
+        key = {"nhdr": "nrrd", "nii": "nifti", "nii.gz": "nifti"}.get(key, key)
         if key not in FORMATS:
             raise ValueError(f"format = {format!r} is invalid: expected one of {', '.join(FORMATS)}")
         return key
-    ext = os.path.splitext(os.fspath(path))[1].lower()
-    for name, module in FORMATS.items():
-        if ext in module.EXTENSIONS:
-            return name
+    name = os.path.basename(os.fspath(path)).lower()
+    for key, module in FORMATS.items():
+        if any(name.endswith(e) for e in module.EXTENSIONS):
+            return key
+    ext = os.path.splitext(name)[1]
     known = ", ".join(e for m in FORMATS.values() for e in m.EXTENSIONS)
     raise ValueError(f"{path}: extension {ext or '(none)'!r} is not a volume format mitvol knows: "
                      f"expected one of {known} (or pass format=...)")

@@ -6,8 +6,10 @@ parameters; this module turns them into a call of :func:`mitvol.io.load`:
 ===========  ===============  ================================================================
 name         type             meaning
 ===========  ===============  ================================================================
-filename     |string|         the file (.raw, .nrrd, .nhdr, .vol, .npy), resolved like any
-                              Mitsuba file: relative to the scene file's folder
+filename     |string|         the file (.raw, .nrrd, .nhdr, .vol, .npy, .nii, .nii.gz),
+                              resolved like any Mitsuba file: relative to the scene's folder
+dataset      |string|         instead of filename: a scan of :mod:`mitvol.datasets`
+                              (e.g. ``mni152_t1``)
 format       |string|         the format, when the extension does not say it
 dims         |string|/vector  ``.raw``: ``"256x256x178"``, ``"256 256 178"`` or a vector
 dtype        |string|         ``.raw``: uint8, int8, uint16, int16, uint32, int32, float32, float64
@@ -56,13 +58,17 @@ def triple(value, parameter: str, plugin: str) -> tuple[float, float, float]:
 
 def read_request(props: mi.Properties, plugin: str):
     """``(path, format, options)`` for :func:`mitvol.io.load` from ``props``."""
-    if "filename" not in props:
-        raise ValueError(f'{plugin}: the parameter "filename" is required (a .raw, .nrrd, .nhdr, '
-                         ".vol or .npy file)")
-    name = str(props["filename"])
-    path = str(mi.file_resolver().resolve(name))
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f'{plugin}: filename = "{name}" was not found (resolved to {path})')
+    if ("filename" in props) == ("dataset" in props):
+        raise ValueError(f'{plugin}: exactly one of "filename" (a .raw, .nrrd, .nhdr, .vol, .npy, '
+                         '.nii or .nii.gz file) and "dataset" (see mitvol.datasets) is required')
+    if "dataset" in props:
+        from .. import datasets
+        path = datasets.path(str(props["dataset"]))
+    else:
+        name = str(props["filename"])
+        path = str(mi.file_resolver().resolve(name))
+        if not os.path.isfile(path):
+            raise FileNotFoundError(f'{plugin}: filename = "{name}" was not found (resolved to {path})')
     fmt = format_of(path, props["format"] if "format" in props else None)
     options = {}
     if "dims" in props:

@@ -36,12 +36,22 @@ def texel_centres(n: int) -> np.ndarray:
     return (-1.0 + (2.0 * np.arange(int(n)) + 1.0) / int(n)).astype(np.float64)
 
 
-def grid(n: int):
-    """``(x, y, z)``: float64 texel-centre coordinates, indexed ``[z, y, x]``, as open
-    (broadcasting) arrays of shapes ``(1, 1, n)``, ``(1, n, 1)`` and ``(n, 1, 1)``, so
-    that a 512³ volume costs one full-size array per operation, not three."""
-    c = texel_centres(n)
-    return c[None, None, :], c[None, :, None], c[:, None, None]
+def resolution(n) -> tuple[int, int, int]:
+    """``n`` (an int, or ``(X, Y, Z)``) as three voxel counts."""
+    dims = (n, n, n) if np.ndim(n) == 0 else tuple(n)
+    if len(dims) != 3:
+        raise ValueError(f"n = {n!r} is invalid: expected a resolution or three (X, Y, Z)")
+    return tuple(int(d) for d in dims)
+
+
+def grid(n):
+    """``(x, y, z)``: float64 texel-centre coordinates on ``[-1, 1]³``, indexed
+    ``[z, y, x]``, as open (broadcasting) arrays of shapes ``(1, 1, X)``,
+    ``(1, Y, 1)`` and ``(Z, 1, 1)``, so that a 512³ volume costs one full-size array
+    per operation, not three. ``n``: a resolution, or ``(X, Y, Z)``."""
+    nx, ny, nz = resolution(n)
+    return (texel_centres(nx)[None, None, :], texel_centres(ny)[None, :, None],
+            texel_centres(nz)[:, None, None])
 
 
 def as_volume(data: np.ndarray, source: str = "<procedural>") -> VolumeData:
@@ -101,10 +111,12 @@ def shell(n: int = 64, radius: float = 0.7, thickness: float = 0.02, value: floa
     return (value * coverage(r - radius, 0.5 * thickness, 2.0 / n)).astype(np.float32)
 
 
-def sheets(n: int = 64, count: int = 5, thickness: float = 0.01, normal=(0.3, 0.2, 1.0),
+def sheets(n=64, count: int = 5, thickness: float = 0.01, normal=(0.3, 0.2, 1.0),
            value: float = 1.0) -> np.ndarray:
     """``count`` parallel planes of ``thickness`` with the given ``normal``, evenly
-    spaced across the cube (at offsets ``-0.8 … 0.8`` along the unit normal)."""
+    spaced across the cube (at offsets ``-0.8 … 0.8`` along the unit normal).
+    ``n`` may be ``(X, Y, Z)``: the cube is then sampled anisotropically (voxels of
+    ``2/X × 2/Y × 2/Z``), e.g. for a file meant to be shown with a matching spacing."""
     if int(count) < 1:
         raise ValueError(f"count = {count} is invalid: expected a value >= 1")
     nrm = np.asarray(normal, np.float64)
@@ -114,8 +126,8 @@ def sheets(n: int = 64, count: int = 5, thickness: float = 0.01, normal=(0.3, 0.
     offsets = np.linspace(-0.8, 0.8, int(count)) if count > 1 else np.zeros(1)
     # A voxel's box filter seen along a tilted normal is wider than 2/n; its L1 width
     # along the normal keeps the coverage exact for axis-aligned sheets.
-    h = (2.0 / n) * float(np.abs(nrm).sum())
-    out = np.zeros_like(d)
+    h = float(np.abs(nrm) @ (2.0 / np.array(resolution(n), np.float64)))
+    out = np.zeros(np.broadcast(x, y, z).shape)
     for o in offsets:
         out = np.maximum(out, coverage(d - o, 0.5 * thickness, h))
     return (value * out).astype(np.float32)
