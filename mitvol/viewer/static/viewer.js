@@ -240,4 +240,5 @@ async function start() {
 
 // The transfer-function editor (transfer.js) edits view.state.transfer in place.
 window.viewerState = () => view.state;
+window.viewerBusy = () => view.inFlight || view.queued !== null;   // for tests and scripts
 start();

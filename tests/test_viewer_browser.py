@@ -1,0 +1,251 @@
+"""The viewer end to end in headless Chromium (Debian's, driven by Playwright):
+the page loads and shows the image, the mouse orbits, pans and zooms, inputs
+reach the server's scene, bad input is explained, reloads keep the state, and a
+saved scene renders the image shown."""
+
+from __future__ import annotations
+
+import base64
+import math
+import os
+import shutil
+import tempfile
+import time
+
+import mitsuba as mi
+import numpy as np
+import pytest
+from viewer_tools import copy_scenes, decode_png, request, srgb8
+
+import mitvol.viewer
+
+CHROMIUM = "/usr/bin/chromium"
+# As the machine's notes require: no sandbox as root, no GPU, and no background
+# networking (this machine's closed network refuses it, many connections at a time).
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+RES = 64
+
+
+@pytest.fixture(scope="module")
+def scenes(tmp_path_factory):
+    return copy_scenes(tmp_path_factory.mktemp("browser"))
+
+
+@pytest.fixture(scope="module")
+def viewer(scenes):
+    v = mitvol.viewer.serve(os.path.join(scenes, "heterogeneous_box.xml"), defines={"res": str(RES)},
+                            block=False, quiet=True)
+    yield v
+    v.stop()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright
+    assert os.path.exists(CHROMIUM), "Debian's chromium is missing: `make setup` installs it"
+    profile = tempfile.mkdtemp(prefix="mitvol-chromium-")
+    with sync_playwright() as p:
+        context = p.chromium.launch_persistent_context(
+            profile, executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS,
+            viewport={"width": 900, "height": 600})
+        yield context
+        context.close()
+    shutil.rmtree(profile, ignore_errors=True)
+
+
+@pytest.fixture
+def page(browser, viewer):
+    pg = browser.new_page()
+    errors = []
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    pg.goto(viewer.url)
+    wait_idle(pg, 0)
+    yield pg
+    pg.close()
+    assert errors == []
+
+
+def wait_idle(pg, after: int) -> int:
+    """Wait for a full-resolution image newer than request ``after`` and nothing more to
+    send; returns the request number shown."""
+    pg.wait_for_function(
+        """(n) => { const i = document.getElementById('view');
+                    return Number(i.dataset.request) > n && i.dataset.preview === '0' && !window.viewerBusy(); }""",
+        arg=after, timeout=60000)
+    return shown_request(pg)
+
+
+def shown_request(pg) -> int:
+    return int(pg.get_attribute("#view", "data-request"))
+
+
+def shown_image(pg) -> np.ndarray:
+    """The image on screen, decoded from the bytes the page received."""
+    data = pg.evaluate("""async () => {
+        const r = await fetch(document.getElementById('view').src);
+        const bytes = new Uint8Array(await r.arrayBuffer());
+        let s = ''; for (const b of bytes) s += String.fromCharCode(b);
+        return btoa(s); }""")
+    return decode_png(base64.b64decode(data))
+
+
+def server_values(viewer) -> dict:
+    return request(viewer.url + "api/values").json()["values"]
+
+
+def drag(pg, dx, dy, shift=False, steps=8):
+    box = pg.locator("#frame").bounding_box()
+    x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    pg.mouse.move(x, y)
+    if shift:
+        pg.keyboard.down("Shift")
+    pg.mouse.down()
+    for i in range(1, steps + 1):
+        pg.mouse.move(x + dx * i / steps, y + dy * i / steps)
+        time.sleep(0.03)        # let previews go out while the button is down
+    pg.mouse.up()
+    if shift:
+        pg.keyboard.up("Shift")
+
+
+def distance(a, b):
+    return math.dist(a, b)
+
+
+# ---------------------------------------------------------------------- the page
+
+def test_page_shows_the_image_frame_time_and_size(page):
+    status = page.inner_text("#status")
+    assert f"{RES}×{RES}" in status and "render" in status and " ms" in status
+    img = shown_image(page)
+    assert img.shape == (RES, RES, 3) and img.std() > 1.0
+    assert page.inner_text("#scene") == "heterogeneous_box.xml"
+
+
+def set_size(pg, width, height):
+    for id_, value in (("#width", width), ("#height", height)):
+        n = shown_request(pg)
+        pg.fill(id_, str(value))
+        pg.press(id_, "Enter")
+        wait_idle(pg, n)
+
+
+def test_drag_orbits_the_camera_with_previews_while_dragging(page, viewer):
+    set_size(page, 320, 240)              # large enough for a reduced preview (longest side 160)
+    before_img = shown_image(page)
+    cam0 = page.evaluate("window.viewerState().camera")
+    sizes = []
+    page.on("response", lambda r: r.url.endswith("/api/render") and r.status == 200
+            and sizes.append((r.headers["x-preview"], r.headers["x-image-size"])))
+    n = shown_request(page)
+    drag(page, 60, 20)
+    wait_idle(page, n)
+    values = server_values(viewer)
+    origin = values["sensor"]["origin"]
+    assert distance(origin, cam0["origin"]) > 0.3                 # the camera moved ...
+    assert distance(origin, cam0["target"]) == pytest.approx(distance(cam0["origin"], cam0["target"]), rel=1e-4)
+    assert values["sensor"]["film_size"] == [320, 240]            # ... and ends at full resolution
+    assert ("1", "160x120") in sizes                              # previews while dragging
+    assert sizes[-1] == ("0", "320x240")
+    after = shown_image(page)
+    assert after.shape == before_img.shape and not np.array_equal(after, before_img)   # the image follows
+    set_size(page, RES, RES)
+
+
+def test_orbit_directions_are_as_on_a_turntable(page):
+    cam0 = page.evaluate("window.viewerState().camera")
+    n = shown_request(page)
+    drag(page, 30, 0)                     # right: the camera goes left round the object
+    wait_idle(page, n)
+    cam = page.evaluate("window.viewerState().camera")
+    assert cam["origin"][2] == pytest.approx(cam0["origin"][2], abs=1e-6)   # level: about the up axis
+    f = np.subtract(cam0["target"], cam0["origin"])
+    right = np.cross(f, cam0["up"])
+    assert np.dot(np.subtract(cam["origin"], cam0["origin"]), right) < 0
+    n = shown_request(page)
+    drag(page, 0, 30)                     # down: seen more from above
+    wait_idle(page, n)
+    assert page.evaluate("window.viewerState().camera")["origin"][2] > cam["origin"][2]
+
+
+def test_shift_drag_pans_wheel_zooms_reset_restores(page, viewer):
+    cam0 = page.evaluate("window.viewerState().camera")
+    n = shown_request(page)
+    drag(page, 30, 0, shift=True)
+    n = wait_idle(page, n)
+    cam = page.evaluate("window.viewerState().camera")
+    moved = np.subtract(cam["target"], cam0["target"])
+    assert np.linalg.norm(moved) > 0.05
+    np.testing.assert_allclose(np.subtract(cam["origin"], cam0["origin"]), moved, atol=1e-9)  # a translation
+    page.mouse.move(*center(page))
+    page.mouse.wheel(0, -300)             # towards the target
+    n = wait_idle(page, n)
+    cam2 = page.evaluate("window.viewerState().camera")
+    assert distance(cam2["origin"], cam2["target"]) < 0.9 * distance(cam["origin"], cam["target"])
+    page.click("#reset-camera")
+    wait_idle(page, n)
+    default = request(viewer.url + "api/state").json()["default"]["camera"]
+    assert server_values(viewer)["sensor"]["origin"] == pytest.approx(default["origin"], abs=1e-6)
+
+
+def center(pg):
+    box = pg.locator("#frame").bounding_box()
+    return box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+
+
+def test_rendering_inputs_reach_the_scene(page, viewer):
+    n = shown_request(page)
+    page.uncheck("#jitter")
+    n = wait_idle(page, n)
+    assert server_values(viewer)["integrator"]["jitter"] is False
+    page.fill("#step", "0.03")
+    page.press("#step", "Enter")
+    n = wait_idle(page, n)
+    assert server_values(viewer)["integrator"]["step_size"] == pytest.approx(0.03)
+    page.fill("#width", "48")
+    page.press("#width", "Enter")
+    wait_idle(page, n)
+    assert shown_image(page).shape == (RES, 48, 3)
+    assert f"48×{RES}" in page.inner_text("#status")
+
+
+def test_bad_input_is_explained_and_reverted(page, viewer):
+    before = request(viewer.url + "api/state").json()["state"]
+    page.fill("#width", "99999")
+    page.press("#width", "Enter")
+    page.wait_for_selector("#error:not([hidden])")
+    assert "render.width = 99999 is invalid: expected an integer in [8, 2048]" in page.inner_text("#error")
+    assert page.input_value("#width") == str(before["render"]["width"])
+    assert request(viewer.url + "api/state").json()["state"] == before
+    n = shown_request(page)
+    page.fill("#width", str(RES))
+    page.press("#width", "Enter")
+    wait_idle(page, n)
+    assert page.is_hidden("#error")
+
+
+def test_a_reload_keeps_what_was_set(page, viewer):
+    n = shown_request(page)
+    drag(page, -25, 10)
+    wait_idle(page, n)
+    cam = page.evaluate("window.viewerState().camera")
+    page.reload()
+    wait_idle(page, 0)
+    assert page.evaluate("window.viewerState().camera") == cam
+
+
+def test_saved_scene_renders_the_displayed_image(page, viewer, scenes):
+    n = shown_request(page)
+    drag(page, 20, -10)
+    wait_idle(page, n)
+    shown = shown_image(page)
+    page.fill("#save-name", "from-browser")
+    page.click("text=Scene XML")
+    page.wait_for_function("document.getElementById('save-result').textContent.startsWith('saved')")
+    assert "from-browser.xml" in page.inner_text("#save-result")
+    scene = mi.load_file(os.path.join(scenes, "from-browser.xml"))
+    np.testing.assert_array_equal(srgb8(mi.render(scene)), shown)
+    page.click("text=PNG")
+    page.wait_for_function("document.getElementById('save-result').textContent.includes('from-browser.png')")
+    np.testing.assert_array_equal(np.array(mi.Bitmap(os.path.join(scenes, "from-browser.png"))), shown)
