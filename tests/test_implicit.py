@@ -170,3 +170,42 @@ def test_raymarch_renders_the_chord_of_an_absorbing_ball():
     expect = np.exp(-2.0 * np.sqrt(0.64 - b ** 2))
     # Step 1e-3: the chord is resolved to one step at each end
     np.testing.assert_allclose(L[:, 0], expect, atol=2.5e-3)
+
+
+def _interior(mask):
+    """Pixels whose 3×3 neighbourhood agrees: all but the silhouette's boundary pixels."""
+    m = np.pad(mask, 1, mode="edge")
+    stack = [m[1 + dy:m.shape[0] - 1 + dy, 1 + dx:m.shape[1] - 1 + dx]
+             for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
+    return np.all(stack == mask[None], axis=0)
+
+
+def test_silhouette_is_the_footprint_of_mitsubas_sphere():
+    """An opaque implicit sphere in a rotated, scaled box covers exactly the pixels
+    that Mitsuba's ``sphere`` of the same world centre and radius covers, through the
+    same camera, but for the boundary pixels (where the pixel's one sample lands on
+    either side)."""
+    axis = np.array([0.3, 1.0, 0.2]) / np.linalg.norm([0.3, 1.0, 0.2])   # Mitsuba does not normalise it
+    box = T().translate([0.1, -0.1, 0.05]).rotate(axis.tolist(), 40).scale(0.9)
+    center, radius = np.array([0.15, -0.2, 0.1]), 0.6            # box frame
+    m = np.array(box.matrix)
+    world_center = m[:3, :3] @ center + m[:3, 3]
+    sensor = {"type": "perspective", "fov": 35, "to_world": T().look_at([2.2, 1.8, 2.6], [0, 0, 0], [0, 0, 1]),
+              "film": {"type": "hdrfilm", "width": 64, "height": 64, "rfilter": {"type": "box"}},
+              "sampler": {"type": "independent", "sample_count": 1}}
+    scene = mi.load_dict({
+        "type": "scene", "sensor": sensor,
+        "integrator": {"type": "raymarch", "jitter": False, "step_size": 2e-3, "aovs": "a:opacity"},
+        "box": {"type": "cube", "to_world": box, "bsdf": {"type": "null"},
+                "interior": {"type": "heterogeneous", "albedo": 0.0,
+                             "sigma_t": {"type": "implicit_sphere", "center": center.tolist(),
+                                         "radius": radius, "value": 1e4, "to_world": box}}}})
+    ours = np.array(mi.render(scene))[..., 3] > 0.5
+    ball = mi.load_dict({"type": "scene", "sensor": sensor,
+                         "integrator": {"type": "aov", "aovs": "i:shape_index"},
+                         "ball": {"type": "sphere", "center": world_center.tolist(), "radius": 0.9 * radius}})
+    theirs = np.array(mi.render(ball))[..., 0] > 0
+    keep = _interior(theirs)
+    assert 300 < theirs.sum() < 64 * 64 - 300
+    assert np.array_equal(ours[keep], theirs[keep])
+    assert (ours != theirs).sum() <= (~keep).sum()
