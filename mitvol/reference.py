@@ -21,7 +21,9 @@ All media live in a box: the cube ``[-1, 1]³`` mapped to the world by an affine
   Mitsuba's ``gridvolume``, constant ``c`` (0 for Mitsuba's absorbing media).
 * :class:`ClassifiedMedium`: an intensity grid, normalised by a data range
   ``s = (f - lo)/(hi - lo)`` and classified by a piecewise-linear
-  :class:`TransferFunction`: ``σ = scale · opacity(s)``, ``c = colour(s)``.
+  :class:`TransferFunction`: ``σ = scale · opacity(s)``, ``c = colour(s)``. ``s`` is
+  not clamped (the TF clamps beyond its end points); with all control points in
+  ``[0, 1]`` this equals mitvol's ``classified`` medium, which clamps ``s`` first.
 * :class:`ImplicitMedium`: Python callables ``σ(p)``, ``c(p)`` for analytic fields.
 
 The grid interpolant
@@ -69,6 +71,14 @@ from the exact antiderivative of the interpolating polynomial (spectral
 integration). The error falls spectrally with the number of panels for smooth
 fields, and only algebraically where they have kinks.
 
+Cost
+----
+numpy throughout, in batches of ``chunk`` rays (memory grows with it: about 230 MB
+at the default 256). 128×128 rays through a 64³ grid, on two shared Xeon cores:
+about 0.4–0.7 s for a grid medium, 2–5.5 s classified by a five-point TF
+(Marschner–Lobb data), 8–10 s for uniform noise through the same TF (every voxel
+crosses TF points) with the box filling the view.
+
 Cameras
 -------
 :func:`perspective_rays` gives the rays of Mitsuba's ``perspective`` sensor for film
@@ -93,10 +103,10 @@ import numpy as np
 __all__ = [
     "TransferFunction", "HomogeneousMedium", "GridMedium", "ClassifiedMedium", "ImplicitMedium",
     "EAResult", "integrate", "box_chord", "grid_interpolate", "default_grid_to_world",
-    "look_at", "x_fov", "perspective_rays", "pixel_rays", "gauss_pixel_offsets",
+    "look_at", "x_fov", "perspective_rays", "pixel_rays", "gauss_pixel_offsets", "translate", "scale",
 ]
 
-#: Emission of sub-intervals entered with a transmittance below this is skipped.
+#: Emission is integrated only where some channel's transmittance is at least this.
 NEGLIGIBLE_T = 1e-20
 #: Most equal parts a sub-interval is split into for the emission quadrature.
 MAX_PARTS = 4096
@@ -179,12 +189,14 @@ def _grid(data, name: str, channels=(1, 3)) -> np.ndarray:
 # ============================================================ geometry
 
 def translate(v) -> np.ndarray:
+    """The 4×4 translation by ``v`` (a scalar or 3-vector)."""
     m = np.eye(4)
     m[:3, 3] = v
     return m
 
 
 def scale(v) -> np.ndarray:
+    """The 4×4 scale by ``v`` (a scalar or 3-vector)."""
     return np.diag([*np.broadcast_to(np.asarray(v, np.float64), (3,)), 1.0])
 
 
@@ -520,7 +532,7 @@ class EAResult:
 
 
 def integrate(medium, origins, directions, background=0.0, t_max=None, *,
-              order: int = 12, tau_max: float = 1.0, chunk: int = 1024) -> EAResult:
+              order: int = 12, tau_max: float = 1.0, chunk: int = 256) -> EAResult:
     """The emission–absorption integral of ``medium`` along rays ``o + t·d``, ``t ≥ 0``.
 
     ``origins``, ``directions``: ``(..., 3)`` float64, unit directions. ``background``:
@@ -706,9 +718,8 @@ def _chunk_grid(medium, o, d, t0, t1, order, tau_max):
     ray, ta, tb, ga, gd = _lattice_pieces(o, d, t0, t1, medium.grid_to_world, res)
     sigma = medium.scale * _piece_cubics(medium.data, ray, ta, tb, ga, gd)      # (P, K, 4)
     h = tb - ta
-    tau_piece = np.maximum(h[:, None] * _polyint(sigma)[..., 1:].sum(-1), 0.0)
-    tau = _per_ray_sum(ray, np.broadcast_to(tau_piece, (len(h), 3)) if tau_piece.shape[1] == 1
-                       else tau_piece, len(o))
+    tau_piece = np.maximum(h[:, None] * _polyint(sigma).sum(-1), 0.0)            # (P, K)
+    tau = _per_ray_sum(ray, np.broadcast_to(tau_piece, (len(h), 3)), len(o))
     # Constant colour: ∫ T σ c = c (1 - T) exactly, per channel.
     return tau, -np.expm1(-tau) * medium.color
 

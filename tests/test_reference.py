@@ -243,7 +243,6 @@ def test_axis_parallel_face_and_grazing_rays_give_no_nan():
                   [1.0, 0.0, 0.0],     # on the exit face, leaving
                   [0.0, 0.0, 0.0]])    # inside
     d = np.tile([1.0, 0.0, 0.0], (len(o), 1))
-    d[-2] = [1.0, 0.0, 0.0]
     res = R.integrate(R.HomogeneousMedium(box, 2.0, 1.0), o, d, 0.5)
     assert np.all(np.isfinite(res.L)) and np.all(np.isfinite(res.T))
     assert res.hit.tolist() == [False, False, True, False, False, True]
