@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from mitvol import io
-from mitvol.io import raw, vol
+from mitvol.io import raw
 
 DTYPES = list(io.DTYPES)
 DIMS = (7, 5, 3)                      # X, Y, Z: all different, so a transposition shows

@@ -28,10 +28,10 @@ from .raw import parse_name, scivis_name
 
 
 def add_convert_parser(sub) -> None:
-    p = sub.add_parser("convert", help="convert a volume between .raw, .nrrd, .vol and .npy",
+    p = sub.add_parser("convert", help="convert a volume between .raw, .nrrd, .vol, .npy and NIfTI",
                        description=__doc__.split("\n\n")[0])
-    p.add_argument("input", help="volume file to read (.raw, .nrrd, .nhdr, .vol, .npy)")
-    p.add_argument("output", nargs="?", help="volume file to write (.raw, .nrrd, .vol, .npy)")
+    p.add_argument("input", help="volume file to read (.raw, .nrrd, .nhdr, .vol, .npy, .nii, .nii.gz)")
+    p.add_argument("output", nargs="?", help="volume file to write (.raw, .nrrd, .vol, .npy, .nii, .nii.gz)")
     p.add_argument("--from", dest="in_format", help="input format, if the extension does not say")
     p.add_argument("--to", dest="out_format", help="output format, if the extension does not say")
     p.add_argument("--dims", help=".raw input: XxYxZ (default: from an Open SciVis file name)")

@@ -29,7 +29,6 @@ from __future__ import annotations
 import os
 import re
 
-import numpy as np
 
 from .files import atomic_write, check_size, read_array, require_file, write_array
 from .volume_data import (DTYPES, VolumeData, VolumeInfo, check_dims, dtype_name, parse_dtype,
