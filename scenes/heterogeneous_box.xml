@@ -28,7 +28,7 @@
     <shape type="cube">
         <transform name="to_world">
             <scale value="0.7, 0.5, 0.6"/>
-            <rotate x="1" y="1" z="0" angle="30"/>
+            <rotate x="0.70710678" y="0.70710678" z="0" angle="30"/>
         </transform>
         <bsdf type="null"/>
         <medium type="heterogeneous" name="interior">
@@ -39,7 +39,7 @@
                     <scale value="2"/>
                     <translate value="-1, -1, -1"/>
                     <scale value="0.7, 0.5, 0.6"/>
-                    <rotate x="1" y="1" z="0" angle="30"/>
+                    <rotate x="0.70710678" y="0.70710678" z="0" angle="30"/>
                 </transform>
             </volume>
             <float name="scale" value="2"/>

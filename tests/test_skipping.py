@@ -46,7 +46,8 @@ def _sparse_grid(n, seed, kind):
 @pytest.mark.parametrize("jitter", [False, True])
 def test_skipping_does_not_change_the_image(kind, jitter):
     grid = mi.VolumeGrid(_sparse_grid(40, 1, kind)[..., None])
-    box = T().rotate([0.2, 1, 0.3], 25).scale([0.9, 0.6, 0.8])
+    axis = np.array([0.2, 1.0, 0.3]) / np.linalg.norm([0.2, 1.0, 0.3])   # gridvolume needs a unit axis
+    box = T().rotate(axis.tolist(), 25).scale([0.9, 0.6, 0.8])
     images = []
     for skip in (False, True):
         scene = mi.load_dict({

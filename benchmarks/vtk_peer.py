@@ -1,0 +1,103 @@
+"""VTK's ``vtkFixedPointVolumeRayCastMapper`` on the peer scene, offscreen (OSMesa).
+
+Run with ``VTK_DEFAULT_OPENGL_WINDOW=vtkOSOpenGLRenderWindow`` (set below before VTK
+loads). The volume's points sit at the texel centres of mitvol's grid (origin
+½ voxel, spacing 1 voxel), so both tools sample the same trilinear field; VTK's
+volume ends at the outermost points, half a voxel inside the cube.
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+import time
+
+os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkOSOpenGLRenderWindow")
+
+import numpy as np  # noqa: E402
+
+from peer import (AMBIENT, CENTRE, COLOURS, DIFFUSE, ERT, EYE, FOV, N, OPACITY, RES,  # noqa: E402
+                  SHININESS, SPECULAR, STEP, UNIT_DISTANCE, UP, marschner_lobb)
+
+
+def render_vtk(data: np.ndarray, shaded: bool, runs: int = 7):
+    """Median frame time (s) over ``runs`` renders after a warm-up, and the image (RGB float)."""
+    import vtk
+    from vtk.util import numpy_support
+
+    image = vtk.vtkImageData()
+    image.SetDimensions(N, N, N)
+    image.SetSpacing(1.0 / N, 1.0 / N, 1.0 / N)
+    image.SetOrigin(0.5 / N, 0.5 / N, 0.5 / N)
+    scalars = numpy_support.numpy_to_vtk(np.ascontiguousarray(data).ravel(), deep=True)
+    image.GetPointData().SetScalars(scalars)
+
+    colour = vtk.vtkColorTransferFunction()
+    for x, rgb in COLOURS:
+        colour.AddRGBPoint(x, *rgb)
+    opacity = vtk.vtkPiecewiseFunction()
+    for x, a in OPACITY:
+        opacity.AddPoint(x, a)
+
+    prop = vtk.vtkVolumeProperty()
+    prop.SetColor(colour)
+    prop.SetScalarOpacity(opacity)
+    prop.SetScalarOpacityUnitDistance(UNIT_DISTANCE)
+    prop.SetInterpolationTypeToLinear()
+    if shaded:
+        prop.ShadeOn()
+        prop.SetAmbient(AMBIENT)
+        prop.SetDiffuse(DIFFUSE)
+        prop.SetSpecular(SPECULAR)
+        prop.SetSpecularPower(SHININESS)
+
+    mapper = vtk.vtkFixedPointVolumeRayCastMapper()
+    mapper.SetInputData(image)
+    mapper.SetAutoAdjustSampleDistances(False)
+    mapper.SetSampleDistance(STEP)
+    mapper.SetInteractiveSampleDistance(STEP)
+    mapper.SetImageSampleDistance(1.0)
+    mapper.SetNumberOfThreads(os.cpu_count() or 1)
+
+    volume = vtk.vtkVolume()
+    volume.SetMapper(mapper)
+    volume.SetProperty(prop)
+
+    renderer = vtk.vtkRenderer()
+    renderer.AddVolume(volume)
+    renderer.SetBackground(1.0, 1.0, 1.0)
+    camera = renderer.GetActiveCamera()
+    camera.SetPosition(*EYE)
+    camera.SetFocalPoint(*CENTRE)
+    camera.SetViewUp(*UP)
+    camera.SetViewAngle(FOV)
+    renderer.ResetCameraClippingRange()
+
+    window = vtk.vtkRenderWindow()
+    window.SetOffScreenRendering(1)
+    window.AddRenderer(renderer)
+    window.SetSize(RES, RES)
+    window.Render()                      # warm-up: builds the mapper's tables
+
+    times = []
+    for _ in range(runs):
+        volume.Modified()
+        t0 = time.perf_counter()
+        window.Render()
+        times.append(time.perf_counter() - t0)
+
+    grab = vtk.vtkWindowToImageFilter()
+    grab.SetInput(window)
+    grab.ReadFrontBufferOff()
+    grab.Update()
+    out = grab.GetOutput()
+    w, h, _ = out.GetDimensions()
+    rgb = numpy_support.vtk_to_numpy(out.GetPointData().GetScalars()).reshape(h, w, -1)[::-1, :, :3]
+    return statistics.median(times), rgb.astype(np.float32) / 255.0, times
+
+
+if __name__ == "__main__":
+    data = marschner_lobb()
+    for shaded in (False, True):
+        t, img, times = render_vtk(data, shaded)
+        print(f"VTK fixed-point, shaded={shaded}: median {t * 1e3:.1f} ms  runs {[round(x * 1e3) for x in times]}")
