@@ -208,7 +208,7 @@ class ClassifiedMedium(mi.Medium):
         if not isinstance(self.volume, mi.Volume):
             raise ValueError(f'{self.plugin}: "volume" = {self.volume!r} is invalid: expected a nested '
                              '<volume name="volume"> holding the intensity (e.g. a gridvolume)')
-        if self.volume.channel_count() != 1:
+        if self.volume.channel_count() > 1:           # 0: a volume that does not say (constvolume)
             raise ValueError(f"{self.plugin}: the volume has {self.volume.channel_count()} channels: "
                              "expected one (the intensity)")
 
@@ -272,14 +272,12 @@ class ClassifiedMedium(mi.Medium):
         lo = data_min if user_min is None else float(user_min)
         hi = data_max if user_max is None else float(user_max)
         if not lo < hi:
-            warnings.warn(f"{self.plugin}: the intensity range [{lo}, {hi}] is empty (constant data?); "
-                          f"it is widened to [{lo}, {lo + 1.0}] and every sample classifies as the "
-                          "bottom of the transfer function. Give range_min/range_max to choose.",
-                          stacklevel=3)
-            if user_max is None:
-                hi = lo + 1.0
-            else:
-                lo = hi - 1.0
+            widened = (lo, lo + 1.0) if user_max is None else (hi - 1.0, hi)
+            warnings.warn(f"{self.plugin}: the intensity range [{lo:.7g}, {hi:.7g}] is empty (constant "
+                          f"data?); it is widened to [{widened[0]:.7g}, {widened[1]:.7g}] and every sample "
+                          "classifies as the bottom of the transfer function. Give range_min and "
+                          "range_max to choose.", stacklevel=3)
+            lo, hi = widened
         return lo, hi, data_min, data_max
 
     def _update(self):
@@ -325,7 +323,9 @@ class ClassifiedMedium(mi.Medium):
         return normalise(self.volume.eval_1(it, active), self.range_min, self.range_max)
 
     def _classify_pre(self, p, active):
-        σc_r, σc_g, σc_b, σ = self._texture.eval(self._to_local @ p, active)
+        # As a Point3f: a Transform4f drops the translation of a Vector3f (and the
+        # marcher's p = o + t·d may arrive as one)
+        σc_r, σc_g, σc_b, σ = self._texture.eval(self._to_local @ mi.Point3f(p), active)
         c = mi.Color3f(σc_r, σc_g, σc_b) / dr.select(σ > 0.0, σ, 1.0)
         return σ * self.scale, dr.select(σ > 0.0, c, 0.0)
 
@@ -368,9 +368,9 @@ class ClassifiedMedium(mi.Medium):
         cb.put("range_max", self.range_max, mi.ParamFlags.NonDifferentiable)
 
     def parameters_changed(self, keys):
-        # An edited range end is the user's from now on; an untouched one follows the data
-        for k, name in enumerate(("range_min", "range_max")):
-            if name in keys:
+        # An edited range is the user's from now on, both ends as mi.traverse() shows them
+        if "range_min" in keys or "range_max" in keys:
+            for k, name in enumerate(("range_min", "range_max")):
                 value = getattr(self, name)
                 if dr.width(value) != 1:
                     raise ValueError(f"{self.plugin}: {name} has {dr.width(value)} entries: expected one value")
