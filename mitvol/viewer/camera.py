@@ -11,6 +11,8 @@ from __future__ import annotations
 import mitsuba as mi
 import numpy as np
 
+from .state import shortest_float32
+
 
 def look_at_matrix(origin, target, up) -> np.ndarray:
     """The float32 4×4 ``to_world`` of a camera at ``origin`` looking at ``target``."""
@@ -61,4 +63,4 @@ def world_up(camera_up: np.ndarray) -> np.ndarray:
 
 def _rounded(v) -> list[float]:
     # Shortest float32 digits: 2.2 stays 2.2 in the state file and the saved scene.
-    return [float(np.format_float_positional(np.float32(x), unique=True)) for x in v]
+    return [shortest_float32(x) for x in v]

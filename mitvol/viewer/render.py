@@ -292,7 +292,7 @@ class RenderService:
             write_image_atomic(self.sensor.film().bitmap(), path)
             result = {"path": path, "width": frame.width, "height": frame.height}
         else:
-            edit = self.transfer.edit_xml if self.transfer is not None else None
+            edit = None if self.transfer is None else (lambda root: self.transfer.edit_xml(root, state["transfer"]))
             self.document.write_scene(path, state["camera"], state["render"], edit)
             result = {"path": path}
         self.stats["saves"] += 1

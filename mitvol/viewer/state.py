@@ -81,24 +81,11 @@ def vector3(bound: float):
     return check
 
 
-def colour(name, value):
-    """``"#rrggbb"`` (what an ``<input type=color>`` gives) to ``[r, g, b]`` in [0, 1];
-    a list of three numbers in [0, 1] is taken as it is."""
-    if isinstance(value, str):
-        s = value.strip()
-        if len(s) == 7 and s[0] == "#":
-            try:
-                return [int(s[i:i + 2], 16) / 255.0 for i in (1, 3, 5)]
-            except ValueError:
-                pass
-    elif isinstance(value, list) and len(value) == 3 and all(
-            not isinstance(x, bool) and isinstance(x, (int, float)) and 0.0 <= x <= 1.0 for x in value):
-        return [float(x) for x in value]
-    raise StateError(name, value, 'a colour "#rrggbb" or three numbers in [0, 1]')
-
-
-def colour_hex(rgb) -> str:
-    return "#" + "".join(f"{round(min(max(c, 0.0), 1.0) * 255):02x}" for c in rgb)
+def shortest_float32(x) -> float:
+    """``x`` as float32, written with the fewest digits that read back as the same
+    float32: a plugin's 0.1f reads 0.10000000149011612 as a double, and shows as 0.1."""
+    import numpy as np
+    return float(np.format_float_positional(np.float32(x), unique=True))
 
 
 # ---------------------------------------------------------------------- the schema

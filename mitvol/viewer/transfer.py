@@ -1,9 +1,227 @@
-"""The transfer function's part of the viewer state (scenes with a classified medium)."""
+"""The transfer function's part of the viewer state, for scenes with a classified medium.
+
+The ``transfer`` section of a state::
+
+    {"kind": "threecolour",                      # fixed by the scene
+     "low": [r, g, b], "mid": [r, g, b], "high": [r, g, b], "mid_position": 0.5,   # threecolour only
+     "opacity": [[u, value], ...],               # control points of the opacity ramp
+     "scale": 40.0}                              # the medium's extinction scale
+
+Colours are linear RGB, as the plugin holds them; over the wire a colour may also
+be ``"#rrggbb"``, read as sRGB (what a colour picker shows). The adapter writes a
+state into the medium's parameters (``mi.traverse(medium)``, so that the medium's
+own ``parameters_changed`` runs: majorant, pre-classified voxels); the transfer
+function keeps them opaque, so a change re-uses the compiled kernel. Only a new
+*number* of opacity points compiles, once per count (it sets the depth of the
+kernel's binary search).
+"""
 
 from __future__ import annotations
+
+import copy
+import math
+import xml.etree.ElementTree as ET
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from .scenexml import set_property
+from .state import StateError, shortest_float32
+
+#: Most opacity control points the page may send.
+MAX_POINTS = 64
+#: Bins of the intensity histogram drawn behind the opacity plot.
+HISTOGRAM_BINS = 128
+#: Samples of the colour bar sent for transfer functions the page cannot evaluate itself.
+COLOUR_BAR_SAMPLES = 128
+COLOURS = ("low", "mid", "high")
+
+
+def srgb_to_linear(c: float) -> float:
+    return c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4
+
+
+def check_colour(name: str, value) -> list[float]:
+    """``[r, g, b]`` linear in [0, 100] (emission may exceed 1), or ``"#rrggbb"`` (sRGB)."""
+    if isinstance(value, str):
+        s = value.strip()
+        if len(s) == 7 and s[0] == "#" and all(ch in "0123456789abcdefABCDEF" for ch in s[1:]):
+            return [srgb_to_linear(int(s[i:i + 2], 16) / 255.0) for i in (1, 3, 5)]
+    elif isinstance(value, list) and len(value) == 3 and all(
+            not isinstance(x, bool) and isinstance(x, (int, float)) and math.isfinite(x) and 0.0 <= x <= 100.0
+            for x in value):
+        return [float(x) for x in value]
+    raise StateError(name, value, 'a colour "#rrggbb" or three linear RGB values in [0, 100]')
+
+
+def check_number(name: str, value, lo: float, hi: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+            or not lo <= value <= hi:
+        raise StateError(name, value, f"a number in [{lo:g}, {hi:g}]")
+    return float(value)
+
+
+def check_opacity(name: str, value, v_max: float) -> list[list[float]]:
+    """Control points ``[[u, value], ...]``: 1 to MAX_POINTS, ``u`` in [0, 1] and
+    non-decreasing with at most two points at one position (a step), values in
+    ``[0, v_max]``."""
+    expected = (f"1 to {MAX_POINTS} points [u, value] with u in [0, 1] non-decreasing "
+                f"(at most two at one u) and value in [0, {v_max:g}]")
+    ok = isinstance(value, list) and 1 <= len(value) <= MAX_POINTS and all(
+        isinstance(p, list) and len(p) == 2 and all(
+            not isinstance(x, bool) and isinstance(x, (int, float)) and math.isfinite(x) for x in p)
+        for p in value)
+    if ok:
+        u = [float(p[0]) for p in value]
+        v = [float(p[1]) for p in value]
+        ok = (all(0.0 <= x <= 1.0 for x in u) and all(0.0 <= x <= v_max for x in v)
+              and all(b >= a for a, b in zip(u, u[1:]))
+              and all(c > a for a, c in zip(u, u[2:])))
+    if not ok:
+        raise StateError(name, value, expected)
+    return [[a, b] for a, b in zip(u, v)]
+
+
+def _floats(x) -> list[float]:
+    return [shortest_float32(v) for v in np.array(x, np.float64).ravel()]
+
+
+class TransferAdapter:
+    """Reads, checks and writes the transfer function of the scene's classified medium
+    (the first one, if the scene has several)."""
+
+    def __init__(self, medium):
+        self.medium = medium
+        self.tf = medium.transfer_function
+        self.kind = getattr(self.tf, "plugin", self.tf.class_name())
+        self.unit = self.tf.opacity.unit
+        # Alpha values are opacities; extinctions are bounded only to keep floats sane.
+        self.value_max = 1.0 if self.unit == "alpha" else 1e6
+        self.params = mi.traverse(medium)
+        self._applied = None
+        self._histogram = self._intensity_histogram()
+
+    # ------------------------------------------------------------------ state
+
+    def default_state(self) -> dict:
+        p = self.params
+        state = {"kind": self.kind}
+        if self.kind == "threecolour":
+            for name in COLOURS:
+                state[name] = _floats(p[f"transfer_function.{name}"])
+            state["mid_position"] = shortest_float32(dr.slice(p["transfer_function.mid_position"]))
+        positions = _floats(p["transfer_function.opacity_positions"])
+        values = _floats(p["transfer_function.opacity_values"])
+        state["opacity"] = [[u, v] for u, v in zip(positions, values)]
+        state["scale"] = shortest_float32(dr.slice(p["scale"]))
+        self._applied = copy.deepcopy(state)
+        return state
+
+    def validate(self, patch, base: dict) -> dict:
+        """``patch`` merged onto ``base`` (the ``transfer`` sections), checked."""
+        if not isinstance(patch, dict):
+            raise StateError("transfer", patch, "an object")
+        out = copy.deepcopy(base)
+        fields = {"kind", "opacity", "scale"} | ({*COLOURS, "mid_position"} if self.kind == "threecolour" else set())
+        for key, value in patch.items():
+            name = f"transfer.{key}"
+            if key not in fields:
+                raise StateError(name, value, f"one of {sorted(fields)} (the scene's transfer function "
+                                              f"is {self.kind})")
+            if key == "kind":
+                if value != self.kind:
+                    raise StateError(name, value, f'"{self.kind}" (set by the scene file)')
+            elif key in COLOURS:
+                out[key] = check_colour(name, value)
+            elif key == "mid_position":
+                out[key] = check_number(name, value, 0.0, 1.0)
+            elif key == "scale":
+                out[key] = check_number(name, value, 0.0, 1e6)
+            elif key == "opacity":
+                out[key] = check_opacity(name, value, self.value_max)
+        return out
+
+    # ------------------------------------------------------------------ the plugin
+
+    def apply(self, t: dict) -> None:
+        """Write ``t`` into the medium's parameters (only what changed since the last call)."""
+        last = self._applied or {}
+        if t == last:
+            return
+        p = self.params
+        for name in COLOURS:
+            if name in t and t[name] != last.get(name):
+                p[f"transfer_function.{name}"] = mi.Color3f(*t[name])
+        if "mid_position" in t and t["mid_position"] != last.get("mid_position"):
+            p["transfer_function.mid_position"] = t["mid_position"]
+        if t["opacity"] != last.get("opacity"):
+            p["transfer_function.opacity_positions"] = mi.Float([u for u, _ in t["opacity"]])
+            p["transfer_function.opacity_values"] = mi.Float([v for _, v in t["opacity"]])
+        if t["scale"] != last.get("scale"):
+            p["scale"] = t["scale"]
+        p.update()
+        self._applied = copy.deepcopy(t)
+
+    def values(self) -> dict:
+        """What the plugins hold now, read back from ``mi.traverse`` (float32)."""
+        p = self.params
+        out = {"kind": self.kind}
+        if self.kind == "threecolour":
+            for name in COLOURS:
+                out[name] = _floats(p[f"transfer_function.{name}"])
+            out["mid_position"] = float(dr.slice(p["transfer_function.mid_position"]))
+        out["opacity_positions"] = _floats(p["transfer_function.opacity_positions"])
+        out["opacity_values"] = _floats(p["transfer_function.opacity_values"])
+        out["scale"] = float(dr.slice(p["scale"]))
+        return out
+
+    def info(self) -> dict:
+        """What the page needs to build its editor."""
+        out = {"kind": self.kind, "unit": self.unit, "value_max": self.value_max, "max_points": MAX_POINTS,
+               "histogram": self._histogram,
+               "range": [float(dr.slice(self.params["range_min"])), float(dr.slice(self.params["range_max"]))]}
+        if self.kind != "threecolour":
+            # The page draws the three-colour bar itself; others are sampled here (fixed).
+            u = mi.Float(np.linspace(0.0, 1.0, COLOUR_BAR_SAMPLES))
+            out["colour_bar"] = np.array(self.tf.eval_colour(u), np.float64).T.tolist()
+        return out
+
+    def _intensity_histogram(self):
+        """Voxel counts over ``u`` in [0, 1] (normalised by the medium's range), or None
+        for a volume without voxels."""
+        if "volume.data" not in self.params:
+            return None
+        data = np.array(self.params["volume.data"].array, np.float32)
+        lo, hi = float(dr.slice(self.params["range_min"])), float(dr.slice(self.params["range_max"]))
+        u = (data[np.isfinite(data)] - lo) / (hi - lo)
+        counts, _ = np.histogram(np.clip(u, 0.0, 1.0), bins=HISTOGRAM_BINS, range=(0.0, 1.0))
+        return counts.tolist()
+
+    # ------------------------------------------------------------------ the saved scene
+
+    def edit_xml(self, root, t: dict) -> None:
+        """Write ``t`` into the first classified medium of the scene document ``root``."""
+        medium = next((el for el in root.iter("medium") if el.get("type") == "classified"), None)
+        if medium is None:
+            raise ValueError("the scene file has no <medium type=\"classified\"> to save the transfer function in")
+        tf = next((el for el in medium if el.get("name") == "transfer_function"), None)
+        if tf is None:
+            tf = ET.SubElement(medium, "texture", {"type": self.kind, "name": "transfer_function"})
+        for name in COLOURS:
+            if name in t:
+                set_property(tf, "rgb", name, ", ".join(repr(x) for x in t[name]))
+        if "mid_position" in t:
+            set_property(tf, "float", "mid_position", repr(t["mid_position"]))
+        set_property(tf, "string", "opacity", ", ".join(f"{u!r} {v!r}" for u, v in t["opacity"]))
+        set_property(medium, "float", "scale", repr(t["scale"]))
 
 
 def factory_for(service):
     """The transfer-function adapter for ``service``'s scene, or None if it has no
-    classified medium."""
+    classified medium (a medium with a ``transfer_function``)."""
+    for shape in service.scene.shapes():
+        medium = shape.interior_medium()
+        if medium is not None and hasattr(medium, "transfer_function") and hasattr(medium.transfer_function, "opacity"):
+            return TransferAdapter(medium)
     return None

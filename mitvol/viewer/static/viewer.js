@@ -123,7 +123,7 @@ function syncInputs() {
   $("step").value = Number(r.step_size.toPrecision(4));
   $("step-slider").value = stepScale.toSlider(r.step_size);
   $("jitter").checked = r.jitter;
-  if (window.Transfer && view.state.transfer) Transfer.sync(view.state.transfer);
+  if (typeof Transfer !== "undefined" && view.state.transfer) Transfer.sync(view.state.transfer);
 }
 
 function bindNumber(id, key, parse) {
@@ -228,7 +228,7 @@ async function start() {
   $("step").min = L.step_size[0];
   $("step").max = L.step_size[1];
   for (const el of document.querySelectorAll(".marching")) el.hidden = !view.info.marches;
-  if (window.Transfer && view.info.transfer) {
+  if (typeof Transfer !== "undefined" && view.info.transfer) {
     $("transfer").hidden = false;
     Transfer.build($("transfer-controls"), view.info.transfer, view.state.transfer, (preview) => requestRender(preview));
   }
