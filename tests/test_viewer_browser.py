@@ -249,3 +249,125 @@ def test_saved_scene_renders_the_displayed_image(page, viewer, scenes):
     page.click("text=PNG")
     page.wait_for_function("document.getElementById('save-result').textContent.includes('from-browser.png')")
     np.testing.assert_array_equal(np.array(mi.Bitmap(os.path.join(scenes, "from-browser.png"))), shown)
+
+
+# ---------------------------------------------------------------------- the transfer function
+
+@pytest.fixture(scope="module")
+def classified(scenes):
+    v = mitvol.viewer.serve(os.path.join(scenes, "marschner_lobb.xml"), defines={"res": str(RES)},
+                            block=False, quiet=True, state_path=False)
+    yield v
+    v.stop()
+
+
+@pytest.fixture
+def cpage(browser, classified):
+    pg = browser.new_page()
+    errors = []
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    pg.goto(classified.url)
+    wait_idle(pg, 0)
+    yield pg
+    pg.close()
+    assert errors == []
+
+
+def compiled_kernels(pg):
+    """Kernels the server compiled per render response, collected from here on."""
+    counts = []
+    pg.on("response", lambda r: r.url.endswith("/api/render") and r.status == 200
+          and counts.append(int(r.headers["x-kernels-compiled"])))
+    return counts
+
+
+def drag_slider(pg, selector, fraction):
+    """Drag a range input's thumb with the mouse to ``fraction`` of its track."""
+    box = pg.locator(selector).bounding_box()
+    value = float(pg.input_value(selector))
+    lo, hi = float(pg.get_attribute(selector, "min")), float(pg.get_attribute(selector, "max"))
+    y = box["y"] + box["height"] / 2
+    thumb = 8                                  # Chromium's thumb: the track is inset by half its width
+    x0 = box["x"] + thumb + (box["width"] - 2 * thumb) * (value - lo) / (hi - lo)
+    x1 = box["x"] + thumb + (box["width"] - 2 * thumb) * fraction
+    pg.mouse.move(x0, y)
+    pg.mouse.down()
+    for i in range(1, 7):
+        pg.mouse.move(x0 + (x1 - x0) * i / 6, y)
+        time.sleep(0.03)
+    pg.mouse.up()
+
+
+def test_mid_slider_and_colour_change_the_image_and_the_server_transfer(cpage, classified):
+    request(classified.url + "api/render", "POST", {"preview": True})      # both sizes compiled before
+    compiled = compiled_kernels(cpage)
+    before = shown_image(cpage)
+    assert cpage.is_visible("#transfer") and cpage.is_visible("#tf-bar")
+    n = shown_request(cpage)
+    # The scene's opacity lies about u = 0.5: with the mid colour above it, the low colour shows.
+    drag_slider(cpage, "#tf-mid-position", 0.8)
+    n = wait_idle(cpage, n)
+    mid = cpage.evaluate("window.viewerState().transfer.mid_position")
+    assert 0.7 < mid < 0.9
+    assert cpage.inner_text("#tf-mid-position-value") == f"{mid:.3f}"
+    tf = server_values(classified)["transfer"]
+    assert tf["mid_position"] == pytest.approx(mid, abs=1e-6)
+    after_mid = shown_image(cpage)
+    assert not np.array_equal(after_mid, before)
+
+    cpage.fill("#tf-low", "#336699")          # a colour picker's value: sRGB
+    wait_idle(cpage, n)
+    tf = server_values(classified)["transfer"]
+    srgb = np.array([0x33, 0x66, 0x99]) / 255
+    linear = np.where(srgb <= 0.04045, srgb / 12.92, ((srgb + 0.055) / 1.055) ** 2.4)
+    assert tf["low"] == pytest.approx(linear.tolist(), abs=1e-6)
+    assert not np.array_equal(shown_image(cpage), after_mid)
+    assert compiled and all(c == 0 for c in compiled), compiled   # no kernel for a transfer change
+    # The colour bar shows the new low colour at its left end.
+    left = cpage.evaluate("Array.from(document.getElementById('tf-bar').getContext('2d').getImageData(13, 10, 1, 1).data)")
+    assert left[:3] == pytest.approx([0x33, 0x66, 0x99], abs=2)
+
+
+def test_dragging_an_opacity_point_and_the_scale(cpage, classified):
+    before = shown_image(cpage)
+    pts = cpage.evaluate("window.viewerState().transfer.opacity")
+    peak = max(range(len(pts)), key=lambda i: pts[i][1])
+    c = cpage.locator("#tf-plot")
+    box = c.bounding_box()
+    size = cpage.evaluate("[document.getElementById('tf-plot').width, document.getElementById('tf-plot').height]")
+    y_max = 1.25 * pts[peak][1]
+    pad = 12
+    cx = box["x"] + (pad + pts[peak][0] * (size[0] - 2 * pad)) * box["width"] / size[0]
+    cy = box["y"] + (size[1] - pad - pts[peak][1] / y_max * (size[1] - 2 * pad)) * box["height"] / size[1]
+    n = shown_request(cpage)
+    cpage.mouse.move(cx, cy)
+    cpage.mouse.down()
+    for i in range(1, 6):
+        cpage.mouse.move(cx, cy + 8 * i)       # down: less opaque
+        time.sleep(0.03)
+    cpage.mouse.up()
+    n = wait_idle(cpage, n)
+    new = cpage.evaluate("window.viewerState().transfer.opacity")
+    assert len(new) == len(pts) and new[peak][1] < 0.9 * pts[peak][1]
+    assert new[peak][0] == pytest.approx(pts[peak][0], abs=0.02)
+    tf = server_values(classified)["transfer"]
+    assert tf["opacity_values"][peak] == pytest.approx(new[peak][1], rel=1e-5)
+    assert not np.array_equal(shown_image(cpage), before)
+    cpage.fill("#tf-scale-number", "12.5")
+    cpage.press("#tf-scale-number", "Enter")
+    wait_idle(cpage, n)
+    assert server_values(classified)["transfer"]["scale"] == 12.5
+
+
+def test_transfer_function_is_saved_with_the_scene(cpage, classified, scenes):
+    n = shown_request(cpage)
+    cpage.fill("#tf-high", "#10e040")
+    n = wait_idle(cpage, n)
+    drag_slider(cpage, "#tf-mid-position", 0.3)
+    wait_idle(cpage, n)
+    shown = shown_image(cpage)
+    cpage.fill("#save-name", "ml-browser")
+    cpage.click("text=Scene XML")
+    cpage.wait_for_function("document.getElementById('save-result').textContent.startsWith('saved')")
+    scene = mi.load_file(os.path.join(scenes, "ml-browser.xml"))
+    np.testing.assert_array_equal(srgb8(mi.render(scene)), shown)

@@ -369,3 +369,88 @@ def test_schema_messages_name_parameter_value_and_expectation(viewer):
 def test_kernel_history_flag_is_restored():
     # The worker records kernels in its own scope only.
     assert not dr.flag(dr.JitFlag.KernelHistory)
+
+
+# ---------------------------------------------------------------------- the transfer function
+
+@pytest.fixture(scope="module")
+def classified(scenes):
+    v = mitvol.viewer.serve(os.path.join(scenes, "marschner_lobb.xml"), defines={"res": str(RES)},
+                            state_path=False, block=False, quiet=True)
+    yield v
+    v.stop()
+
+
+def test_transfer_state_comes_from_the_scene(classified):
+    info = request(classified.url + "api/state").json()
+    t = info["state"]["transfer"]
+    assert t == {"kind": "threecolour", "low": [0.1, 0.2, 0.9], "mid": [1.0, 0.75, 0.3], "high": [0.9, 0.15, 0.1],
+                 "mid_position": 0.5, "opacity": [[0.0, 0.0], [0.45, 0.0], [0.5, 1.0], [0.55, 0.0], [1.0, 0.0]],
+                 "scale": 40.0}
+    editor = info["transfer"]
+    assert editor["kind"] == "threecolour" and editor["unit"] == "extinction"
+    assert editor["range"] == [0.0, 255.0]
+    assert len(editor["histogram"]) == 128 and sum(editor["histogram"]) == 41 ** 3
+
+
+def test_transfer_changes_reach_the_plugin_and_compile_no_kernel(classified):
+    first = decode_png(render(classified).body)
+    render(classified, {}, preview=True)
+    changes = [{"mid_position": 0.3}, {"low": "#ff0000"}, {"high": [0.0, 1.0, 0.2]},
+               {"opacity": [[0.0, 0.0], [0.4, 0.0], [0.5, 2.0], [0.6, 0.0], [1.0, 0.0]]}, {"scale": 15.0}]
+    for change in changes:
+        for preview in (True, False):
+            r = render(classified, {"transfer": change}, preview)
+            assert r.status == 200
+            assert r.headers["X-Kernels-Compiled"] == "0", change      # Dr.Jit's kernel history, server side
+    t = values(classified)["values"]["transfer"]
+    assert t["mid_position"] == pytest.approx(0.3)
+    assert t["low"] == [1.0, 0.0, 0.0]
+    assert t["high"] == pytest.approx([0.0, 1.0, 0.2])
+    assert t["opacity_positions"] == pytest.approx([0.0, 0.4, 0.5, 0.6, 1.0])
+    assert t["opacity_values"] == pytest.approx([0.0, 0.0, 2.0, 0.0, 0.0])
+    assert t["scale"] == 15.0
+    assert not np.array_equal(decode_png(render(classified).body), first)
+
+
+def test_transfer_saved_scene_renders_the_shown_image(classified, scenes):
+    state = {"transfer": {"mid_position": 0.42, "mid": "#20a0f0", "scale": 25.0,
+                          "opacity": [[0.0, 0.0], [0.3, 0.0], [0.5, 1.5], [0.7, 0.2], [1.0, 0.0]]},
+             "render": {"width": 40, "height": 40}}
+    shown = decode_png(render(classified, state).body)
+    r = request(classified.url + "api/save", "POST", {"state": state, "path": "ml-viewed.xml"})
+    assert r.status == 200
+    text = open(os.path.join(scenes, "ml-viewed.xml")).read()
+    assert '<float name="mid_position" value="0.42" />' in text
+    np.testing.assert_array_equal(srgb8(mi.render(mi.load_file(os.path.join(scenes, "ml-viewed.xml")))), shown)
+
+
+BAD_TRANSFERS = [
+    ({"low": "#12345"}, 'transfer.low = "#12345" is invalid: expected a colour "#rrggbb" or three linear RGB'),
+    ({"low": "#gg0000"}, "transfer.low"),
+    ({"mid": "red"}, "transfer.mid"),
+    ({"high": [1, 0]}, "transfer.high"),
+    ({"high": [1, 0, -0.5]}, "transfer.high"),
+    ({"mid_position": 1.5}, "transfer.mid_position = 1.5 is invalid: expected a number in [0, 1]"),
+    ({"mid_position": "0.5"}, "transfer.mid_position"),
+    ({"scale": -1}, "transfer.scale"),
+    ({"opacity": [[0.5, 1], [0.2, 0]]}, "transfer.opacity"),                  # not sorted
+    ({"opacity": [[0.5, 1], [0.5, 0], [0.5, 2]]}, "transfer.opacity"),        # three at one position
+    ({"opacity": [[0, 0], [1.5, 1]]}, "transfer.opacity"),
+    ({"opacity": [[0, -1]]}, "transfer.opacity"),
+    ({"opacity": []}, "transfer.opacity"),
+    ({"opacity": [[i / 99, 0] for i in range(100)]}, "transfer.opacity"),     # too many points
+    ({"kind": "colourmap"}, 'transfer.kind = "colourmap" is invalid: expected "threecolour"'),
+    ({"gamma": 2}, "transfer.gamma"),
+    ("red", "transfer"),
+]
+
+
+@pytest.mark.parametrize("change,message", BAD_TRANSFERS, ids=[m.split(" ")[0] + str(i)
+                                                                 for i, (_, m) in enumerate(BAD_TRANSFERS)])
+def test_bad_transfer_input_is_refused(classified, change, message):
+    before = values(classified)["values"]["transfer"]
+    r = render(classified, {"transfer": change})
+    assert r.status == 400 and message in r.json()["error"], r.body
+    assert render(classified).status == 200
+    assert values(classified)["values"]["transfer"] == before
