@@ -342,6 +342,20 @@ def test_edits_between_renders_compile_nothing_new_and_show(kernel_history, clas
         np.testing.assert_allclose(img[4, 4], predicted(), rtol=1e-5, err_msg=str(values))
 
 
+@pytest.mark.parametrize("step", [0.01, 0.1, 0.37])
+def test_per_sample_opacity_is_corrected_to_any_step(step):
+    # α = 0.3 per sample at Δt₀ = 0.1: through ℓ = 2 the transmittance must be
+    # (1 - α)^(ℓ/Δt₀), whatever the marcher's step
+    dt0, alpha = 0.1, 0.3
+    tf = transfer.Piecewise(colour=[(0.0, (1.0, 0.5, 0.25))], opacity=[(0.0, alpha)],
+                            opacity_unit="alpha", unit_distance=dt0)
+    sc = scene(classified_volume(np.full((2, 2, 2), 0.5), tf, value_range=(0, 1)), orthographic_along_x(),
+               integrator={"type": "raymarch", "jitter": False, "opacity_threshold": 1.0, "step_size": step})
+    tr = (1.0 - alpha) ** (2.0 / dt0)
+    expected = np.array([1.0, 0.5, 0.25]) * (1.0 - tr) + tr * np.array([0.2, 0.5, 0.9])
+    np.testing.assert_allclose(rgb(mi.render(sc))[1, 1], expected, rtol=1e-5)
+
+
 # ---------------------------------------------------------------------- pre- vs post-classification
 
 
@@ -431,6 +445,15 @@ def test_nan_intensities_classify_as_zero_and_give_no_nan_pixels():
             assert np.all(np.isfinite(rgb(mi.render(vp))))
 
 
+@pytest.mark.parametrize("m", [0.0, 1.0])
+def test_degenerate_mid_position_renders_without_nan(m):
+    data = np.linspace(0, 1, 4 * 4 * 4).reshape(4, 4, 4)       # every u from 0 to 1
+    for classification in ("post", "pre"):
+        tf = transfer.ThreeColour(mid_position=m, opacity=[(0, 0.5), (1, 2)])
+        img = rgb(mi.render(scene(classified_volume(data, tf, classification=classification), perspective(res=16))))
+        assert np.all(np.isfinite(img)) and img.std() > 1e-3
+
+
 def medium_dict(**items):
     base = {"type": "classified",
             "volume": {"type": "gridvolume", "data": mi.TensorXf(np.linspace(0, 1, 8, dtype=np.float32)
@@ -505,6 +528,15 @@ def test_medium_builds_from_xml_with_a_grid_file(tmp_path):
 
 
 MY_SCENES = ["tf_three_colour.xml", "tf_piecewise.xml", "tf_colour_map.xml"]
+
+
+def test_phantom_data_matches_its_generator():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_tf_data", os.path.join(SCENES, "data", "make_tf_data.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert module.main(["--check"]) == 0
 
 
 @pytest.mark.parametrize("name", MY_SCENES)
