@@ -232,6 +232,7 @@ class ClassifiedMedium(mi.Medium):
 
         # None: follow the data's own min/max (also after the data changes)
         self._user_range = [props.get("range_min", None), props.get("range_max", None)]
+        self._cached_data_range = None
         self.range_min = mi.Float(0.0)
         self.range_max = mi.Float(1.0)
         self.majorant = mi.Float(0.0)
@@ -253,6 +254,12 @@ class ClassifiedMedium(mi.Medium):
         if not (math.isfinite(scale) and scale >= 0.0):
             raise ValueError(f"{self.plugin}: scale = {scale} is invalid: expected a finite value >= 0")
 
+    def _data_range(self) -> tuple[float, float]:
+        """The data's min and max, cached until the volume changes (a pass over every voxel)."""
+        if self._cached_data_range is None:
+            self._cached_data_range = data_range(self.volume, self.plugin)
+        return self._cached_data_range
+
     def _resolve_range(self) -> tuple[float, float, float, float]:
         """The range in use and the data's own: ``(min, max, data_min, data_max)``."""
         user_min, user_max = self._user_range
@@ -264,11 +271,11 @@ class ClassifiedMedium(mi.Medium):
                 raise ValueError(f"{self.plugin}: range_min = {user_min} >= range_max = {user_max}: "
                                  "expected range_min < range_max")
             try:
-                data_min, data_max = data_range(self.volume, self.plugin)
+                data_min, data_max = self._data_range()
             except ValueError:                      # the range is known; data only tightens the majorant
                 data_min, data_max = user_min, user_max
             return float(user_min), float(user_max), data_min, data_max
-        data_min, data_max = data_range(self.volume, self.plugin)
+        data_min, data_max = self._data_range()
         lo = data_min if user_min is None else float(user_min)
         hi = data_max if user_max is None else float(user_max)
         if not lo < hi:
@@ -377,6 +384,8 @@ class ClassifiedMedium(mi.Medium):
                 self._user_range[k] = float(dr.slice(value))
         if "scale" in keys:
             self._check_scale(float(dr.slice(self.scale)))
+        if "volume" in keys:
+            self._cached_data_range = None
         self._update()
 
     def to_string(self):
