@@ -241,10 +241,12 @@ class RenderService:
     def render(self, state: dict, preview: bool = False, seq: int = 0) -> Frame:
         """Render ``state`` now, in the calling thread (the worker, or a script with no server)."""
         w, h, spp = self.image_size(state, preview)
-        self.apply(state, (w, h))
         dr.kernel_history()     # clear what others left
         with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+            # The frame time counts writing the state into the plugins too: a transfer
+            # function's parameters_changed does work of its own (majorant, voxels).
             t0 = time.perf_counter()
+            self.apply(state, (w, h))
             image = mi.render(self.scene, sensor=self.sensor, spp=spp, seed=0)
             dr.eval(image)
             dr.sync_thread()

@@ -83,6 +83,14 @@ def check_opacity(name: str, value, v_max: float) -> list[list[float]]:
     return [[a, b] for a, b in zip(u, v)]
 
 
+def _opaque(value):
+    """``value`` in memory rather than as a literal: the plugins' checks read their
+    parameters back (``np.array``), and reading a literal compiles a kernel for
+    each new value."""
+    dr.make_opaque(value)
+    return value
+
+
 def _floats(x) -> list[float]:
     return [shortest_float32(v) for v in np.array(x, np.float64).ravel()]
 
@@ -152,14 +160,14 @@ class TransferAdapter:
         p = self.params
         for name in COLOURS:
             if name in t and t[name] != last.get(name):
-                p[f"transfer_function.{name}"] = mi.Color3f(*t[name])
+                p[f"transfer_function.{name}"] = _opaque(mi.Color3f(*t[name]))
         if "mid_position" in t and t["mid_position"] != last.get("mid_position"):
-            p["transfer_function.mid_position"] = t["mid_position"]
+            p["transfer_function.mid_position"] = _opaque(mi.Float(t["mid_position"]))
         if t["opacity"] != last.get("opacity"):
             p["transfer_function.opacity_positions"] = mi.Float([u for u, _ in t["opacity"]])
             p["transfer_function.opacity_values"] = mi.Float([v for _, v in t["opacity"]])
         if t["scale"] != last.get("scale"):
-            p["scale"] = t["scale"]
+            p["scale"] = _opaque(mi.Float(t["scale"]))
         p.update()
         self._applied = copy.deepcopy(t)
 

@@ -1,0 +1,139 @@
+"""Frame time of ``mitvol view`` after a transfer-function change, as the page sees it.
+
+A bonsai-sized volume (256³ uint8, ``mitvol.volumes.procedural.ct_like``) through a
+three-colour transfer function, 512×512, 1 sample per pixel, jitter off, served by
+the viewer on loopback. Each run posts one change to ``/api/render`` exactly as the
+page does (the mid position, a colour, an opacity point or the extinction scale,
+in turn) and waits for the PNG. Reported, as medians over the runs:
+
+* ``server``: the ``X-Render-Ms`` header: writing the state into the plugins
+  (the medium's ``parameters_changed``) and rendering, until the image is evaluated;
+* ``round trip``: from the request to the last byte of the PNG at the client
+  (adds validation, the PNG encoding and HTTP on loopback);
+
+and the kernels compiled during the runs (must be 0), from the server's Dr.Jit
+kernel history. A camera orbit and a preview are measured the same way, for
+comparison. Run: ``python benchmarks/viewer_frame_time.py [--runs 15]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import tempfile
+import time
+import urllib.request
+
+SCENE = """<scene version="3.0.0">
+    <integrator type="raymarch"><boolean name="jitter" value="false"/></integrator>
+    <sensor type="perspective">
+        <float name="fov" value="35"/>
+        <transform name="to_world"><lookat origin="3.2, -2.0, 1.2" target="0, 0, 0" up="0, 0, 1"/></transform>
+        <sampler type="independent"><integer name="sample_count" value="1"/></sampler>
+        <film type="hdrfilm">
+            <integer name="width" value="512"/><integer name="height" value="512"/>
+            <rfilter type="box"/>
+        </film>
+    </sensor>
+    <shape type="volumebox">
+        <string name="filename" value="ct_like_256x256x256_uint8.raw"/>
+        <float name="spacing" value="0.0078125"/>
+        <medium type="classified" name="interior">
+            <volume type="datavolume" name="volume">
+                <string name="filename" value="ct_like_256x256x256_uint8.raw"/>
+                <float name="spacing" value="0.0078125"/>
+            </volume>
+            <texture type="threecolour" name="transfer_function">
+                <rgb name="low" value="0.3, 0.15, 0.05"/>
+                <rgb name="mid" value="0.2, 0.6, 0.1"/>
+                <rgb name="high" value="0.9, 0.9, 0.8"/>
+                <float name="mid_position" value="0.5"/>
+                <string name="opacity" value="0 0, 0.15 0, 0.3 0.6, 1 1"/>
+            </texture>
+            <float name="range_min" value="0"/>
+            <float name="range_max" value="255"/>
+            <float name="scale" value="30"/>
+        </medium>
+    </shape>
+    <emitter type="constant"><rgb name="radiance" value="0.02"/></emitter>
+</scene>
+"""
+
+
+def post(url: str, body: dict) -> tuple[float, float, int]:
+    """(server ms, round-trip ms, kernels compiled) of one render request."""
+    req = urllib.request.Request(url + "api/render", data=json.dumps(body).encode(),
+                                 headers={"Content-Type": "application/json"})
+    t0 = time.perf_counter()
+    with urllib.request.urlopen(req, timeout=300) as r:
+        r.read()
+        rtt = 1000.0 * (time.perf_counter() - t0)
+        return float(r.headers["X-Render-Ms"]), rtt, int(r.headers["X-Kernels-Compiled"])
+
+
+def measure(url: str, bodies, runs: int) -> dict:
+    server, rtt, compiled = [], [], 0
+    for i in range(runs):
+        s, r, c = post(url, bodies(i))
+        server.append(s)
+        rtt.append(r)
+        compiled += c
+    return {"server_ms": statistics.median(server), "round_trip_ms": statistics.median(rtt),
+            "server_min_ms": min(server), "server_max_ms": max(server), "compiled": compiled, "runs": runs}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--runs", type=int, default=15)
+    args = parser.parse_args(argv)
+
+    import numpy as np
+
+    import mitvol  # noqa: F401  (selects libLLVM, registers the plugins)
+    import mitvol.viewer
+    from mitvol.volumes.procedural import ct_like
+
+    folder = tempfile.mkdtemp(prefix="mitvol-viewer-bench-")
+    (np.clip(ct_like(256), 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8).tofile(
+        os.path.join(folder, "ct_like_256x256x256_uint8.raw"))
+    scene = os.path.join(folder, "ct_like_256.xml")
+    with open(scene, "w") as f:
+        f.write(SCENE)
+
+    viewer = mitvol.viewer.serve(scene, block=False, state_path=False, quiet=True)
+    try:
+        url = viewer.url
+        post(url, {"state": {}})                                  # compiles the 512² kernel
+        post(url, {"state": {}, "preview": True})                 # and the preview's
+        for k in range(3):                                        # warm the caches
+            post(url, {"state": {"transfer": {"mid_position": 0.4 + 0.05 * k}}})
+        tf_changes = [
+            lambda i: {"mid_position": 0.3 + 0.02 * (i % 10)},
+            lambda i: {"low": [0.3, 0.1 + 0.01 * (i % 10), 0.05]},
+            lambda i: {"opacity": [[0, 0], [0.15, 0], [0.3, 0.4 + 0.02 * (i % 10)], [1, 1]]},
+            lambda i: {"scale": 20.0 + i},
+        ]
+        results = {
+            "transfer function, 512x512": measure(
+                url, lambda i: {"state": {"transfer": tf_changes[i % 4](i)}}, args.runs),
+            "camera orbit, 512x512": measure(
+                url, lambda i: {"state": {"camera": {"origin": [3.2 * np.cos(0.05 * i), -2.0 - 0.05 * i, 1.2]}}},
+                args.runs),
+            "transfer function, preview 160x160": measure(
+                url, lambda i: {"state": {"transfer": tf_changes[i % 4](i)}, "preview": True}, args.runs),
+        }
+    finally:
+        viewer.stop()
+    print(f"{'change':38} {'server ms':>10} {'round trip ms':>14} {'min..max ms':>14} {'compiled':>9}")
+    for name, r in results.items():
+        print(f"{name:38} {r['server_ms']:10.1f} {r['round_trip_ms']:14.1f} "
+              f"{r['server_min_ms']:6.1f}..{r['server_max_ms']:<6.1f} {r['compiled']:9d}")
+    print(json.dumps(results))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
