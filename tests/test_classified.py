@@ -473,6 +473,7 @@ def medium_dict(**items):
     ({"volume": {"type": "gridvolume", "data": mi.TensorXf(np.zeros((2, 2, 2, 3), np.float32))}},
      r"the volume has 3 channels: expected one"),
     ({"transfer_function": {"type": "checkerboard"}}, r"expected one of mitvol's transfer functions"),
+    ({"transfer_functon": {"type": "threecolour"}}, r'unknown nested object "transfer_functon"'),
 ])
 def test_bad_medium_parameters_are_named(items, message):
     with raises(message):

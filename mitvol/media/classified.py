@@ -204,6 +204,7 @@ class ClassifiedMedium(mi.Medium):
     def __init__(self, props: mi.Properties):
         super().__init__(props)
         self.plugin = props.plugin_name() or "classified"
+        self._check_nested_objects(props)
         self.volume = props.get("volume", None)
         if not isinstance(self.volume, mi.Volume):
             raise ValueError(f'{self.plugin}: "volume" = {self.volume!r} is invalid: expected a nested '
@@ -249,6 +250,21 @@ class ClassifiedMedium(mi.Medium):
         self._update()
 
     # ------------------------------------------------------------------ set-up at the edges
+
+    #: Nested objects the medium takes. Mitsuba's loader reports unused plain
+    #: properties but silently drops unused nested objects, so a misspelt
+    #: <texture name="transfer_functon"> would leave the default transfer function.
+    NESTED_OBJECTS = ("volume", "transfer_function")
+
+    def _check_nested_objects(self, props):
+        for key in props.keys():
+            if props.type(key) != mi.Properties.Type.Object or key in self.NESTED_OBJECTS:
+                continue
+            value = props[key]
+            if isinstance(value, mi.PhaseFunction):           # the Medium base class takes it
+                continue
+            raise ValueError(f'{self.plugin}: unknown nested object "{key}" ({value.class_name()}): '
+                             f"expected one of {self.NESTED_OBJECTS}")
 
     def _check_scale(self, scale):
         if not (math.isfinite(scale) and scale >= 0.0):
