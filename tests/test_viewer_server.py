@@ -192,6 +192,22 @@ def test_only_its_own_assets_are_served(viewer):
     assert request(viewer.url + "api/state", "DELETE").status == 405
 
 
+def test_a_failing_render_is_reported_and_the_state_restored(viewer, monkeypatch):
+    assert render(viewer, {"render": {"spp": 2}}).status == 200
+    good = request(viewer.url + "api/state").json()["state"]
+    real = viewer.service.render
+
+    def fail_once(*args, **kwargs):
+        monkeypatch.setattr(viewer.service, "render", real)
+        raise RuntimeError("the renderer failed on purpose")
+
+    monkeypatch.setattr(viewer.service, "render", fail_once)
+    r = render(viewer, {"render": {"spp": 3}})
+    assert r.status == 500 and "the renderer failed on purpose" in r.json()["error"]
+    assert request(viewer.url + "api/state").json()["state"] == good
+    assert render(viewer).status == 200
+
+
 def test_requests_for_other_host_names_are_refused(viewer):
     # DNS rebinding: a page of another site reaching the loopback port under its own name.
     r = request(viewer.url + "api/state", headers={"Host": "attacker.example:80"})

@@ -139,6 +139,7 @@ class RenderService:
         self.default_state = self._scene_state(0.5 * (lo + hi))
         self.state_file = StateFile(state_path)
         self.state = self.state_file.load(self.schema, self.default_state)
+        self._good_state = self.state
 
         self.last_values = None
         self.stats = {"renders": 0, "dropped": 0, "compiled": 0, "saves": 0}
@@ -234,9 +235,21 @@ class RenderService:
                         self.state_file.save(ticket.state)
                 else:
                     result = self._save(ticket)
+                self._good_state = ticket.state
                 ticket.finish(result)
             except Exception as e:       # reported to the request; the worker goes on
+                self._recover(ticket)
                 ticket.finish(error=e)
+
+    def _recover(self, failed: Ticket) -> None:
+        """After a failed render: the current state goes back to the last one that
+        rendered (unless a newer request replaced it), and the transfer function is
+        written in full next time (the failure may have left it half updated)."""
+        with self._cond:
+            if self.state is failed.state:
+                self.state = self._good_state
+        if self.transfer is not None:
+            self.transfer.invalidate()
 
     def render(self, state: dict, preview: bool = False, seq: int = 0) -> Frame:
         """Render ``state`` now, in the calling thread (the worker, or a script with no server)."""

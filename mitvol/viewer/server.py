@@ -212,7 +212,7 @@ class Viewer:
         self.host, self.port = host, self._server.server_port
         shown = f"[{host}]" if ":" in host else host
         self.url = f"http://{shown}:{self.port}/"
-        self._thread = None
+        self._thread = None           # the thread that serves, once serving
         self._stopped = False
 
     def start(self) -> "Viewer":
@@ -221,20 +221,23 @@ class Viewer:
         return self
 
     def serve_forever(self) -> None:
+        self._thread = threading.current_thread()
         try:
             self._server.serve_forever()
         finally:
             self.stop()
 
     def stop(self) -> None:
-        """Stop serving: refuse waiting renders, end the worker, close the socket."""
+        """Stop serving: refuse waiting renders, end the worker, close the socket.
+        From any thread, also from a request handler's or the serving one's."""
         if self._stopped:
             return
         self._stopped = True
         self.service.stop()
-        if self._thread is not None:
-            self._server.shutdown()
-            self._thread.join(30)
+        serving = self._thread
+        if serving is not None and serving is not threading.current_thread():
+            self._server.shutdown()      # returns once serve_forever has returned
+            serving.join(30)
         self._server.server_close()
 
     def __enter__(self):

@@ -157,6 +157,7 @@ class TransferAdapter:
         last = self._applied or {}
         if t == last:
             return
+        self._applied = None        # until the update below succeeds
         p = self.params
         for name in COLOURS:
             if name in t and t[name] != last.get(name):
@@ -170,6 +171,10 @@ class TransferAdapter:
             p["scale"] = _opaque(mi.Float(t["scale"]))
         p.update()
         self._applied = copy.deepcopy(t)
+
+    def invalidate(self) -> None:
+        """Forget what was written: the next :meth:`apply` writes every parameter."""
+        self._applied = None
 
     def values(self) -> dict:
         """What the plugins hold now, read back from ``mi.traverse`` (float32)."""
