@@ -337,7 +337,9 @@ def test_edits_between_renders_compile_nothing_new_and_show(kernel_history, clas
         state.update(change)
         jit = [k for k in kernels if k["type"] == dr.KernelType.JIT]
         compiled = [k for k in jit if not k["cache_hit"]]
-        assert jit and compiled == [], f"{values}: {len(compiled)} new kernels of {len(jit)}"
+        assert jit and compiled == [], (f"{values}: {len(compiled)} new kernels of {len(jit)}: " +
+                                        "; ".join(f"{k.get('operation_count')} ops, disk {k.get('cache_disk')}"
+                                                  for k in compiled))
         assert np.abs(img - before).max() > 1e-3, f"{values}: the image did not change"
         np.testing.assert_allclose(img[4, 4], predicted(), rtol=1e-5, err_msg=str(values))
 
@@ -393,6 +395,58 @@ def test_pre_classification_follows_transfer_function_edits():
     params.update()
     assert np.array(medium.eval_ea(p, None, True)[0])[0] == pytest.approx(5.0)
     assert float(dr.slice(medium.majorant)) == pytest.approx(5.0, rel=1e-4)
+
+
+# ---------------------------------------------------------------------- empty-space skipping
+
+
+def phantom_scene(classification, skip, tf, to_world=None, grid_to_world=None):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_tf_data", os.path.join(SCENES, "data", "make_tf_data.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    volume = classified_volume(module.phantom(64), tf, to_world=to_world, value_range=(0, 255), scale=3,
+                               classification=classification)
+    if grid_to_world is not None:
+        volume["interior"]["volume"]["to_world"] = grid_to_world
+    return scene(volume, perspective(res=24), background=(0.03, 0.03, 0.03),
+                 integrator={"type": "raymarch", "jitter": False, "skip_empty": skip, "aovs": "n:steps"})
+
+
+@pytest.mark.parametrize("classification", ["post", "pre"])
+def test_skipping_follows_the_transfer_function_and_changes_no_pixel(kernel_history, classification):
+    tf = transfer.ThreeColour(mid_position=0.5, opacity=[(0, 0), (0.15, 0), (0.3, 0.15), (0.85, 4), (1, 4)])
+    skipping, marching = (phantom_scene(classification, skip, tf) for skip in (True, False))
+    a, b = np.array(mi.render(skipping)), np.array(mi.render(marching))
+    assert np.array_equal(a[..., :3], b[..., :3])
+    assert a[..., 3].mean() < 0.75 * b[..., 3].mean()        # the air around the head is jumped over
+
+    # Make the air visible: no brick may be skipped any more, and nothing recompiles
+    params = mi.traverse(skipping)
+    with kernel_history() as kernels:
+        params["volume.interior_medium.transfer_function.opacity_values"] = mi.Float([0.3, 0.3, 0.15, 4, 4])
+        params.update()
+        a = np.array(mi.render(skipping))
+    assert not [k for k in kernels if k["type"] == dr.KernelType.JIT and not k["cache_hit"]]
+    params = mi.traverse(marching)
+    params["volume.interior_medium.transfer_function.opacity_values"] = mi.Float([0.3, 0.3, 0.15, 4, 4])
+    params.update()
+    b = np.array(mi.render(marching))
+    assert np.array_equal(a[..., :3], b[..., :3])
+    assert a[..., 3].mean() == b[..., 3].mean()
+
+
+def test_no_skipping_where_the_grid_does_not_fill_its_box():
+    # A grid turned 90° about z in an axis-aligned cube has the same bounding box,
+    # but its bricks are not the box's; and a grid over half the box is not either.
+    tf = transfer.ThreeColour(opacity=[(0, 0), (0.15, 0), (0.3, 0.15), (0.85, 4), (1, 4)])
+    fills = T().translate([-1, -1, -1]).scale(2)
+    for grid in (T().rotate([0, 0, 1], 90) @ fills, T().scale([1, 1, 0.5]) @ fills):
+        skipping, marching = (phantom_scene("post", skip, tf, grid_to_world=grid) for skip in (True, False))
+        medium = [s for s in skipping.shapes() if s.interior_medium() is not None][0].interior_medium()
+        assert medium.brick_grid(np.eye(4)) is None
+        assert np.array_equal(np.array(mi.render(skipping)), np.array(mi.render(marching)))
 
 
 # ---------------------------------------------------------------------- data range and bad input

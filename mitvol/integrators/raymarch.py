@@ -86,7 +86,8 @@ class _Volume:
         """Brick occupancy: the medium's own (mitvol media, which classify it), or,
         for a Mitsuba grid medium that fills the box, from its extinction data."""
         if hasattr(self.medium, "brick_grid"):
-            return self.medium.brick_grid()
+            # The box's frame, so that the medium offers bricks only where its grid fills it
+            return self.medium.brick_grid(self.to_world)
         data = ea_media.extinction_grid(self.medium)
         if data is None:
             return None

@@ -9,9 +9,13 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..skipping import BRICK_SIZE, BrickGrid, dilated_brick_reduce
 from ..transfer.base import clamp_unit
 
 CLASSIFICATIONS = ("post", "pre")
+
+#: The map from a box's [-1, 1]³ to a grid's [0, 1]³ when the grid fills the box.
+CUBE_TO_UNIT = np.array([[0.5, 0, 0, 0.5], [0, 0.5, 0, 0.5], [0, 0, 0.5, 0.5], [0, 0, 0, 1.0]])
 
 #: volpath needs a majorant that no sample exceeds; float32 rounding in the kernel can
 #: exceed the float64 bound by an ulp or two.
@@ -238,11 +242,13 @@ class ClassifiedMedium(mi.Medium):
         self.range_max = mi.Float(1.0)
         self.majorant = mi.Float(0.0)
 
+        self._grid_to_local = None          # measured when first needed (see grid_to_local)
+        self._bricks = {}                   # box to_world bytes -> BrickGrid or None, until an update
         if self.classification == "pre":
             if "data" not in mi.traverse(self.volume).keys():
                 raise ValueError(f'{self.plugin}: classification = "pre" needs a grid volume (with '
                                  f"voxel data): {self.volume.class_name()} has none")
-            self._to_local = mi.Transform4f(grid_to_local(self.volume, self.plugin).astype(np.float32))
+            self._to_local = mi.Transform4f(self._voxel_map().astype(np.float32))
             self._texture = None
 
         self.m_is_homogeneous = False
@@ -303,8 +309,16 @@ class ClassifiedMedium(mi.Medium):
             lo, hi = widened
         return lo, hi, data_min, data_max
 
+    def _voxel_map(self) -> np.ndarray:
+        """The grid's world → texture-coordinate map, measured once (to_world is not
+        a parameter, so it cannot change)."""
+        if self._grid_to_local is None:
+            self._grid_to_local = grid_to_local(self.volume, self.plugin)
+        return self._grid_to_local
+
     def _update(self):
         """Range, pre-classified voxels and majorant, from the current parameters."""
+        self._bricks = {}
         lo, hi, data_min, data_max = self._resolve_range()
         # In place: mi.traverse() handed these very objects out, and later edits go to them
         mi.set_property(self.range_min, mi.Float(lo))
@@ -366,6 +380,47 @@ class ClassifiedMedium(mi.Medium):
 
     def voxel_resolution(self):
         return tuple(int(n) for n in self.volume.resolution())
+
+    def brick_grid(self, box_to_world=None):
+        """Empty-space skipping for the marcher: which bricks of ``BRICK_SIZE³`` voxels
+        have zero extinction, classified by the current transfer function.
+
+        The bricks live in the frame of the box ``box_to_world·[-1, 1]³``, so they are
+        only offered when the grid fills that box exactly; otherwise (or for a volume
+        without voxels) None, and every step is marched. A brick is empty when the
+        extinction is 0 over its trilinear footprint (the voxels its points blend,
+        see :mod:`mitvol.skipping`): post-classification, when the transfer function's
+        extinction is 0 over the footprint's whole intensity interval, widened by a
+        few float32 ulps so that the kernel's rounding cannot reach a non-zero value;
+        pre-classification, when the classified voxels are 0. Skipping then changes
+        no sample that contributes. Recomputed after every parameter change.
+        """
+        if box_to_world is None or "data" not in mi.traverse(self.volume).keys():
+            return None
+        box_to_world = np.asarray(box_to_world, np.float64)
+        key = box_to_world.tobytes()
+        if key not in self._bricks:
+            fills = np.allclose(self._voxel_map() @ box_to_world, CUBE_TO_UNIT, rtol=0, atol=1e-5)
+            self._bricks[key] = BrickGrid(self._occupancy()) if fills else None
+        return self._bricks[key]
+
+    def _occupancy(self) -> np.ndarray:
+        """Per brick (z, y, x): whether any extinction reaches it (numpy, at the edges)."""
+        if float(dr.slice(self.scale)) == 0.0:
+            data = np.array(mi.traverse(self.volume)["data"])
+            return np.zeros(dilated_brick_reduce(data[..., 0], BRICK_SIZE).shape, bool)
+        if self.classification == "pre":
+            σ = np.array(self._texture.tensor())[..., 3]
+            return dilated_brick_reduce(σ, BRICK_SIZE) > 0.0
+        lo, hi = float(dr.slice(self.range_min)), float(dr.slice(self.range_max))
+        data = np.array(mi.traverse(self.volume)["data"], np.float64)[..., 0]
+        data = np.where(np.isnan(data), lo, data)                  # NaN classifies as u = 0
+        u_lo = (dilated_brick_reduce(data, BRICK_SIZE, np.minimum) - lo) / (hi - lo)
+        u_hi = (dilated_brick_reduce(data, BRICK_SIZE, np.maximum) - lo) / (hi - lo)
+        margin = 1e-6 * (1.0 + np.abs(lo) / (hi - lo))            # float32 rounding of u, with room
+        u_lo = np.clip(u_lo - margin, 0.0, 1.0)
+        u_hi = np.clip(u_hi + margin, 0.0, 1.0)
+        return self.transfer_function.max_extinction(u_lo, u_hi) > 0.0
 
     # ------------------------------------------------------------------ Mitsuba medium interface
 

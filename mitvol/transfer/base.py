@@ -64,8 +64,9 @@ class TransferFunction(mi.Texture):
         """Extinction ``σ(u)`` (``mi.Float``, inverse world units) of intensities ``u`` (not NaN)."""
         return self.opacity.eval(u)
 
-    def max_extinction(self, lo: float = 0.0, hi: float = 1.0) -> float:
-        """Upper bound of ``σ(u)`` for ``u ∈ [lo, hi]`` (a Python float)."""
+    def max_extinction(self, lo=0.0, hi=1.0):
+        """Upper bound of ``σ(u)`` for ``u ∈ [lo, hi]``: a float, or a numpy array for
+        arrays of intervals (one per brick, for empty-space skipping)."""
         return self.opacity.max_extinction(lo, hi)
 
     # ------------------------------------------------------------------ texture interface

@@ -100,14 +100,15 @@ class OpacityFunction:
             return alpha_to_extinction(value, self.unit_distance)
         return value
 
-    def max_extinction(self, lo: float, hi: float) -> float:
-        """An upper bound of ``σ(u)`` over ``u ∈ [lo, hi]`` (numpy, for majorants)."""
+    def max_extinction(self, lo, hi):
+        """An upper bound of ``σ(u)`` over ``u ∈ [lo, hi]`` (numpy, for majorants and
+        empty-space skipping; ``lo``, ``hi`` floats or arrays of intervals)."""
         value = max_piecewise(np.array(self.positions), np.array(self.values), lo, hi)
         if self.unit == "alpha":
-            # as alpha_to_extinction, in float64
+            # as alpha_to_extinction, in float64 (σ grows with α: the bound carries over)
             dt0 = float(dr.slice(self.unit_distance))
-            return -math.log(1.0 - min(value, 1.0 - 1e-7)) / dt0
-        return value
+            value = -np.log1p(-np.minimum(value, 1.0 - 1e-7)) / dt0
+        return float(value) if np.ndim(value) == 0 else value
 
     # ------------------------------------------------------------------ parameters
 

@@ -75,8 +75,9 @@ def eval_piecewise_np(positions, values, u):
     return values[i] + (values[i + 1] - values[i]) * w
 
 
-def max_piecewise(positions, values, lo: float, hi: float) -> float:
-    """Maximum of a one-channel piecewise-linear function over ``[lo, hi]`` (numpy).
+def max_piecewise(positions, values, lo, hi):
+    """Maximum of a one-channel piecewise-linear function over ``[lo, hi]`` (numpy;
+    ``lo`` and ``hi`` scalars or arrays of intervals).
 
     A piecewise-linear function is largest at a control point or at an end of the
     interval, so those are the candidates (at a step the left-hand value is included
@@ -84,9 +85,12 @@ def max_piecewise(positions, values, lo: float, hi: float) -> float:
     """
     positions = np.asarray(positions, np.float64)
     values = np.asarray(values, np.float64)
-    ends = eval_piecewise_np(positions, values, np.array([lo, hi]))
-    inside = values[(positions >= lo) & (positions <= hi)]
-    return float(np.max(np.concatenate([ends, inside])))
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    ends = np.maximum(eval_piecewise_np(positions, values, lo), eval_piecewise_np(positions, values, hi))
+    inside = (positions >= lo[..., None]) & (positions <= hi[..., None])
+    interior = np.where(inside, values, -np.inf).max(axis=-1)
+    result = np.maximum(ends, interior)
+    return float(result) if result.ndim == 0 else result
 
 
 # ---------------------------------------------------------------------- control points
