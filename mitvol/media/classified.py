@@ -178,7 +178,8 @@ class ClassifiedMedium(mi.Medium):
     emission–absorption (``eval_ea``). For Mitsuba's integrators (``volpath``) it is a
     purely absorbing medium with the same extinction (albedo 0, majorant the largest
     extinction the transfer function reaches over the data), so that they render its
-    transmittance.
+    transmittance. For ``raymarch``'s empty-space skipping it classifies bricks of
+    voxels by the transfer function (:meth:`brick_grid`).
 
     Intensities outside the range classify as its ends, NaN intensities as
     ``u = 0``. Constant data has an empty range: it is widened to ``[v, v + 1]``
