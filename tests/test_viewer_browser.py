@@ -371,3 +371,20 @@ def test_transfer_function_is_saved_with_the_scene(cpage, classified, scenes):
     cpage.wait_for_function("document.getElementById('save-result').textContent.startsWith('saved')")
     scene = mi.load_file(os.path.join(scenes, "ml-browser.xml"))
     np.testing.assert_array_equal(srgb8(mi.render(scene)), shown)
+
+
+def test_classification_order_switch(cpage, classified):
+    before = shown_image(cpage)
+    n = shown_request(cpage)
+    cpage.select_option("#tf-classification", "pre")
+    n = wait_idle(cpage, n)
+    assert server_values(classified)["transfer"]["classification"] == "pre"
+    assert not np.array_equal(shown_image(cpage), before)
+    cpage.reload()                                       # the switch is part of the state
+    wait_idle(cpage, 0)
+    assert cpage.input_value("#tf-classification") == "pre"
+    n = shown_request(cpage)
+    cpage.select_option("#tf-classification", "post")
+    wait_idle(cpage, n)
+    assert server_values(classified)["transfer"]["classification"] == "post"
+    np.testing.assert_array_equal(shown_image(cpage), before)

@@ -21,6 +21,7 @@ from viewer_tools import copy_scenes, decode_png, request, srgb8
 import mitvol.viewer
 from mitvol.viewer.render import RenderService, ServiceStopped, Superseded
 from mitvol.viewer.state import StateError
+from mitvol.viewer.transfer import shading_available
 
 RES = 48      # small renders: the test machine is shared
 
@@ -400,10 +401,14 @@ def classified(scenes):
 def test_transfer_state_comes_from_the_scene(classified):
     info = request(classified.url + "api/state").json()
     t = info["state"]["transfer"]
-    assert t == {"kind": "threecolour", "low": [0.1, 0.2, 0.9], "mid": [1.0, 0.75, 0.3], "high": [0.9, 0.15, 0.1],
-                 "mid_position": 0.5, "opacity": [[0.0, 0.0], [0.45, 0.0], [0.5, 1.0], [0.55, 0.0], [1.0, 0.0]],
-                 "scale": 40.0}
+    expected = {"kind": "threecolour", "low": [0.1, 0.2, 0.9], "mid": [1.0, 0.75, 0.3], "high": [0.9, 0.15, 0.1],
+                "mid_position": 0.5, "opacity": [[0.0, 0.0], [0.45, 0.0], [0.5, 1.0], [0.55, 0.0], [1.0, 0.0]],
+                "scale": 40.0, "classification": "post"}
+    if shading_available():
+        expected["shading"] = False
+    assert t == expected
     editor = info["transfer"]
+    assert editor["classifications"] == ["post", "pre"]
     assert editor["kind"] == "threecolour" and editor["unit"] == "extinction"
     assert editor["range"] == [0.0, 255.0]
     assert len(editor["histogram"]) == 128 and sum(editor["histogram"]) == 41 ** 3
@@ -458,6 +463,7 @@ BAD_TRANSFERS = [
     ({"opacity": [[i / 99, 0] for i in range(100)]}, "transfer.opacity"),     # too many points
     ({"kind": "colourmap"}, 'transfer.kind = "colourmap" is invalid: expected "threecolour"'),
     ({"gamma": 2}, "transfer.gamma"),
+    ({"classification": "mid"}, 'transfer.classification = "mid" is invalid: expected "post" or "pre"'),
     ("red", "transfer"),
 ]
 
@@ -470,3 +476,28 @@ def test_bad_transfer_input_is_refused(classified, change, message):
     assert r.status == 400 and message in r.json()["error"], r.body
     assert render(classified).status == 200
     assert values(classified)["values"]["transfer"] == before
+
+
+def test_classification_order_switch_reloads_and_renders_as_saved(classified, scenes):
+    base = {"render": {"width": 40, "height": 40}, "transfer": {"scale": 40.0, "classification": "post"}}
+    post = decode_png(render(classified, base).body)
+    start = request(classified.url + "api/state").json()["state"]
+    r = render(classified, {**base, "transfer": {"classification": "pre"}})
+    assert r.status == 200
+    pre = decode_png(r.body)
+    assert values(classified)["values"]["transfer"]["classification"] == "pre"
+    assert not np.array_equal(pre, post)                       # interpolated colours differ
+    assert np.abs(pre.astype(int) - post.astype(int)).mean() < 20    # but it is the same volume
+    # The camera and the transfer function still change without a kernel.
+    for change in ({"camera": {"origin": [2.0, 2.0, 2.4]}}, {"transfer": {"mid_position": 0.35}}):
+        r = render(classified, change)
+        assert r.status == 200 and r.headers["X-Kernels-Compiled"] == "0", change
+    shown = decode_png(render(classified).body)
+    assert request(classified.url + "api/save", "POST", {"path": "ml-pre.xml"}).status == 200
+    text = open(os.path.join(scenes, "ml-pre.xml")).read()
+    assert '<string name="classification" value="pre" />' in text
+    np.testing.assert_array_equal(srgb8(mi.render(mi.load_file(os.path.join(scenes, "ml-pre.xml")))), shown)
+    # Back to post: Dr.Jit's cache still has that kernel.
+    r = render(classified, start)
+    assert r.status == 200 and r.headers["X-Kernels-Compiled"] == "0"
+    np.testing.assert_array_equal(decode_png(r.body), post)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import collections
 import os
+import tempfile
 import threading
 import time
 
@@ -118,23 +119,14 @@ class RenderService:
         self.scene_path = os.path.abspath(scene_path)
         self.folder = os.path.dirname(self.scene_path)
         self.document = SceneDocument(self.scene_path, defines)
-        self.scene = mi.load_file(self.scene_path, **(defines or {}))
-        self.sensor = self.scene.sensors()[0]
-        self.sensor_params = mi.traverse(self.sensor)
-        if "to_world" not in self.sensor_params:
-            raise ValueError(f"scene {scene_path!r}: its sensor has no to_world: the viewer cannot move it")
-        integrator = self.scene.integrator()
-        if hasattr(integrator, "prepare_scene"):
-            # Resolves raymarch's default step size; it replaces the step's Dr.Jit
-            # variable, so the parameters are traversed after it.
-            integrator.prepare_scene(self.scene)
-        self.integrator_params = mi.traverse(integrator)
-        self.marches = "step_size" in self.integrator_params
-
+        self._load(self.scene_path, defines)
         lo, hi = _volume_bbox(self.scene)
         self.extent = float(np.linalg.norm(hi - lo)) or 1.0
+        self._transfer_factory = transfer_factory
         self.transfer = transfer_factory(self) if transfer_factory is not None else None
-        sections = {"transfer": self.transfer.validate} if self.transfer is not None else {}
+        # Through self: a structural change replaces the adapter (see _reload).
+        sections = {"transfer": lambda patch, base: self.transfer.validate(patch, base)} \
+            if self.transfer is not None else {}
         self.schema = Schema(self.extent, sections)
         self.default_state = self._scene_state(0.5 * (lo + hi))
         self.state_file = StateFile(state_path)
@@ -150,6 +142,33 @@ class RenderService:
         self._stopping = False
         self._worker = threading.Thread(target=self._run, name="mitvol-view-render", daemon=True)
         self._worker.start()
+
+    def _load(self, path: str, defines: dict[str, str] | None) -> None:
+        """Load the scene file at ``path`` and find what the viewer edits in it."""
+        self.scene = mi.load_file(path, **(defines or {}))
+        self.sensor = self.scene.sensors()[0]
+        self.sensor_params = mi.traverse(self.sensor)
+        if "to_world" not in self.sensor_params:
+            raise ValueError(f"scene {self.scene_path!r}: its sensor has no to_world: the viewer cannot move it")
+        integrator = self.scene.integrator()
+        if hasattr(integrator, "prepare_scene"):
+            # Resolves raymarch's default step size; it replaces the step's Dr.Jit
+            # variable, so the parameters are traversed after it.
+            integrator.prepare_scene(self.scene)
+        self.integrator_params = mi.traverse(integrator)
+        self.marches = "step_size" in self.integrator_params
+
+    def _reload(self, state: dict) -> None:
+        """Load the scene anew as ``state`` describes it: for what is fixed when a
+        scene loads (the classification order, shading). Compiles new kernels (once
+        per combination: Dr.Jit's cache keeps them)."""
+        with tempfile.TemporaryDirectory(prefix="mitvol-view-") as tmp:
+            path = os.path.join(tmp, os.path.basename(self.scene_path))
+            self.document.write_scene(path, state["camera"], state["render"],
+                                      lambda root: self.transfer.edit_xml(root, state["transfer"]))
+            self._load(path, None)
+        self.transfer = self._transfer_factory(self, previous=self.transfer,
+                                               shading=state["transfer"].get("shading"))
 
     # ------------------------------------------------------------------ the scene's own state
 
@@ -282,6 +301,8 @@ class RenderService:
 
     def apply(self, state: dict, size: tuple[int, int]) -> None:
         """Write ``state`` into the scene's parameters, as opaque values."""
+        if self.transfer is not None and self.transfer.structure(state["transfer"]) != self.transfer.structure():
+            self._reload(state)
         cam = state["camera"]
         p = self.sensor_params
         p["to_world"] = look_at_transform(cam["origin"], cam["target"], cam["up"])

@@ -99,7 +99,7 @@ class TransferAdapter:
     """Reads, checks and writes the transfer function of the scene's classified medium
     (the first one, if the scene has several)."""
 
-    def __init__(self, medium):
+    def __init__(self, medium, shading: bool | None, previous: "TransferAdapter | None" = None):
         self.medium = medium
         self.tf = medium.transfer_function
         self.kind = getattr(self.tf, "plugin", self.tf.class_name())
@@ -108,7 +108,12 @@ class TransferAdapter:
         self.value_max = 1.0 if self.unit == "alpha" else 1e6
         self.params = mi.traverse(medium)
         self._applied = None
-        self._histogram = self._intensity_histogram()
+        # Fixed when the scene loads; switching them loads it anew (RenderService._reload).
+        self.classification = getattr(medium, "classification", None)
+        self.classifications = (("post", "pre") if "volume.data" in self.params else ("post",)) \
+            if self.classification is not None else ()
+        self.shading = shading          # None: shading is not available
+        self._histogram = previous._histogram if previous is not None else self._intensity_histogram()
 
     # ------------------------------------------------------------------ state
 
@@ -123,8 +128,18 @@ class TransferAdapter:
         values = _floats(p["transfer_function.opacity_values"])
         state["opacity"] = [[u, v] for u, v in zip(positions, values)]
         state["scale"] = shortest_float32(dr.slice(p["scale"]))
+        if self.classification is not None:
+            state["classification"] = self.classification
+        if self.shading is not None:
+            state["shading"] = self.shading
         self._applied = copy.deepcopy(state)
         return state
+
+    def structure(self, t: dict | None = None) -> tuple:
+        """What of ``t`` (default: the loaded scene) is fixed when the scene loads."""
+        if t is None:
+            return self.classification, self.shading
+        return t.get("classification"), t.get("shading")
 
     def validate(self, patch, base: dict) -> dict:
         """``patch`` merged onto ``base`` (the ``transfer`` sections), checked."""
@@ -132,6 +147,8 @@ class TransferAdapter:
             raise StateError("transfer", patch, "an object")
         out = copy.deepcopy(base)
         fields = {"kind", "opacity", "scale"} | ({*COLOURS, "mid_position"} if self.kind == "threecolour" else set())
+        fields |= ({"classification"} if self.classifications else set()) | \
+            ({"shading"} if self.shading is not None else set())
         for key, value in patch.items():
             name = f"transfer.{key}"
             if key not in fields:
@@ -148,6 +165,15 @@ class TransferAdapter:
                 out[key] = check_number(name, value, 0.0, 1e6)
             elif key == "opacity":
                 out[key] = check_opacity(name, value, self.value_max)
+            elif key == "classification":
+                if value not in self.classifications:
+                    raise StateError(name, value, " or ".join(f'"{c}"' for c in self.classifications)
+                                     + ("" if len(self.classifications) > 1 else " (pre needs a grid volume)"))
+                out[key] = value
+            elif key == "shading":
+                if not isinstance(value, bool):
+                    raise StateError(name, value, "true or false")
+                out[key] = value
         return out
 
     # ------------------------------------------------------------------ the plugin
@@ -187,12 +213,17 @@ class TransferAdapter:
         out["opacity_positions"] = _floats(p["transfer_function.opacity_positions"])
         out["opacity_values"] = _floats(p["transfer_function.opacity_values"])
         out["scale"] = float(dr.slice(p["scale"]))
+        if self.classification is not None:
+            out["classification"] = self.medium.classification
+        if self.shading is not None:
+            out["shading"] = self.shading
         return out
 
     def info(self) -> dict:
         """What the page needs to build its editor."""
         out = {"kind": self.kind, "unit": self.unit, "value_max": self.value_max, "max_points": MAX_POINTS,
-               "histogram": self._histogram,
+               "histogram": self._histogram, "classifications": list(self.classifications),
+               "shading": self.shading is not None,
                "range": [float(dr.slice(self.params["range_min"])), float(dr.slice(self.params["range_max"]))]}
         if self.kind != "threecolour":
             # The page draws the three-colour bar itself; others are sampled here (fixed).
@@ -228,13 +259,49 @@ class TransferAdapter:
             set_property(tf, "float", "mid_position", repr(t["mid_position"]))
         set_property(tf, "string", "opacity", ", ".join(f"{u!r} {v!r}" for u, v in t["opacity"]))
         set_property(medium, "float", "scale", repr(t["scale"]))
+        if "classification" in t:
+            set_property(medium, "string", "classification", t["classification"])
+        if "shading" in t:
+            shading = [el for el in medium if el.get("name") == "shading"]
+            if not t["shading"]:
+                for el in shading:
+                    medium.remove(el)
+            elif not shading:
+                ET.SubElement(medium, "phase", {"type": "blinn_phong", "name": "shading"})
 
 
-def factory_for(service):
+def shading_available() -> bool:
+    """Whether a classified medium takes a ``blinn_phong`` shading object (tried once)."""
+    global _SHADING
+    if _SHADING is None:
+        try:
+            grid = mi.TensorXf(np.ones((2, 2, 2, 1), np.float32))
+            mi.load_dict({"type": "classified", "volume": {"type": "gridvolume", "data": grid},
+                          "range_min": 0.0, "range_max": 1.0, "shading": {"type": "blinn_phong"}})
+            _SHADING = True
+        except Exception:       # no such plugin, or the medium refuses the object
+            _SHADING = False
+    return _SHADING
+
+
+_SHADING = None
+
+
+def factory_for(service, previous: TransferAdapter | None = None, shading: bool | None = None):
     """The transfer-function adapter for ``service``'s scene, or None if it has no
-    classified medium (a medium with a ``transfer_function``)."""
+    classified medium (a medium with a ``transfer_function``).
+
+    After a reload: ``previous`` is the adapter before it (its histogram is re-used)
+    and ``shading`` whether the reloaded scene shades. Otherwise the scene file says
+    whether the medium shades (the medium's attribute for it is not an interface)."""
     for shape in service.scene.shapes():
         medium = shape.interior_medium()
         if medium is not None and hasattr(medium, "transfer_function") and hasattr(medium.transfer_function, "opacity"):
-            return TransferAdapter(medium)
+            if not shading_available():
+                shading = None
+            elif shading is None:
+                element = next((el for el in service.document.tree.getroot().iter("medium")
+                                if el.get("type") == "classified"), None)
+                shading = element is not None and any(el.get("name") == "shading" for el in element)
+            return TransferAdapter(medium, shading, previous)
     return None

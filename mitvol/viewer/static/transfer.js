@@ -56,6 +56,12 @@ const Transfer = (() => {
       }
       container.append(colours, slider("tf-mid-position", "Mid position", 0, 1, 0.001));
     }
+    if (info.classifications.length > 1) {
+      const select = el("select", { id: "tf-classification" },
+        ...info.classifications.map((c) => el("option", { value: c }, c === "post" ? "post (interpolate, then classify)" : "pre (classify, then interpolate)")));
+      container.append(el("label", {}, "Classification", select));
+    }
+    if (info.shading) container.append(el("label", { class: "check" }, el("input", { id: "tf-shading", type: "checkbox" }), "Shading (Blinn–Phong)"));
     container.append(
       el("canvas", { id: "tf-plot", width: 600, height: 260, title: "drag a point · double-click: add or remove a point" }),
       el("canvas", { id: "tf-bar", width: 600, height: 28 }),
@@ -66,6 +72,7 @@ const Transfer = (() => {
     $("tf-axis").textContent = `intensity ${info.range[0]} … ${info.range[1]}; ` +
       `opacity as ${info.unit === "alpha" ? "per-sample alpha" : "extinction per unit length"}, × scale`;
     bindColours();
+    bindStructure();
     bindScale();
     bindPlot($("tf-plot"));
     sync(t());
@@ -78,6 +85,8 @@ const Transfer = (() => {
       $("tf-mid-position").value = tf.mid_position;
       $("tf-mid-position-value").textContent = tf.mid_position.toFixed(3);
     }
+    if ($("tf-classification")) $("tf-classification").value = tf.classification;
+    if ($("tf-shading")) $("tf-shading").checked = tf.shading;
     scaleRange = [tf.scale > 0 ? tf.scale / 100 : 0.01, tf.scale > 0 ? tf.scale * 100 : 100];
     $("tf-scale").value = scaleToSlider(tf.scale);
     $("tf-scale-number").value = Number(tf.scale.toPrecision(4));
@@ -103,6 +112,14 @@ const Transfer = (() => {
     };
     mid.addEventListener("input", () => set(true));
     mid.addEventListener("change", () => set(false));
+  }
+
+  // Classification order and shading are fixed when a scene loads: the server loads
+  // it anew (and compiles, once per combination), so they render at full size.
+  function bindStructure() {
+    const order = $("tf-classification"), shading = $("tf-shading");
+    if (order) order.addEventListener("change", () => { t().classification = order.value; onChange(false); });
+    if (shading) shading.addEventListener("change", () => { t().shading = shading.checked; onChange(false); });
   }
 
   // The scale slider spans four decades about the value the editor started from.
