@@ -58,8 +58,9 @@ const Transfer = (() => {
     }
     if (info.classifications.length > 1) {
       const select = el("select", { id: "tf-classification" },
-        ...info.classifications.map((c) => el("option", { value: c }, c === "post" ? "post (interpolate, then classify)" : "pre (classify, then interpolate)")));
-      container.append(el("label", {}, "Classification", select));
+        ...info.classifications.map((c) => el("option", { value: c }, `${c}-classification`)));
+      container.append(el("label", { title: "post: interpolate the intensity, then classify; " +
+                                            "pre: classify the voxels, then interpolate" }, "Order", select));
     }
     if (info.shading) container.append(el("label", { class: "check" }, el("input", { id: "tf-shading", type: "checkbox" }), "Shading (Blinn–Phong)"));
     container.append(
