@@ -20,7 +20,7 @@ import re
 import tempfile
 import xml.etree.ElementTree as ET
 
-# Element tags whose "filename"-like attributes/properties name files on disk.
+# Properties that name files on disk (relative names resolve from the scene's folder).
 _FILE_PROPERTIES = ("filename",)
 
 
@@ -53,6 +53,7 @@ class SceneDocument:
             for key, value in el.attrib.items():
                 if pattern is not None and "$" in value:
                     el.set(key, pattern.sub(lambda m: values[m.group(0)[1:]], value))
+        self.sensor()       # refuse a scene without a sensor now, not at the first save
 
     # ------------------------------------------------------------------ lookups
 
@@ -61,9 +62,6 @@ class SceneDocument:
         if el is None:
             raise ValueError(f"scene file {self.path!r} has no <sensor>: the viewer needs one")
         return el
-
-    def integrator(self) -> ET.Element | None:
-        return self.tree.getroot().find("integrator")
 
     # ------------------------------------------------------------------ edits
 
