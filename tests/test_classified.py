@@ -383,6 +383,19 @@ def test_pre_and_post_classification_agree_where_classification_is_linear():
     assert np.ptp(images[0]) > 0.1
 
 
+def test_measuring_the_voxel_map_leaves_the_data_as_it_was():
+    data = np.random.default_rng(2).random((3, 4, 5, 1)).astype(np.float32)
+    volume = mi.load_dict({"type": "gridvolume", "data": mi.TensorXf(data), "to_world": BOX})
+    params = mi.traverse(volume)
+    dr.enable_grad(params["data"])
+    params.update()
+    index = params["data"].array.index
+    medium = mi.load_dict({"type": "classified", "volume": volume, "classification": "pre"})
+    after = mi.traverse(medium.volume)["data"]
+    assert after.array.index == index and dr.grad_enabled(after)
+    assert np.array_equal(np.array(dr.detach(after)), data)
+
+
 def test_pre_classification_follows_transfer_function_edits():
     data = np.linspace(0, 1, 4 * 4 * 4).reshape(4, 4, 4)
     tf = transfer.Piecewise(colour=[(0.0, (1.0, 1.0, 1.0))], opacity=[(0.0, 1.0), (1.0, 1.0)])

@@ -68,7 +68,9 @@ def grid_to_local(volume, plugin: str = "classified", lattice: int = 16) -> np.n
     params = mi.traverse(volume)
     data = params["data"]
     shape = tuple(data.shape)                          # (z, y, x, 1)
-    original = mi.TensorXf(dr.copy(data.array), shape)   # params["data"] is replaced in place
+    # params["data"] is overwritten in place: hold the original variable (values and
+    # AD state) in an object of its own, to put it back exactly
+    original = mi.TensorXf(data)
 
     bbox = volume.bbox()
     lo, hi = np.array(bbox.min, np.float64), np.array(bbox.max, np.float64)
