@@ -2,7 +2,14 @@
 
 Every measurement brackets the work with ``dr.eval`` and ``dr.sync_thread`` and reads
 Dr.Jit's kernel history, which tells apart the kernels compiled for this render
-(``cache_hit`` false: codegen + LLVM backend time) from those re-used.
+(``cache_hit`` false: codegen + LLVM backend time) from those re-used. Kernels that
+Dr.Jit found in its on-disk cache (``~/.drjit``, ``cache_disk``) cost only their
+codegen and a load; a cold compile (empty cache) is measured by running in a process
+whose ``HOME`` points at an empty directory (see :mod:`compile_probe`).
+
+On a shared machine single timings are noisy: :func:`time_render` takes the median
+of several steady-state runs after a warm-up (the first render, which also
+compiles), and chooses how many from a time budget when asked to.
 """
 
 from __future__ import annotations
@@ -31,30 +38,59 @@ def _timed_render(scene, seed: int, spp: int = 0, integrator=None):
         "compile_s": sum(k.get("codegen_time", 0.0) + k.get("backend_time", 0.0) for k in compiled) * 1e-3,
         "kernels": len(jit),
         "kernels_compiled": len(compiled),
+        "kernels_from_disk": sum(1 for k in compiled if k.get("cache_disk", False)),
     }
 
 
-def time_render(scene, runs: int = 5, spp: int = 0, integrator=None, seed0: int = 0) -> dict:
-    """First render (with its compilation) and the median of ``runs`` steady-state ones.
+def samples_of(scene, image, spp: int = 0) -> int:
+    """Camera samples of one render: pixels × samples per pixel."""
+    spp = spp or scene.sensors()[0].sampler().sample_count()
+    return int(image.shape[0]) * int(image.shape[1]) * int(spp)
+
+
+def time_render(scene, runs: int | None = 5, spp: int = 0, integrator=None, seed0: int = 0,
+                budget_s: float = 1.0, min_runs: int = 3, max_runs: int = 15) -> tuple:
+    """First render (with its compilation) and the median of steady-state ones.
+
+    ``runs``: the number of steady-state runs, or None to choose it from
+    ``budget_s`` (seconds for all of them, judged by the first steady run, within
+    ``[min_runs, max_runs]``): short renders get more runs, whose median is then as
+    stable as that of a few long ones.
 
     Returns the image of the last run and a dict: ``first_wall_s``, ``compile_s``
-    (time spent compiling kernels in the first render), ``wall_s`` and ``exec_s``
-    (medians over the steady-state runs, seconds), ``wall_runs_s``, and
-    ``kernels_compiled_steady`` (must be 0: a steady render compiles nothing).
+    (time spent compiling kernels in the first render), ``kernels_compiled`` and
+    ``kernels_from_disk`` (of the first render), ``wall_s`` and ``exec_s`` (medians over
+    the steady-state runs, seconds), ``wall_min_s``, ``wall_runs_s``, ``runs``,
+    ``samples`` and ``samples_per_s`` (camera samples per second of steady-state wall
+    time), and ``kernels_compiled_steady`` (must be 0: a steady render compiles nothing).
     """
     _, first = _timed_render(scene, seed0, spp, integrator)
     walls, execs, compiled = [], [], 0
     image = None
-    for i in range(runs):
+    i = 0
+    while True:
         image, r = _timed_render(scene, seed0 + 1 + i, spp, integrator)
         walls.append(r["wall_s"])
         execs.append(r["exec_s"])
         compiled += r["kernels_compiled"]
+        i += 1
+        if runs is None and i == 1:
+            runs = int(min(max(budget_s / max(walls[0], 1e-9), min_runs), max_runs))
+        if i >= runs:
+            break
+    wall = statistics.median(walls)
+    samples = samples_of(scene, image, spp)
     return image, {
         "first_wall_s": first["wall_s"],
         "compile_s": first["compile_s"],
-        "wall_s": statistics.median(walls),
+        "kernels_compiled": first["kernels_compiled"],
+        "kernels_from_disk": first["kernels_from_disk"],
+        "wall_s": wall,
         "exec_s": statistics.median(execs),
+        "wall_min_s": min(walls),
         "wall_runs_s": walls,
+        "runs": len(walls),
+        "samples": samples,
+        "samples_per_s": samples / wall,
         "kernels_compiled_steady": compiled,
     }

@@ -1,0 +1,84 @@
+"""One grid resolution, in a process of its own: time and peak memory of ``raymarch``
+on the Marschner–Lobb scene at ``n³`` voxels.
+
+Run by :mod:`scaling` as ``python benchmarks/grid_probe.py N WIDTH FIXED_STEP`` and
+prints one JSON line. A fresh process per resolution makes the peak resident size
+(``ru_maxrss``) this resolution's alone. The volume is generated slice by slice
+straight into float32, so that the peak is the renderer's, not the generator's
+float64 temporaries. The process also times the 64³ scene (after the memory is read,
+so it does not count): time ratios against it are free of the load that other
+processes put on the machine at the moment this one runs.
+"""
+
+from __future__ import annotations
+
+import json
+import resource
+import sys
+import time
+from dataclasses import replace
+
+
+def peak_mib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def marschner_lobb_float32(n: int):
+    import numpy as np
+
+    from mitvol.volumes import procedural
+    x, y, z = procedural.grid(n)
+    out = np.empty((n, n, n), np.float32)
+    for k in range(n):           # one float64 slice at a time
+        out[k] = procedural.marschner_lobb_function(x[0], y[0], z[k])
+    return out
+
+
+def main(n: int, width: int, fixed_step: float) -> dict:
+    from mitvol.llvm import select_libllvm
+    select_libllvm()
+    import mitsuba as mi
+    mi.set_variant("llvm_ad_rgb")
+    import mitvol  # noqa: F401  (registers the plugins)
+
+    import scenes
+    from sweeps import CENTRE_SAMPLER
+    from timing import time_render
+
+    out = {"n": n, "width": width, "fixed_step": fixed_step, "baseline_mib": peak_mib()}
+    t0 = time.perf_counter()
+    data = marschner_lobb_float32(n)
+    out["generate_s"] = time.perf_counter() - t0
+    out["data_mib"] = data.nbytes / 2**20
+    out["after_data_mib"] = peak_mib()
+
+    tiny = scenes.make("marschner_lobb", 8)
+    scene = replace(tiny, medium=replace(tiny.medium, data=data), title=f"Marschner–Lobb ({n}³)")
+    t0 = time.perf_counter()
+    s = scene.load({"type": "raymarch", "jitter": False, "step_size": fixed_step}, CENTRE_SAMPLER, width)
+    out["load_s"] = time.perf_counter() - t0
+    del data, scene
+    out["after_load_mib"] = peak_mib()
+
+    params = mi.traverse(s)
+    for label, step in (("fixed", fixed_step), ("half_voxel", 1.0 / n)):    # box side 2: half a voxel = 1/n
+        params["integrator.step_size"] = step
+        params.update()
+        _, t = time_render(s, runs=None, budget_s=1.5)
+        out[f"{label}_step"] = step
+        out[f"{label}"] = {k: t[k] for k in ("wall_s", "wall_min_s", "compile_s", "first_wall_s", "runs",
+                                             "samples_per_s")}
+    out["peak_mib"] = peak_mib()
+    del s, params
+
+    base = scenes.make("marschner_lobb", 64).load(
+        {"type": "raymarch", "jitter": False, "step_size": fixed_step}, CENTRE_SAMPLER, width)
+    out["baseline_64"] = {k: v for k, v in time_render(base, runs=None, budget_s=1.5)[1].items()
+                          if k in ("wall_s", "wall_min_s", "runs")}
+    return out
+
+
+if __name__ == "__main__":
+    if len(sys.argv) != 4:
+        sys.exit("usage: grid_probe.py N WIDTH FIXED_STEP")
+    print(json.dumps(main(int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]))))
