@@ -500,3 +500,19 @@ def test_classification_order_switch_reloads_and_renders_as_saved(classified, sc
     r = render(classified, start)
     assert r.status == 200 and r.headers["X-Kernels-Compiled"] == "0"
     np.testing.assert_array_equal(decode_png(r.body), post)
+
+
+def test_transfer_function_survives_a_restart(scenes):
+    scene = os.path.join(scenes, "marschner_lobb.xml")
+    state_file = os.path.join(scenes, "marschner_lobb.view.json")
+    change = {"transfer": {"mid_position": 0.31, "high": [0.2, 0.9, 0.1],
+                           "opacity": [[0.0, 0.0], [0.5, 2.5], [1.0, 0.0]]}}
+    with mitvol.viewer.serve(scene, defines={"res": str(RES)}, block=False, quiet=True) as v:
+        shown = decode_png(render(v, change).body)
+    with mitvol.viewer.serve(scene, defines={"res": str(RES)}, block=False, quiet=True) as v:
+        t = request(v.url + "api/state").json()["state"]["transfer"]
+        assert t["mid_position"] == 0.31 and t["high"] == [0.2, 0.9, 0.1]
+        assert t["opacity"] == [[0.0, 0.0], [0.5, 2.5], [1.0, 0.0]]
+        np.testing.assert_array_equal(decode_png(render(v).body), shown)
+        assert values(v)["values"]["transfer"]["mid_position"] == pytest.approx(0.31)
+    os.unlink(state_file)
