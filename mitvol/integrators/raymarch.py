@@ -51,6 +51,41 @@ def distance_to_hit(ray: mi.Ray3f, si: mi.SurfaceInteraction3f):
     return dr.select(dr.abs(cos) > 1e-3, along_normal, dr.dot(si.p - ray.o, ray.d))
 
 
+def step_end(u, u_seg, k, Δt, u_end, u0s, u1s):
+    """Where the step that starts at ``u`` ends: a full step ``u_seg + (k + 1)·Δt``,
+    cut at the next entry or exit of a volume (an *event*); across a gap between
+    volumes, the next entry. Returns ``(u_b, u_event, in_any)``."""
+    if len(u0s) == 1:
+        # One volume spans the whole march [0, u_end): no other event, never a gap.
+        u_event, in_any = u_end, mi.Bool(True)
+    else:
+        u_event = mi.Float(u_end)
+        in_any = mi.Bool(False)
+        for u0, u1 in zip(u0s, u1s):
+            u_event = dr.minimum(u_event, dr.select(u0 > u, u0, dr.select(u1 > u, u1, math.inf)))
+            in_any |= (u0 <= u) & (u < u1)
+    u_b = dr.select(in_any, dr.minimum(u_seg + (k + 1.0) * Δt, u_event), u_event)
+    u_b = dr.select(u_b > u, u_b, u_event)    # Δt below float32 resolution here
+    return u_b, u_event, in_any
+
+
+def sample_media(volumes, u0s, u1s, p, u, ctx, active):
+    """Extinction and colour at ``p`` of the volumes whose segment holds ``u``: the
+    extinctions add, the colours mix weighted by extinction."""
+    if len(volumes) == 1:
+        σ, c = ea_media.eval_ea(volumes[0].medium, p, ctx, active)
+        return dr.select(active, σ, 0.0), c
+    σ = mi.Spectrum(0.0)
+    σc = mi.Spectrum(0.0)
+    for v, u0, u1 in zip(volumes, u0s, u1s):
+        inside = active & (u0 <= u) & (u < u1)
+        σ_v, c_v = ea_media.eval_ea(v.medium, p, ctx, inside)
+        σ_v = dr.select(inside, σ_v, 0.0)
+        σ += σ_v
+        σc += σ_v * c_v
+    return σ, dr.select(σ > 0.0, σc / σ, 0.0)
+
+
 def _is_null(shape) -> bool:
     bsdf = shape.bsdf()
     return bsdf is not None and mi.has_flag(bsdf.flags(), mi.BSDFFlags.Null)
@@ -392,14 +427,7 @@ class RayMarchIntegrator(RBIntegrator):
         d_local = volumes[0].to_local @ ray.d if bricks is not None else None
 
         while dr.hint(march, label="raymarch"):
-            # Where the current step ends: a full step, cut at the next entry or exit
-            u_event = mi.Float(u_end)
-            in_any = mi.Bool(False)
-            for u0, u1 in zip(u0s, u1s):
-                u_event = dr.minimum(u_event, dr.select(u0 > u, u0, dr.select(u1 > u, u1, math.inf)))
-                in_any |= (u0 <= u) & (u < u1)
-            u_b = dr.select(in_any, dr.minimum(u_seg + (k + 1.0) * Δt, u_event), u_event)
-            u_b = dr.select(u_b > u, u_b, u_event)    # Δt below float32 resolution here
+            u_b, u_event, in_any = step_end(u, u_seg, k, Δt, u_end, u0s, u1s)
 
             Δ = u_b - u
             u_s = u + ξ * Δ                           # where this step is sampled
@@ -418,16 +446,8 @@ class RayMarchIntegrator(RBIntegrator):
 
             # Sample the media inside the step
             p = o + u_s * ray.d
-            σ = mi.Spectrum(0.0)
-            σc = mi.Spectrum(0.0)
             with dr.resume_grad(when=not primal):
-                for v, u0, u1 in zip(volumes, u0s, u1s):
-                    inside = march & ~skip & (u0 <= u) & (u < u1)
-                    σ_v, c_v = ea_media.eval_ea(v.medium, p, ctx, inside)
-                    σ_v = dr.select(inside, σ_v, 0.0)
-                    σ += σ_v
-                    σc += σ_v * c_v
-                c = dr.select(σ > 0.0, σc / σ, 0.0)
+                σ, c = sample_media(volumes, u0s, u1s, p, u, ctx, march & ~skip)
                 # This step's emission reaching the origin, and its transmittance
                 Le, T_step = step_terms(T, σ, c, Δ)
 
