@@ -388,3 +388,20 @@ def test_classification_order_switch(cpage, classified):
     wait_idle(cpage, n)
     assert server_values(classified)["transfer"]["classification"] == "post"
     np.testing.assert_array_equal(shown_image(cpage), before)
+
+
+def test_shading_checkbox(cpage, classified):
+    from mitvol.viewer.transfer import shading_available
+    if not shading_available():                # a medium that does not shade: no switch to show
+        assert cpage.locator("#tf-shading").count() == 0
+        return
+    before = shown_image(cpage)
+    n = shown_request(cpage)
+    cpage.check("#tf-shading")
+    n = wait_idle(cpage, n)
+    assert server_values(classified)["transfer"]["shading"] is True
+    assert not np.array_equal(shown_image(cpage), before)
+    cpage.uncheck("#tf-shading")
+    wait_idle(cpage, n)
+    assert server_values(classified)["transfer"]["shading"] is False
+    np.testing.assert_array_equal(shown_image(cpage), before)

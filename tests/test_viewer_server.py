@@ -516,3 +516,34 @@ def test_transfer_function_survives_a_restart(scenes):
         np.testing.assert_array_equal(decode_png(render(v).body), shown)
         assert values(v)["values"]["transfer"]["mid_position"] == pytest.approx(0.31)
     os.unlink(state_file)
+
+
+def test_shading_switch_edits_the_scene_and_reloads_it(scenes, monkeypatch):
+    import mitvol.viewer.transfer as transfer
+    shades = transfer.shading_available()
+    if not shades:
+        # A classified medium that does not shade (yet) hides the switch; its
+        # mechanism is tested with the check forced (the medium then ignores the
+        # phase object, and the image stays the same).
+        monkeypatch.setattr(transfer, "_SHADING", True)
+    scene = os.path.join(scenes, "marschner_lobb.xml")
+    with mitvol.viewer.serve(scene, defines={"res": "40"}, block=False, quiet=True, state_path=False) as v:
+        info = request(v.url + "api/state").json()
+        assert info["transfer"]["shading"] is True and info["state"]["transfer"]["shading"] is False
+        plain = decode_png(render(v).body)
+        medium = v.service.transfer.medium
+        r = render(v, {"transfer": {"shading": True}})
+        assert r.status == 200
+        shaded = decode_png(r.body)
+        assert v.service.transfer.medium is not medium               # loaded anew
+        assert values(v)["values"]["transfer"]["shading"] is True
+        assert not np.array_equal(shaded, plain) if shades else np.array_equal(shaded, plain)
+        assert request(v.url + "api/save", "POST", {"path": "ml-shaded.xml"}).status == 200
+        saved = os.path.join(scenes, "ml-shaded.xml")
+        assert f'<{transfer.shading_tag()} type="blinn_phong" name="shading" />' in open(saved).read()
+        np.testing.assert_array_equal(srgb8(mi.render(mi.load_file(saved))), shaded)
+        assert render(v, {"transfer": {"shading": "on"}}).status == 400
+        r = render(v, {"transfer": {"shading": False}})
+        np.testing.assert_array_equal(decode_png(r.body), plain)
+        assert request(v.url + "api/save", "POST", {"path": "ml-plain.xml"}).status == 200
+        assert "blinn_phong" not in open(os.path.join(scenes, "ml-plain.xml")).read()

@@ -267,24 +267,39 @@ class TransferAdapter:
                 for el in shading:
                     medium.remove(el)
             elif not shading:
-                ET.SubElement(medium, "phase", {"type": "blinn_phong", "name": "shading"})
+                ET.SubElement(medium, shading_tag(), {"type": "blinn_phong", "name": "shading"})
 
 
 def shading_available() -> bool:
-    """Whether a classified medium takes a ``blinn_phong`` shading object (tried once)."""
+    """Whether the classified medium shades with a nested ``blinn_phong`` object
+    (tried once): it must keep the object it was given. Mitsuba's ``Medium`` base
+    class also accepts any phase function, as its own phase, and ignores it here:
+    that does not count."""
     global _SHADING
     if _SHADING is None:
         try:
+            shading = mi.load_dict({"type": "blinn_phong"})
             grid = mi.TensorXf(np.ones((2, 2, 2, 1), np.float32))
-            mi.load_dict({"type": "classified", "volume": {"type": "gridvolume", "data": grid},
-                          "range_min": 0.0, "range_max": 1.0, "shading": {"type": "blinn_phong"}})
-            _SHADING = True
+            medium = mi.load_dict({"type": "classified", "volume": {"type": "gridvolume", "data": grid},
+                                   "range_min": 0.0, "range_max": 1.0, "shading": shading})
+            _SHADING = any(value is shading for value in vars(medium).values())
         except Exception:       # no such plugin, or the medium refuses the object
             _SHADING = False
     return _SHADING
 
 
 _SHADING = None
+
+
+def shading_tag() -> str:
+    """The XML tag of a ``blinn_phong`` object: the one of its Mitsuba object type
+    (Mitsuba's parser checks that they match)."""
+    shading = mi.load_dict({"type": "blinn_phong"})
+    for cls, tag in ((mi.Texture, "texture"), (mi.PhaseFunction, "phase"), (mi.Volume, "volume"),
+                     (mi.BSDF, "bsdf")):
+        if isinstance(shading, cls):
+            return tag
+    raise ValueError(f"blinn_phong is a {shading.class_name()}: expected a texture or a phase function")
 
 
 def factory_for(service, previous: TransferAdapter | None = None, shading: bool | None = None):
