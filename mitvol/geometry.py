@@ -76,3 +76,73 @@ def cube_to_world(shape) -> np.ndarray | None:
 def box_edge_lengths(to_world: np.ndarray) -> np.ndarray:
     """World lengths of the box's three edges (the local cube is 2 units wide)."""
     return 2.0 * np.linalg.norm(np.asarray(to_world)[:3, :3], axis=0)
+
+
+#: The cube ``[-1, 1]³`` onto a grid's texture coordinates ``[0, 1]³``.
+CUBE_TO_UNIT = np.array([[0.5, 0, 0, 0.5], [0, 0.5, 0, 0.5], [0, 0, 0.5, 0.5], [0, 0, 0, 1.0]])
+
+
+def grid_to_local(volume, plugin: str = "classified", lattice: int = 16) -> np.ndarray:
+    """The affine map (4×4, float64) from world points to the texture coordinates in
+    ``[0, 1]³`` at which a grid volume looks up its voxels.
+
+    Mitsuba exposes neither a grid volume's ``to_world`` nor its ``to_local``, so the
+    map is measured, once: the grid's data is swapped in turn for the ramps
+    ``(i_k + 0.5)/N_k`` along each axis ``k``, which texel-centred linear
+    interpolation reproduces exactly as the coordinate ``x_k`` wherever it does not
+    clamp (``0.5/N_k < x_k < 1 - 0.5/N_k``), and the original data is put back. An
+    affine fit over a lattice of points in the volume's bounding box gives row ``k``.
+    Measuring the grid itself, rather than re-deriving its transform, keeps pre- and
+    post-classification on exactly the same geometry.
+    """
+    params = mi.traverse(volume)
+    data = params["data"]
+    shape = tuple(data.shape)                          # (z, y, x, 1)
+    # params["data"] is overwritten in place: hold the original variable (values and
+    # AD state) in an object of its own, to put it back exactly
+    original = mi.TensorXf(data)
+
+    bbox = volume.bbox()
+    lo, hi = np.array(bbox.min, np.float64), np.array(bbox.max, np.float64)
+    g = (np.arange(lattice) + 0.5) / lattice
+    grid = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    points = lo + grid * (hi - lo)
+    it = dr.zeros(mi.Interaction3f, len(points))
+    it.p = mi.Point3f(points.T.astype(np.float32))
+    design = np.hstack([points, np.ones((len(points), 1))])
+
+    m = np.zeros((4, 4))
+    m[3, 3] = 1.0
+    try:
+        for k, axis in enumerate((2, 1, 0)):          # x, y, z are tensor axes 2, 1, 0
+            n = shape[axis]
+            if n == 1:                                 # no variation to place: any coordinate works
+                m[k, 3] = 0.5
+                continue
+            ramp_shape = [1, 1, 1, 1]
+            ramp_shape[axis] = n
+            ramp = np.broadcast_to(((np.arange(n) + 0.5) / n).reshape(ramp_shape), shape)
+            params["data"] = mi.TensorXf(np.ascontiguousarray(ramp, np.float32))
+            params.update()
+            x = np.array(volume.eval_1(it), np.float64)
+            margin = 1e-3 / n
+            inside = (x > 0.5 / n + margin) & (x < 1.0 - 0.5 / n - margin)
+            if np.count_nonzero(inside) < 4 or np.linalg.matrix_rank(design[inside]) < 4:
+                raise ValueError(f"{plugin}: pre-classification cannot locate the grid's voxels along "
+                                 f"axis {'xyz'[k]}: too few points of its bounding box fall inside it")
+            row, *_ = np.linalg.lstsq(design[inside], x[inside], rcond=None)
+            if np.max(np.abs(design[inside] @ row - x[inside])) > 1e-4 / n:
+                raise ValueError(f"{plugin}: pre-classification needs a trilinear grid volume "
+                                 f"(gridvolume, filter_type=trilinear): {volume.class_name()} does not "
+                                 "interpolate a ramp linearly")
+            m[k] = row
+    finally:
+        params["data"] = original
+        params.update()
+    return m
+
+
+def grid_fills_box(voxel_map: np.ndarray, box_to_world: np.ndarray, atol: float = 1e-5) -> bool:
+    """Whether a grid whose measured world → texture map is ``voxel_map`` spans
+    exactly the box ``box_to_world·[-1, 1]³`` (its bricks then live in the box's frame)."""
+    return bool(np.allclose(voxel_map @ np.asarray(box_to_world, np.float64), CUBE_TO_UNIT, rtol=0, atol=atol))

@@ -80,3 +80,19 @@ def test_grid_not_filling_its_box_is_not_skipped():
                              "to_world": T().translate([-1, -1, -1])}}}})
     scene.integrator().prepare_scene(scene)
     assert scene.integrator()._volumes[0].bricks is None
+
+
+def test_grid_turned_inside_its_cube_is_not_skipped():
+    # Same bounds as the cube, but the grid's axes are turned 90° about z: the bricks of
+    # the data are not the bricks of the box, so skipping must stay off.
+    data = np.zeros((8, 8, 8, 1), np.float32)
+    data[2, 1, 6] = 5.0
+    grid = mi.VolumeGrid(data)
+    turned = T().rotate([0, 0, 1], 90) @ T().translate([-1, -1, -1]).scale(2)
+    scene = mi.load_dict({
+        "type": "scene", "integrator": {"type": "raymarch"},
+        "box": {"type": "cube", "bsdf": {"type": "null"},
+                "interior": {"type": "heterogeneous", "albedo": 0.0,
+                             "sigma_t": {"type": "gridvolume", "grid": grid, "to_world": turned}}}})
+    scene.integrator().prepare_scene(scene)
+    assert scene.integrator()._volumes[0].bricks is None

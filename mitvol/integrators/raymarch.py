@@ -11,7 +11,7 @@ from mitsuba.ad.integrators.common import RBIntegrator
 
 from .. import media as ea_media
 from ..compositing import step_terms
-from ..geometry import box_edge_lengths, cube_to_world, slab_intersect
+from ..geometry import box_edge_lengths, cube_to_world, grid_fills_box, grid_to_local, slab_intersect
 from ..shading.lights import SceneLights
 from ..skipping import BRICK_SIZE, BrickGrid, dilated_brick_reduce
 
@@ -123,21 +123,20 @@ class _Volume:
         if hasattr(self.medium, "brick_grid"):
             # The box's frame, so that the medium offers bricks only where its grid fills it
             return self.medium.brick_grid(self.to_world)
-        data = ea_media.extinction_grid(self.medium)
-        if data is None:
+        volume = ea_media.extinction_volume(self.medium)
+        if volume is None:
             return None
-        key = (id(self.medium), data.array.index)
+        if ("fills", id(volume)) not in cache:
+            # Measured, not assumed: a grid turned inside its cube has the same bounds.
+            # A grid volume's transform is not a parameter: measured once.
+            cache["fills", id(volume)] = grid_fills_box(grid_to_local(volume, "raymarch"), self.to_world)
+        if not cache["fills", id(volume)]:
+            return None            # grid placed otherwise: march every step
+        data = mi.traverse(volume)["data"]
+        key = (id(volume), data.array.index)
         if key not in cache:
-            corners = np.array([[x, y, z, 1.0] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
-            world = corners @ self.to_world.T
-            box = np.array([world[:, :3].min(0), world[:, :3].max(0)])
-            grid = ea_media.world_bounds(self.medium, self.to_world[:3, 3])
-            fills = grid is not None and np.allclose(grid, box, atol=1e-4 * np.ptp(box, axis=0).max())
-            if fills:
-                sigma_max = np.array(data).max(axis=3)
-                cache[key] = BrickGrid(dilated_brick_reduce(sigma_max, BRICK_SIZE) > 0.0)
-            else:
-                cache[key] = None     # grid placed otherwise: march every step
+            sigma_max = np.array(data).max(axis=3)
+            cache[key] = BrickGrid(dilated_brick_reduce(sigma_max, BRICK_SIZE) > 0.0)
         return cache[key]
 
     def interval(self, ray: mi.Ray3f, active: mi.Bool):

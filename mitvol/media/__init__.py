@@ -78,31 +78,15 @@ def voxel_resolution(medium):
     return None
 
 
-def extinction_grid(medium):
-    """The ``sigma_t`` data tensor (z, y, x, channels) of a Mitsuba grid medium, or None."""
+def extinction_volume(medium):
+    """The grid volume behind a Mitsuba medium's ``sigma_t``, or None."""
     if has_emission(medium) or medium.is_homogeneous():
         return None
     params = mi.traverse(medium)
     for key in params.keys():
         if key.endswith("sigma_t.data"):
-            return params[key]
+            return params.properties[key][2]      # the object that owns the parameter
     return None
-
-
-def world_bounds(medium, centre) -> np.ndarray | None:
-    """The world AABB ``[[min], [max]]`` over which ``medium`` is defined, probed with
-    axis rays from ``centre`` (Mitsuba's Python API does not expose it directly)."""
-    o = [float(c) for c in centre]
-    bounds = np.zeros((2, 3))
-    for axis in range(3):
-        for side, sign in ((1, 1.0), (0, -1.0)):
-            d = [0.0, 0.0, 0.0]
-            d[axis] = sign
-            hit, _, t_max = medium.intersect_aabb(mi.Ray3f(mi.Point3f(o), mi.Vector3f(d)))
-            if not bool(hit[0]) or not np.isfinite(float(t_max[0])):
-                return None
-            bounds[side, axis] = o[axis] + sign * float(t_max[0])
-    return bounds
 
 
 def scatters(medium) -> bool:
