@@ -116,9 +116,9 @@ def test_plugin_parameters_are_exposed_and_validated():
         params.update()
 
 
-def test_plugin_refuses_to_be_a_phase_function_for_volpath():
-    with pytest.raises(RuntimeError, match="not a phase function"):
-        _plugin().sample(None, None, None, None)
+def test_plugin_refuses_to_be_evaluated_as_a_texture():
+    with pytest.raises(RuntimeError, match="not a texture"):
+        _plugin().eval(dr.zeros(mi.SurfaceInteraction3f))
 
 
 # ---------------------------------------------------------------------- lights from the scene
@@ -173,3 +173,244 @@ def test_no_lights_no_ambient():
     lights = SceneLights(_scene())
     assert lights.incident(mi.Point3f(0.0), _WAVELENGTHS()) == []
     assert np.all(_np(lights.ambient(_WAVELENGTHS())) == 0.0)
+
+
+# ---------------------------------------------------------------------- shaded classified media
+#
+# An opaque sphere of radius R: the transfer function saturates from u = 0.01 on, so
+# with σ = 1e4 and steps Δt the first sample inside the ball is opaque. The implicit
+# sphere's falloff band (w = 0.2) makes its normal the radial one there. The render
+# is compared per ray with Blinn–Phong on the analytic sphere surface.
+
+R, W = 0.6, 0.2
+CAM = np.array([0.3, -3.0, 0.8])
+COLOUR = np.array([0.9, 0.6, 0.3])
+AMBIENT = np.array([0.3, 0.4, 0.5])
+SUN_TRAVEL = np.array([-0.5, 0.6, -0.6]) / np.linalg.norm([-0.5, 0.6, -0.6])   # the light's travel direction
+SUN_E = np.array([1.0, 0.9, 0.8])
+OPAQUE = "0 0, 0.01 10000, 1 10000"
+
+
+def _sphere_scene(shading, step=0.005, volume=None, opacity=OPAQUE, sun=SUN_TRAVEL, extra=None,
+                  kind="classified"):
+    medium = {"type": kind, "range_min": 0.0, "range_max": 1.0,
+              "volume": volume or {"type": "implicit_sphere", "radius": R, "falloff": W},
+              "transfer_function": {"type": "piecewise", "colour": "0 %g %g %g" % tuple(COLOUR),
+                                    "opacity": opacity}}
+    if shading is not None:
+        medium["shading"] = {"type": "blinn_phong", **shading}
+    scene = {"type": "scene",
+             # No early termination: its residual transmittance (up to 1%) would show the
+             # environment through the sphere, an error that is not the shading's
+             "integrator": {"type": "raymarch", "jitter": False, "step_size": step, "opacity_threshold": 1.0},
+             "box": {"type": "cube", "bsdf": {"type": "null"}, "interior": medium},
+             "env": {"type": "constant", "radiance": {"type": "rgb", "value": AMBIENT.tolist()}}}
+    if sun is not None:
+        scene["sun"] = {"type": "directional", "direction": np.asarray(sun).tolist(),
+                        "irradiance": {"type": "rgb", "value": SUN_E.tolist()}}
+    scene.update(extra or {})
+    return mi.load_dict(scene)
+
+
+def _camera_rays(n=40, cam=CAM):
+    u = ((np.arange(n) + 0.5) / n * 2 - 1) * 0.75
+    x, z = np.meshgrid(u, u)
+    target = np.stack([x.ravel(), np.zeros(n * n), z.ravel() + 0.1], 1)
+    d = target - cam
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return np.tile(cam, (n * n, 1)), d
+
+
+def _sphere_hit(o, d, radius=R):
+    """Float64 first hit of the rays on the sphere at the origin: ``(hit, x, n)``."""
+    b = (o * d).sum(1)
+    disc = b * b - ((o * o).sum(1) - radius * radius)
+    t = -b - np.sqrt(np.maximum(disc, 0.0))
+    x = o + t[:, None] * d
+    return disc > 0, x, x / radius
+
+
+def _closed_form(n, v, l, k_a, k_d, k_s, alpha, E=SUN_E):
+    nl = (n * l).sum(1)
+    h = l + v
+    h /= np.linalg.norm(h, axis=1, keepdims=True)
+    nh = (n * h).sum(1)
+    spec = np.where((nl > 0) & (nh > 0), np.clip(nh, 0, 1) ** alpha, 0.0)
+    return (k_a * COLOUR * AMBIENT + k_d * COLOUR * E * np.maximum(nl, 0)[:, None]
+            + k_s * E * spec[:, None])
+
+
+def _render_rays(scene, o, d):
+    from raytools import march
+    return march(scene, o, d)[0]
+
+
+TERMS = {"ambient": dict(k_a=1.0, k_d=0.0, k_s=0.0, shininess=10.0),
+         "diffuse": dict(k_a=0.0, k_d=1.0, k_s=0.0, shininess=10.0),
+         "specular": dict(k_a=0.0, k_d=0.0, k_s=1.0, shininess=20.0)}
+
+
+@pytest.mark.parametrize("term", TERMS)
+def test_opaque_shaded_sphere_matches_blinn_phong_on_the_analytic_surface(term):
+    """Per ray, within the error the step explains.
+
+    The first opaque sample lies within two steps past the surface (one to reach it,
+    one more where the first is not yet saturated); its radial normal is tilted from
+    the hit point's by at most ``δ/R`` radians, ``δ <= 2Δt``. The tolerance is the
+    term's largest slope with respect to the normal's angle times that tilt: for
+    the diffuse term ``k_d·c·E`` (slope of ``cos``), for the specular term
+    ``k_s·E·max_θ |d cos^α θ / dθ|`` (2.75 at α = 20). The ambient term does not
+    depend on the normal: it is exact but for float32. Grazing rays (``n·v < 0.1``)
+    cross less than a step of the saturating shell and are left out.
+    """
+    k = TERMS[term]
+    step = 0.005
+    o, d = _camera_rays()
+    hit, x, n = _sphere_hit(o, d)
+    L = _render_rays(_sphere_scene(k, step), o, d)
+    ref = _closed_form(n, -d, -SUN_TRAVEL, k["k_a"], k["k_d"], k["k_s"], k["shininess"])
+    keep = hit & ((n * -d).sum(1) > 0.1)
+    assert keep.sum() > 500
+    alpha = k["shininess"]
+    theta = np.arctan(1 / np.sqrt(alpha - 1))
+    slope = k["k_d"] * COLOUR.max() * SUN_E.max() + k["k_s"] * SUN_E.max() * (
+        alpha * np.cos(theta) ** (alpha - 1) * np.sin(theta))
+    tol = slope * 2 * step / R + 1e-6
+    err = np.abs(L - ref).max(1)[keep]
+    assert err.max() <= tol, (err.max(), tol)
+    if term != "ambient":
+        assert err.max() > 0.05 * tol          # the tolerance is not vacuous: the error is O(Δt)
+    # Rays that pass the ball by more than a step see the environment, unshaded
+    far = np.linalg.norm(np.cross(o, d), axis=1) > R + step
+    np.testing.assert_allclose(L[far], np.broadcast_to(AMBIENT, L[far].shape), rtol=1e-6)
+
+
+def test_light_from_behind_leaves_the_visible_side_at_ambient_only():
+    """A directional light shining from behind the sphere towards the camera: every
+    visible point has ``n·l < 0`` (the visible cap and the lit hemisphere are
+    disjoint), so only ``k_a·c·L_a`` remains, exactly."""
+    behind = CAM / np.linalg.norm(CAM)           # travels from behind the sphere towards the camera
+    shading = dict(k_a=0.3, k_d=0.8, k_s=0.6, shininess=5.0)
+    o, d = _camera_rays()
+    hit, x, n = _sphere_hit(o, d)
+    L = _render_rays(_sphere_scene(shading, sun=behind), o, d)
+    keep = hit & ((n * -d).sum(1) > 0.1)
+    np.testing.assert_allclose(L[keep], np.broadcast_to(0.3 * COLOUR * AMBIENT, L[keep].shape), rtol=1e-5)
+
+
+def _sphere_grid(n, radius=R, falloff=W):
+    """The implicit sphere's field sampled at the texel centres of an n³ grid on [-1, 1]³."""
+    c = -1 + (2 * np.arange(n) + 1) / n
+    z, y, x = np.meshgrid(c, c, c, indexing="ij")
+    r = np.sqrt(x * x + y * y + z * z)
+    return {"type": "gridvolume", "grid": mi.VolumeGrid(np.clip((radius - r) / falloff, 0, 1)
+                                                        .astype(np.float32)[..., None]),
+            "to_world": mi.ScalarTransform4f().translate([-1, -1, -1]).scale(2)}
+
+
+def test_grid_sampled_from_the_sphere_renders_close_to_the_implicit_one():
+    """The same shaded sphere from a 64³ grid of its field and from the implicit volume.
+
+    The transfer function makes the iso-surface u = 0.5 (radius R - w/2) opaque,
+    inside the band where the trilinear grid reproduces the linear ramp but for the
+    curvature of |q| within a voxel (an iso-surface shift below 1e-3); the grid's
+    normals are central differences, whose measured angle error is ~0.1° on average
+    and up to ~2° (where the stencil meets the band's edges or the grid's kinks).
+    With the terms' slopes (≤ 1 for k_d = 0.7, k_s = 0.2, α = 10: diffuse 0.63 and
+    specular 0.2·2.3 per radian) a 2° error is 0.04: the tolerance per pixel. The mean
+    over the sphere is far smaller (measured 5e-4): asserted below 3e-3.
+    """
+    shading = dict(k_a=0.1, k_d=0.7, k_s=0.2, shininess=10.0)
+    iso = "0 0, 0.45 0, 0.5 10000, 1 10000"
+    o, d = _camera_rays()
+    hit, x, n = _sphere_hit(o, d, R - 0.5 * W)
+    implicit = _render_rays(_sphere_scene(shading, opacity=iso), o, d)
+    grid = _render_rays(_sphere_scene(shading, opacity=iso, volume=_sphere_grid(64)), o, d)
+    keep = hit & ((n * -d).sum(1) > 0.1)
+    err = np.abs(implicit - grid).max(1)[keep]
+    assert keep.sum() > 400
+    assert err.max() < 0.04, err.max()
+    assert err.mean() < 3e-3, err.mean()
+
+
+def test_without_shading_the_kernel_is_the_one_before_shading_existed(kernel_history):
+    """The classified medium without ``shading`` against a medium that only
+    classifies (its ``eval_ea`` as it was before shading): the same kernel (IR hash
+    and operation count) and the same image."""
+    from mitvol.media.classified import ClassifiedMedium
+
+    class ClassifyOnly(ClassifiedMedium):
+        def eval_ea(self, p, ctx, active):
+            return self.classify(p, active)
+
+    mi.register_medium("classify_only_test", lambda props: ClassifyOnly(props))
+    sensor = _sensor()
+    images, kernels = [], []
+    for kind in ("classified", "classify_only_test"):
+        scene = _sphere_scene(None, extra={"sensor": sensor}, kind=kind)
+        with kernel_history() as k:
+            img = mi.render(scene, seed=1)
+            dr.eval(img)
+        images.append(np.array(img))
+        jit = [x for x in k if x["type"] == dr.KernelType.JIT]
+        kernels.append(sorted((x["hash"], x["operation_count"]) for x in jit))
+    assert kernels[0] == kernels[1]
+    # Equal but for the order of the film's atomic accumulation (two renders of one
+    # scene differ by as much)
+    np.testing.assert_allclose(images[0], images[1], rtol=0, atol=1e-6)
+
+
+def _sensor(res=32, spp=2):
+    return {"type": "perspective", "fov": 35,
+            "to_world": mi.ScalarTransform4f().look_at(CAM.tolist(), [0, 0, 0], [0, 0, 1]),
+            "film": {"type": "hdrfilm", "width": res, "height": res},
+            "sampler": {"type": "independent", "sample_count": spp}}
+
+
+def test_shading_parameters_change_without_a_new_kernel(kernel_history):
+    scene = _sphere_scene(dict(k_a=0.1, k_d=0.7, k_s=0.2, shininess=10.0), extra={"sensor": _sensor()})
+    params = mi.traverse(scene)
+    keys = [k for k in params.keys() if ".shading." in k]
+    prefix = keys[0][:keys[0].index(".shading.") + len(".shading.")]
+    assert sorted(k[len(prefix):] for k in keys) == sorted(
+        ["k_a", "k_d", "k_s", "shininess", "gradient_threshold"])
+    first = np.array(mi.render(scene, seed=1))
+    with kernel_history() as kernels:
+        for k_s, alpha in ((0.5, 30.0), (0.0, 2.0)):
+            params[prefix + "k_s"] = k_s
+            params[prefix + "shininess"] = alpha
+            params.update()
+            again = np.array(mi.render(scene, seed=1))
+            assert np.abs(again - first).max() > 1e-2          # the change shows
+    compiled = [k for k in kernels if k["type"] == dr.KernelType.JIT and not k["cache_hit"]]
+    assert compiled == []
+
+
+CASES = {
+    "step_sphere_zero_gradient": dict(volume={"type": "implicit_sphere", "radius": R}),
+    "radius_0": dict(volume={"type": "implicit_sphere", "radius": 0.0, "falloff": 0.1}),
+    "radius_larger_than_box": dict(volume={"type": "implicit_sphere", "radius": 10.0, "falloff": 0.5},
+                                   opacity="0 0, 1 3"),
+    "light_along_the_view": dict(sun=None, extra={"bulb": {"type": "point", "position": CAM.tolist(),
+                                                           "intensity": {"type": "rgb", "value": [9.0] * 3}}}),
+    "light_opposite_the_view": dict(sun=-CAM / np.linalg.norm(CAM)),
+    "grid_with_flat_regions": dict(volume=_sphere_grid(16, radius=0.5, falloff=0.05),
+                                   opacity="0 0, 0.5 50, 1 50"),
+}
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_hard_cases_give_finite_pixels(case):
+    c = dict(CASES[case])
+    extra = {"sensor": _sensor(), **c.pop("extra", {})}
+    scene = _sphere_scene(dict(k_a=0.2, k_d=0.7, k_s=0.5, shininess=0.0 if case == "light_along_the_view"
+                               else 12.0), extra=extra, **c)
+    img = np.array(mi.render(scene))
+    assert np.isfinite(img).all()
+    assert img.min() >= 0.0
+    if case == "step_sphere_zero_gradient":
+        # No gradient anywhere a sample lands: unshaded, the classified colour itself
+        centre = img[14:18, 14:18].reshape(-1, 3)
+        np.testing.assert_allclose(centre, np.broadcast_to(COLOUR, centre.shape), rtol=1e-5)
+    if case == "radius_0":
+        np.testing.assert_allclose(img.reshape(-1, 3), np.broadcast_to(AMBIENT, (32 * 32, 3)), rtol=1e-5)

@@ -83,7 +83,7 @@ def shading_normal(gradient, threshold):
     return dr.select(valid, n, 0.0), valid
 
 
-class BlinnPhongShading(mi.PhaseFunction):
+class BlinnPhongShading(mi.Texture):
     r"""
     .. _shading-blinn_phong:
 
@@ -113,16 +113,18 @@ class BlinnPhongShading(mi.PhaseFunction):
          >= 0. (Default: 1e-3)
 
     Shades a sample of a mitvol medium: the medium nests it as
-    ``<phase type="blinn_phong" name="shading">`` and calls :meth:`shade` with the
+    ``<texture type="blinn_phong" name="shading">`` and calls :meth:`shade` with the
     sample's colour, the gradient of its field and the marcher's
     :class:`~mitvol.media.EAContext`, whose ``lights``
     (:class:`~mitvol.shading.lights.SceneLights`) are the scene's ``directional``,
     ``point`` and ``spot`` emitters and its ``constant`` environment. The shading is
     *local*: lights are not attenuated by the volume (no shadows).
 
-    It is a phase function in name only, which is what lets a medium's XML nest it:
-    Mitsuba's ``volpath`` cannot sample it (use it in a mitvol medium, which is
-    absorbing under ``volpath``).
+    It is a Mitsuba texture in name only, as mitvol's transfer functions are: that is
+    what lets a medium's XML nest it (the parser checks a nested object's type
+    against its tag). A phase function would read better but Mitsuba's ``Medium``
+    base class adopts any nested phase function as the medium's own. Evaluated as
+    a texture it refuses.
 
     All coefficients are in ``mi.traverse`` and can change between renders without
     a new kernel.
@@ -131,19 +133,18 @@ class BlinnPhongShading(mi.PhaseFunction):
 
         .. code-tab:: xml
 
-            <phase type="blinn_phong" name="shading">
+            <texture type="blinn_phong" name="shading">
                 <float name="k_a" value="0.1"/>
                 <float name="k_d" value="0.7"/>
                 <float name="k_s" value="0.2"/>
                 <float name="shininess" value="10"/>
-            </phase>
+            </texture>
     """
 
     PARAMETERS = {"k_a": 0.1, "k_d": 0.7, "k_s": 0.2, "shininess": 10.0, "gradient_threshold": 1e-3}
 
     def __init__(self, props: mi.Properties):
         super().__init__(props)
-        self.m_flags = mi.PhaseFunctionFlags.Empty
         self._id = props.id()
         for name, default in self.PARAMETERS.items():
             value = self._check(name, props.get(name, default))
@@ -187,14 +188,13 @@ class BlinnPhongShading(mi.PhaseFunction):
                         self.k_a, self.k_d, self.k_s, self.shininess)
         return dr.select(valid, C, c)
 
-    # ------------------------------------------------------------------ not a phase function
+    # ------------------------------------------------------------------ not a texture
 
     def _refuse(self, *args, **kwargs):
         raise RuntimeError("blinn_phong: this is a shading model for mitvol's media (nested as "
-                           "<phase type=\"blinn_phong\" name=\"shading\">), not a phase function "
-                           "that volpath can sample")
+                           "<texture type=\"blinn_phong\" name=\"shading\">), not a texture to evaluate")
 
-    sample = eval_pdf = _refuse
+    eval = eval_1 = eval_3 = sample_spectrum = _refuse
 
     def id(self):
         return self._id
@@ -204,4 +204,4 @@ class BlinnPhongShading(mi.PhaseFunction):
         return f"BlinnPhongShading[{values}]"
 
 
-mi.register_phase("blinn_phong", lambda props: BlinnPhongShading(props))
+mi.register_texture("blinn_phong", lambda props: BlinnPhongShading(props))
