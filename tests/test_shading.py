@@ -311,14 +311,16 @@ def _sphere_grid(n, radius=R, falloff=W):
 def test_grid_sampled_from_the_sphere_renders_close_to_the_implicit_one():
     """The same shaded sphere from a 64³ grid of its field and from the implicit volume.
 
-    The transfer function makes the iso-surface u = 0.5 (radius R - w/2) opaque,
-    inside the band where the trilinear grid reproduces the linear ramp but for the
-    curvature of |q| within a voxel (an iso-surface shift below 1e-3); the grid's
-    normals are central differences, whose measured angle error is ~0.1° on average
-    and up to ~2° (where the stencil meets the band's edges or the grid's kinks).
-    With the terms' slopes (≤ 1 for k_d = 0.7, k_s = 0.2, α = 10: diffuse 0.63 and
-    specular 0.2·2.3 per radian) a 2° error is 0.04: the tolerance per pixel. The mean
-    over the sphere is far smaller (measured 5e-4): asserted below 3e-3.
+    The transfer function makes the iso-surface u = 0.5 (radius R - w/2) opaque: it
+    lies mid-band, three voxels from the band's kinks, where the trilinear grid
+    reproduces the linear ramp but for the curvature of |q| across a voxel (an
+    iso-surface shift of at most h²/(8r) = 1.2e-4, 0.4% of a voxel h = 2/64), and
+    where central differences half a voxel either side are exact for a linear ramp
+    but for that curvature too. What remains is a normal error of a fraction of a degree: with the
+    terms' slopes (k_d·c·E = 0.63 and k_s·E·max|d cos^α/dθ| = 0.2·2.3 per radian,
+    about 1 in all) 0.5° is 0.009. Measured: max 3.7e-3, mean 3.0e-4 (and 6.4e-3,
+    1.2e-3 at 32³; 1.5e-3, 7.8e-5 at 128³: first order in the voxel size). Asserted:
+    max below 1e-2 (0.6° of normal error), mean below 1e-3.
     """
     shading = dict(k_a=0.1, k_d=0.7, k_s=0.2, shininess=10.0)
     iso = "0 0, 0.45 0, 0.5 10000, 1 10000"
@@ -329,8 +331,8 @@ def test_grid_sampled_from_the_sphere_renders_close_to_the_implicit_one():
     keep = hit & ((n * -d).sum(1) > 0.1)
     err = np.abs(implicit - grid).max(1)[keep]
     assert keep.sum() > 400
-    assert err.max() < 0.04, err.max()
-    assert err.mean() < 3e-3, err.mean()
+    assert err.max() < 1e-2, err.max()
+    assert err.mean() < 1e-3, err.mean()
 
 
 def test_without_shading_the_kernel_is_the_one_before_shading_existed(kernel_history):
