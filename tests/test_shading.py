@@ -376,16 +376,26 @@ def test_shading_parameters_change_without_a_new_kernel(kernel_history):
     prefix = keys[0][:keys[0].index(".shading.") + len(".shading.")]
     assert sorted(k[len(prefix):] for k in keys) == sorted(
         ["k_a", "k_d", "k_s", "shininess", "gradient_threshold"])
-    first = np.array(mi.render(scene, seed=1))
     with kernel_history() as kernels:
-        for k_s, alpha in ((0.5, 30.0), (0.0, 2.0)):
-            params[prefix + "k_s"] = k_s
-            params[prefix + "shininess"] = alpha
+        first = np.array(mi.render(scene, seed=1))
+    kernel = max((k for k in kernels if k["type"] == dr.KernelType.JIT), key=lambda k: k["operation_count"])
+    edits = [{prefix + "k_s": 0.5, prefix + "shininess": 30.0},
+             {prefix + "k_s": 0.0, prefix + "shininess": 2.0},
+             {"sun.irradiance.value": mi.Color3f(2.0, 1.0, 0.5)},         # the light, read in the kernel
+             {"env.radiance.value": mi.Color3f(0.6, 0.5, 0.4)}]          # the ambient
+    previous = first
+    with kernel_history() as kernels:
+        for edit in edits:
+            for key, value in edit.items():
+                params[key] = value
             params.update()
             again = np.array(mi.render(scene, seed=1))
-            assert np.abs(again - first).max() > 1e-2          # the change shows
-    compiled = [k for k in kernels if k["type"] == dr.KernelType.JIT and not k["cache_hit"]]
-    assert compiled == []
+            assert np.abs(again - previous).max() > 1e-2          # the change shows
+            previous = again
+    jit = [k for k in kernels if k["type"] == dr.KernelType.JIT]
+    assert [k for k in jit if not k["cache_hit"]] == []
+    # The same rendering kernel each time (a value baked in as a literal would change its hash)
+    assert {k["hash"] for k in jit if k["operation_count"] > 100} == {kernel["hash"]}
 
 
 CASES = {
