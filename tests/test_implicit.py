@@ -209,3 +209,29 @@ def test_silhouette_is_the_footprint_of_mitsubas_sphere():
     assert 300 < theirs.sum() < 64 * 64 - 300
     assert np.array_equal(ours[keep], theirs[keep])
     assert (ours != theirs).sum() <= (~keep).sum()
+
+
+def test_volpath_renders_it_as_raymarch_does():
+    """Under ``volpath`` (Mitsuba's C++ heterogeneous medium calling the Python volume
+    for σ_t and the majorant) the transmittance agrees with ``raymarch``'s within the
+    Monte Carlo error: volpath's albedo-0 estimate per sample is a Bernoulli variable
+    of mean T, so its n-sample mean has variance T(1 - T)/n."""
+    def scene(integrator):
+        return mi.load_dict({
+            "type": "scene", "integrator": integrator,
+            "sensor": {"type": "orthographic", "to_world": T().look_at([0, -5, 0], [0, 0, 0], [0, 0, 1]),
+                       "film": {"type": "hdrfilm", "width": 16, "height": 16, "rfilter": {"type": "box"}},
+                       "sampler": {"type": "independent", "sample_count": 1}},
+            "box": {"type": "cube", "bsdf": {"type": "null"},
+                    "interior": {"type": "heterogeneous", "albedo": 0.0,
+                                 "sigma_t": {"type": "implicit_sphere", "radius": 0.8, "value": 1.5,
+                                             "falloff": 0.3}}},
+            "env": {"type": "constant"}})
+    n = 1024
+    ref = np.array(mi.render(scene({"type": "volpath", "max_depth": 1000}), spp=n, seed=2))[..., 0]
+    ours = np.array(mi.render(scene({"type": "raymarch", "jitter": False, "step_size": 2e-3}), spp=64))[..., 0]
+    seen = (ours > 0.02) & (ours < 0.98)
+    z = (ref - ours)[seen] / np.sqrt(ours * (1 - ours) / n)[seen]
+    assert z.size > 50
+    assert abs(z.mean()) < 4.0 / np.sqrt(z.size)
+    assert 0.5 < float((z ** 2).mean()) < 1.5
