@@ -11,9 +11,10 @@ import math
 
 import numpy as np
 
-#: Errors below this are taken as the float32 round-off floor of a render (about ten
-#: times the ~1e-6 RMSE of an exact scheme) and left out of convergence fits.
-FLOAT32_FLOOR = 1e-5
+#: Errors below this are taken as the float32 round-off floor of a render and left out
+#: of convergence fits: an exact scheme (the homogeneous box) measures 0.4e-6 to 1.4e-6
+#: RMSE, which adds at most 10 % (in quadrature) to an error of 3e-6.
+FLOAT32_FLOOR = 3e-6
 #: Steps longer than this many voxels undersample the trilinear field: pre-asymptotic.
 MAX_FIT_STEP_VOXELS = 2.0
 
@@ -70,15 +71,15 @@ def pareto(times, errors) -> tuple[np.ndarray, np.ndarray]:
     return np.array(front_t), np.array(front_e)
 
 
-def time_to_reach(times, errors, target: float, extrapolate: bool = False) -> dict:
+def time_to_reach(times, errors, target: float, monte_carlo: bool = False) -> dict:
     """The time a method needs for an error of ``target``, from its measured points.
 
     On the Pareto front, interpolated linearly in log-log between the two points that
     bracket the target. ``status``: ``"interpolated"``; ``"at most"`` (its fastest point
-    already does better: the time is an upper bound); ``"extrapolated"`` (below its
-    best error, along the power law fitted to the last three points of the front, when
-    ``extrapolate``: for Monte Carlo, whose error keeps falling); ``"not reached"``
-    (time None).
+    already does better: the time is an upper bound); ``"extrapolated"`` (``monte_carlo``
+    only: below its best error, from its slowest point along the Monte Carlo rate,
+    error ∝ time^-½, i.e. ``t = t_last·(e_last/target)²``; ``measured_slope`` is the
+    slope of its last three points, for comparison); ``"not reached"`` (time None).
     """
     t, e = pareto(times, errors)
     if len(t) == 0:
@@ -91,11 +92,9 @@ def time_to_reach(times, errors, target: float, extrapolate: bool = False) -> di
         w = math.log(target / e[j - 1]) / math.log(e[j] / e[j - 1])
         return {"time_s": float(math.exp(math.log(t[j - 1]) + w * math.log(t[j] / t[j - 1]))),
                 "status": "interpolated"}
-    if extrapolate and len(t) >= 2:
-        fit = power_fit(t[-3:], e[-3:])           # e = c·t^p, p < 0
-        if fit["exponent"] < 0:
-            return {"time_s": float((target / fit["prefactor"]) ** (1.0 / fit["exponent"])),
-                    "status": "extrapolated", "slope": fit["exponent"]}
+    if monte_carlo:
+        return {"time_s": float(t[-1] * (e[-1] / target) ** 2), "status": "extrapolated",
+                "measured_slope": power_fit(t[-3:], e[-3:])["exponent"]}
     return {"time_s": None, "status": "not reached", "best_error": float(e[-1])}
 
 

@@ -3,7 +3,12 @@ on the Marschner–Lobb scene at ``n³`` voxels.
 
 Run by :mod:`scaling` as ``python benchmarks/grid_probe.py N WIDTH FIXED_STEP`` and
 prints one JSON line. A fresh process per resolution makes the peak resident size
-(``ru_maxrss``) this resolution's alone. The volume is generated slice by slice
+this resolution's alone: after the imports (whose transient peak, LLVM's start-up
+among it, is not the volume's) the kernel's high-water mark is reset (``5`` written
+to ``/proc/self/clear_refs``), and ``VmHWM`` then measures from the resident size at
+that moment (``baseline_mib``). ``ru_maxrss`` would not do: Linux carries it over
+from the parent across ``fork``, so a child of a big benchmark process starts with
+the parent's peak. It is the fallback where ``/proc`` is missing (not Linux). The volume is generated slice by slice
 straight into float32, so that the peak is the renderer's, not the generator's
 float64 temporaries. The process also times the 64³ scene (after the memory is read,
 so it does not count): time ratios against it are free of the load that other
@@ -19,8 +24,35 @@ import time
 from dataclasses import replace
 
 
+def _status_mib(field: str) -> float | None:
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith(field + ":"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return None
+
+
+def reset_peak() -> bool:
+    """Resets the resident high-water mark to the current resident size (Linux ≥ 4.0)."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
+
+
 def peak_mib() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    """Peak resident size: since the last :func:`reset_peak`, else since the start."""
+    hwm = _status_mib("VmHWM")
+    return hwm if hwm is not None else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def rss_mib() -> float | None:
+    return _status_mib("VmRSS")
 
 
 def marschner_lobb_float32(n: int):
@@ -45,7 +77,10 @@ def main(n: int, width: int, fixed_step: float) -> dict:
     from sweeps import CENTRE_SAMPLER
     from timing import time_render
 
-    out = {"n": n, "width": width, "fixed_step": fixed_step, "baseline_mib": peak_mib()}
+    import gc
+    gc.collect()
+    out = {"n": n, "width": width, "fixed_step": fixed_step, "import_peak_mib": peak_mib(),
+           "peak_reset": reset_peak(), "baseline_mib": rss_mib() or peak_mib()}
     t0 = time.perf_counter()
     data = marschner_lobb_float32(n)
     out["generate_s"] = time.perf_counter() - t0

@@ -103,6 +103,36 @@ class Scene:
         res = self.resolution
         return float(np.min(extent / (50.0 if res is None else np.asarray(res)))) * (1.0 if res is None else 0.5)
 
+    @property
+    def empty_at_faces(self) -> bool:
+        """Whether the extinction vanishes on the box's faces (its outer layer of voxels)."""
+        m = self.medium
+        if isinstance(m, Homogeneous):
+            return max(m.sigma) == 0.0
+        d = np.asarray(m.data, np.float64)
+        outer = np.concatenate([d[[0, -1]].ravel(), d[:, [0, -1]].ravel(), d[:, :, [0, -1]].ravel()])
+        if isinstance(m, Classified):
+            outer = np.interp(outer, [u for u, _ in m.opacity], [v for _, v in m.opacity])
+        return bool(np.all(outer == 0.0))
+
+    def predicted_order(self, jitter: bool) -> tuple[float | None, str]:
+        """The order in the step size the scheme predicts here, and why (None: exact).
+
+        Jitter off, the midpoint rule: 2 (the trilinear field and the TF kink in
+        finitely many steps per ray). Jitter on, per ray: the offset rule's error
+        starts with ``(ξ - ½)·h·(f(b) - f(a))`` for an integrand ``f`` on ``[a, b]``: first
+        order, unless the medium is empty at the faces where rays enter and leave, when
+        that term vanishes and the kinks leave second order. A constant medium is
+        integrated exactly by every step, whatever its offset.
+        """
+        if isinstance(self.medium, Homogeneous):
+            return None, "exact: constant σ per step"
+        if not jitter:
+            return 2.0, "midpoint rule"
+        if self.empty_at_faces:
+            return 2.0, "offset rule, σ = 0 where rays enter and leave"
+        return 1.0, "offset rule, σ ≠ 0 at the faces"
+
     # -------------------------------------------------------------- Mitsuba
 
     def shape_dict(self) -> dict:
@@ -188,8 +218,12 @@ def _homogeneous(n):
 
 
 def _transmittance(n):
-    return Scene("transmittance", "transmittance", f"Blob cloud, albedo 0 ({n}³)",
-                 Grid(blobs(n, 24, seed=7), 2.5))
+    # Denser blobs in a haze that thickens downwards, from σ = 0 at the top face to 1.8
+    # at the bottom: rays enter and leave at different extinctions.
+    z = procedural.grid(n)[2]
+    haze = np.broadcast_to(0.15 * (1.0 - z), (n, n, n))
+    return Scene("transmittance", "transmittance", f"Blob cloud in haze, albedo 0 ({n}³)",
+                 Grid((haze + 0.7 * blobs(n, 40, seed=7, width=(0.04, 0.16))).astype(np.float32), 6.0))
 
 
 def _marschner_lobb(n):
@@ -212,10 +246,11 @@ def _ct_like(n):
 
 
 def _dense(n):
-    # Extinction up to 60 per unit length (optical depth ~ 1 per voxel): the march sees a surface.
+    # Extinction 4 to 60 per unit length (optical depth up to ~1 per voxel): a fog that
+    # turns into a surface, with no empty border.
     return Scene("dense", "emission", f"Dense, nearly opaque blobs ({n}³)",
                  Classified(blobs(n, 24, seed=11),
-                            opacity=((0.0, 0.0), (0.15, 0.0), (0.3, 20.0), (1.0, 60.0)),
+                            opacity=((0.0, 4.0), (0.3, 20.0), (1.0, 60.0)),
                             colour=((0.0, (0.2, 0.2, 0.6)), (0.5, (0.9, 0.8, 0.5)), (1.0, (0.9, 0.2, 0.1)))),
                  background=(0.1, 0.1, 0.12))
 
@@ -223,7 +258,7 @@ def _dense(n):
 #: name -> (builder taking the grid resolution, default resolution, kind)
 SCENES = {
     "homogeneous": (_homogeneous, None, "transmittance"),
-    "transmittance": (_transmittance, 64, "transmittance"),
+    "transmittance": (_transmittance, 32, "transmittance"),
     "marschner_lobb": (_marschner_lobb, 64, "emission"),
     "ct_like": (_ct_like, 128, "emission"),
     "dense": (_dense, 64, "emission"),

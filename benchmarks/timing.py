@@ -49,7 +49,7 @@ def samples_of(scene, image, spp: int = 0) -> int:
 
 
 def time_render(scene, runs: int | None = 5, spp: int = 0, integrator=None, seed0: int = 0,
-                budget_s: float = 1.0, min_runs: int = 3, max_runs: int = 15) -> tuple:
+                budget_s: float = 1.0, min_runs: int = 3, max_runs: int = 31) -> tuple:
     """First render (with its compilation) and the median of steady-state ones.
 
     ``runs``: the number of steady-state runs, or None to choose it from
