@@ -142,7 +142,34 @@ def grid_to_local(volume, plugin: str = "classified", lattice: int = 16) -> np.n
     return m
 
 
-def grid_fills_box(voxel_map: np.ndarray, box_to_world: np.ndarray, atol: float = 1e-5) -> bool:
-    """Whether a grid whose measured world → texture map is ``voxel_map`` spans
-    exactly the box ``box_to_world·[-1, 1]³`` (its bricks then live in the box's frame)."""
-    return bool(np.allclose(voxel_map @ np.asarray(box_to_world, np.float64), CUBE_TO_UNIT, rtol=0, atol=atol))
+def grid_follows_box(volume, box_to_world: np.ndarray, samples: int = 512) -> bool:
+    """Whether a grid volume's voxels fill the box ``box_to_world·[-1, 1]³`` (so that
+    bricks of its data are bricks of the box).
+
+    Checked without touching the volume (its data may carry gradients): its values
+    at random points of the box must equal the float64 trilinear interpolant of its
+    data placed in the box. Bounds alone cannot tell: a grid turned inside its cube
+    has the same bounds. Data that looks the same either way (constant, symmetric)
+    has the same bricks either way too.
+    """
+    from .reference import default_grid_to_world, grid_interpolate
+
+    box_to_world = np.asarray(box_to_world, np.float64)
+    data = np.array(mi.traverse(volume)["data"], np.float64)
+    finite = np.isfinite(data)
+    data = np.where(finite, data, 0.0)          # points that blend a NaN voxel are left out
+    local = np.random.default_rng(0).uniform(-1.0, 1.0, (samples, 3))
+    points = local @ box_to_world[:3, :3].T + box_to_world[:3, 3]
+    expected = grid_interpolate(data, default_grid_to_world(box_to_world), points)
+    with dr.suspend_grad():
+        it = dr.zeros(mi.Interaction3f, samples)
+        it.p = mi.Point3f(points.T.astype(np.float32))
+        if data.shape[3] == 1:
+            got = np.array(volume.eval_1(it), np.float64)[:, None]
+        else:
+            got = np.array(volume.eval(it), np.float64).T[:, : data.shape[3]]
+    keep = np.all(np.isfinite(got), axis=1)
+    if finite.all():
+        keep[:] = True
+    size = max(float(np.abs(data).max()), 1e-30)
+    return bool(keep.mean() > 0.5 and np.allclose(got[keep], expected[keep], rtol=0, atol=1e-4 * size))

@@ -72,7 +72,7 @@ def test_skipping_does_not_change_the_image(kind, jitter):
 
 def test_grid_not_filling_its_box_is_not_skipped():
     # The grid occupies only half the cube: its bricks cannot be placed, so no skipping.
-    grid = mi.VolumeGrid(np.ones((4, 4, 4, 1), np.float32))
+    grid = mi.VolumeGrid(np.random.default_rng(2).uniform(0, 1, (4, 4, 4, 1)).astype(np.float32))
     scene = mi.load_dict({
         "type": "scene", "integrator": {"type": "raymarch"},
         "box": {"type": "cube", "bsdf": {"type": "null"},

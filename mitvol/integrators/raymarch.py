@@ -11,7 +11,7 @@ from mitsuba.ad.integrators.common import RBIntegrator
 
 from .. import media as ea_media
 from ..compositing import step_terms
-from ..geometry import box_edge_lengths, cube_to_world, grid_fills_box, grid_to_local, slab_intersect
+from ..geometry import box_edge_lengths, cube_to_world, grid_follows_box, slab_intersect
 from ..shading.lights import SceneLights
 from ..skipping import BRICK_SIZE, BrickGrid, dilated_brick_reduce
 
@@ -69,17 +69,18 @@ def step_end(u, u_seg, k, Δt, u_end, u0s, u1s):
     return u_b, u_event, in_any
 
 
-def sample_media(volumes, u0s, u1s, p, u, ctx, active):
+def sample_media(volumes, u0s, u1s, p, u, ctx, active, grey):
     """Extinction and colour at ``p`` of the volumes whose segment holds ``u``: the
-    extinctions add, the colours mix weighted by extinction."""
+    extinctions add, the colours mix weighted by extinction. With ``grey`` the
+    extinction is one ``Float`` for all channels."""
     if len(volumes) == 1:
-        σ, c = ea_media.eval_ea(volumes[0].medium, p, ctx, active)
+        σ, c = ea_media.eval_ea(volumes[0].medium, p, ctx, active, grey)
         return dr.select(active, σ, 0.0), c
-    σ = mi.Spectrum(0.0)
+    σ = mi.Float(0.0) if grey else mi.Spectrum(0.0)
     σc = mi.Spectrum(0.0)
     for v, u0, u1 in zip(volumes, u0s, u1s):
         inside = active & (u0 <= u) & (u < u1)
-        σ_v, c_v = ea_media.eval_ea(v.medium, p, ctx, inside)
+        σ_v, c_v = ea_media.eval_ea(v.medium, p, ctx, inside, grey)
         σ_v = dr.select(inside, σ_v, 0.0)
         σ += σ_v
         σc += σ_v * c_v
@@ -113,6 +114,7 @@ class _Volume:
             bb = shape.bbox()
             extent = np.array(bb.max - bb.min, np.float64).ravel()
             self.diagonal = 2.0 * float(np.linalg.norm(extent))
+        self.grey = ea_media.grey_extinction(medium)
         res = ea_media.voxel_resolution(medium)
         self.default_step = (math.inf if res is None else
                              0.5 * float(np.min(extent / np.asarray(res, np.float64))))
@@ -127,9 +129,8 @@ class _Volume:
         if volume is None:
             return None
         if ("fills", id(volume)) not in cache:
-            # Measured, not assumed: a grid turned inside its cube has the same bounds.
-            # A grid volume's transform is not a parameter: measured once.
-            cache["fills", id(volume)] = grid_fills_box(grid_to_local(volume, "raymarch"), self.to_world)
+            # A grid volume's transform is not a parameter: checked once.
+            cache["fills", id(volume)] = grid_follows_box(volume, self.to_world)
         if not cache["fills", id(volume)]:
             return None            # grid placed otherwise: march every step
         data = mi.traverse(volume)["data"]
@@ -347,7 +348,7 @@ class RayMarchIntegrator(RBIntegrator):
     def aov_values(self, entered, t_begin, p_entry, p_exit, T, n_steps):
         values = {
             "depth": lambda: [dr.select(entered, t_begin, 0.0)],
-            "opacity": lambda: [1.0 - dr.mean(T)],
+            "opacity": lambda: [1.0 - (T if isinstance(T, mi.Float) else dr.mean(T))],
             "entry": lambda: list(dr.select(entered, p_entry, 0.0)),
             "exit": lambda: list(dr.select(entered, p_exit, 0.0)),
             "steps": lambda: [mi.Float(n_steps)],
@@ -410,7 +411,9 @@ class RayMarchIntegrator(RBIntegrator):
         ξ = dr.select(self.jitter, sampler.next_1d(active), 0.5)   # Offset within each step
         L = mi.Spectrum(0.0 if primal else state_in)   # Primal: radiance so far; adjoint: still to come
         δL = mi.Spectrum(δL if δL is not None else 0.0)   # Differential radiance
-        T = mi.Spectrum(1.0)          # Transmittance from the origin to u
+        # Grey media (one extinction for all channels) composite one transmittance
+        grey = all(v.grey for v in volumes)
+        T = mi.Float(1.0) if grey else mi.Spectrum(1.0)   # Transmittance from the origin to u
         u = mi.Float(0.0)             # Start of the current step
         u_seg = mi.Float(0.0)         # Start of the current run of full steps
         k = mi.Float(0.0)             # Steps taken since u_seg
@@ -446,7 +449,7 @@ class RayMarchIntegrator(RBIntegrator):
             # Sample the media inside the step
             p = o + u_s * ray.d
             with dr.resume_grad(when=not primal):
-                σ, c = sample_media(volumes, u0s, u1s, p, u, ctx, march & ~skip)
+                σ, c = sample_media(volumes, u0s, u1s, p, u, ctx, march & ~skip, grey)
                 # This step's emission reaching the origin, and its transmittance
                 Le, T_step = step_terms(T, σ, c, Δ)
 
@@ -475,7 +478,7 @@ class RayMarchIntegrator(RBIntegrator):
                 n_steps += 1
 
             # Stopping criterion: end of the last segment, or early ray termination
-            march &= (u < u_end) & (1.0 - dr.max(T) < threshold)
+            march &= (u < u_end) & (1.0 - (T if grey else dr.max(T)) < threshold)
 
         if dr.hint(primal, mode="scalar"):
             L += T * self.background(scene, sampler, ray, si_bg, active)

@@ -44,16 +44,31 @@ def has_emission(medium) -> bool:
     return hasattr(medium, "eval_ea")
 
 
-def eval_ea(medium, p, ctx: EAContext, active):
-    """Extinction ``σ`` (a spectrum) and emitted colour ``c`` of ``medium`` at ``p``."""
+def eval_ea(medium, p, ctx: EAContext, active, grey: bool = False):
+    """Extinction ``σ`` and emitted colour ``c`` (a spectrum) of ``medium`` at ``p``.
+
+    ``σ`` is a spectrum, or with ``grey`` (see :func:`grey_extinction`) one ``Float``
+    for all channels: a third of the compositing work in the marcher.
+    """
     if has_emission(medium):
         sigma, c = medium.eval_ea(p, ctx, active)
-        return mi.Spectrum(sigma), colour_to_spectrum(c)
+        sigma = mi.Float(sigma) if grey else mi.Spectrum(sigma)
+        return sigma, colour_to_spectrum(c)
     mei = dr.zeros(mi.MediumInteraction3f)
     mei.p = p
     mei.wavelengths = ctx.wavelengths
     _, _, sigma_t = medium.get_scattering_coefficients(mei, active)
-    return sigma_t, mi.Spectrum(0.0)
+    return (sigma_t[0] if grey else sigma_t), mi.Spectrum(0.0)
+
+
+def grey_extinction(medium) -> bool:
+    """Whether ``medium``'s extinction is the same in every channel, known without
+    evaluating it: mitvol's media that say so, and Mitsuba grid media with a
+    one-channel ``sigma_t`` grid."""
+    if has_emission(medium):
+        return not getattr(medium, "m_has_spectral_extinction", True)
+    volume = extinction_volume(medium)
+    return volume is not None and volume.channel_count() == 1
 
 
 def colour_to_spectrum(c):

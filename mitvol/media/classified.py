@@ -10,7 +10,7 @@ import mitsuba as mi
 import numpy as np
 
 from ..skipping import BRICK_SIZE, BrickGrid, dilated_brick_reduce
-from ..geometry import CUBE_TO_UNIT, grid_to_local
+from ..geometry import grid_follows_box, grid_to_local
 from ..shading.gradient import gradient
 from ..transfer.base import clamp_unit
 
@@ -206,6 +206,8 @@ class ClassifiedMedium(mi.Medium):
 
         self._grid_to_local = None          # measured when first needed (see grid_to_local)
         self._bricks = {}                   # box to_world bytes -> BrickGrid or None, until an update
+        self._ranges = None                 # (data version, brick min, brick max, brick has NaN)
+        self._fills = {}                    # box to_world bytes -> whether the grid fills that box
         if self.classification == "pre":
             if "data" not in mi.traverse(self.volume).keys():
                 raise ValueError(f'{self.plugin}: classification = "pre" needs a grid volume (with '
@@ -374,10 +376,26 @@ class ClassifiedMedium(mi.Medium):
             return None
         box_to_world = np.asarray(box_to_world, np.float64)
         key = box_to_world.tobytes()
+        if key not in self._fills:            # the grid's placement is fixed: checked once
+            self._fills[key] = grid_follows_box(self.volume, box_to_world)
         if key not in self._bricks:
-            fills = np.allclose(self._voxel_map() @ box_to_world, CUBE_TO_UNIT, rtol=0, atol=1e-5)
-            self._bricks[key] = BrickGrid(self._occupancy()) if fills else None
+            self._bricks[key] = BrickGrid(self._occupancy()) if self._fills[key] else None
         return self._bricks[key]
+
+    def _brick_ranges(self):
+        """Per brick: the intensity range over its trilinear footprint, and whether a
+        NaN voxel reaches it. Depends on the data only, so it is kept across
+        transfer-function edits (re-classifying is then a few array operations)."""
+        data = mi.traverse(self.volume)["data"]
+        key = data.array.index
+        if self._ranges is None or self._ranges[0] != key:
+            v = np.array(data, np.float64)[..., 0]
+            nan = np.isnan(v)
+            self._ranges = (key,
+                            dilated_brick_reduce(np.where(nan, np.inf, v), BRICK_SIZE, np.minimum),
+                            dilated_brick_reduce(np.where(nan, -np.inf, v), BRICK_SIZE, np.maximum),
+                            dilated_brick_reduce(nan, BRICK_SIZE, np.maximum))
+        return self._ranges[1:]
 
     def _occupancy(self) -> np.ndarray:
         """Per brick (z, y, x): whether any extinction reaches it (numpy, at the edges)."""
@@ -388,10 +406,9 @@ class ClassifiedMedium(mi.Medium):
             σ = np.array(self._texture.tensor())[..., 3]
             return dilated_brick_reduce(σ, BRICK_SIZE) > 0.0
         lo, hi = float(dr.slice(self.range_min)), float(dr.slice(self.range_max))
-        data = np.array(mi.traverse(self.volume)["data"], np.float64)[..., 0]
-        data = np.where(np.isnan(data), lo, data)                  # NaN classifies as u = 0
-        u_lo = (dilated_brick_reduce(data, BRICK_SIZE, np.minimum) - lo) / (hi - lo)
-        u_hi = (dilated_brick_reduce(data, BRICK_SIZE, np.maximum) - lo) / (hi - lo)
+        v_lo, v_hi, has_nan = self._brick_ranges()
+        u_lo = (np.where(has_nan, np.fmin(v_lo, lo), v_lo) - lo) / (hi - lo)   # NaN classifies as u = 0
+        u_hi = (np.where(has_nan, np.fmax(v_hi, lo), v_hi) - lo) / (hi - lo)
         margin = 1e-6 * (1.0 + np.abs(lo) / (hi - lo))            # float32 rounding of u, with room
         u_lo = np.clip(u_lo - margin, 0.0, 1.0)
         u_hi = np.clip(u_hi + margin, 0.0, 1.0)

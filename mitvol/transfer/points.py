@@ -27,6 +27,11 @@ import numpy as np
 # ---------------------------------------------------------------------- evaluation
 
 
+#: Up to this many control points the evaluation is unrolled (a select per point);
+#: beyond, a binary search. Both give the same values.
+UNROLL_POINTS = 8
+
+
 def eval_piecewise(positions, values, u, channels: int = 1):
     """``f(u)`` of the piecewise-linear function through ``(positions[i], values[i])``.
 
@@ -42,11 +47,22 @@ def eval_piecewise(positions, values, u, channels: int = 1):
 
     # The segment [x_i, x_{i+1}] holding u: the first i with x_{i+1} > u (i = n-2 past
     # the end). The strict '>' makes a shared position resolve to its right-hand point.
-    i = dr.binary_search(0, n - 2, lambda k: dr.gather(mi.Float, positions, k + 1) <= u)
-    x0 = dr.gather(mi.Float, positions, i)
-    x1 = dr.gather(mi.Float, positions, i + 1)
-    f0 = dr.gather(value_type, values, i)
-    f1 = dr.gather(value_type, values, i + 1)
+    if n <= UNROLL_POINTS:
+        # Few points: walk the segments with selects on uniform values, no per-lane
+        # gathers (cheaper than a binary search in the rendering kernel).
+        X = [dr.gather(mi.Float, positions, mi.UInt32(j)) for j in range(n)]
+        F = [dr.gather(value_type, values, mi.UInt32(j)) for j in range(n)]
+        x0, x1, f0, f1 = X[0], X[1], F[0], F[1]
+        for j in range(1, n - 1):
+            right = X[j] <= u
+            x0, x1 = dr.select(right, X[j], x0), dr.select(right, X[j + 1], x1)
+            f0, f1 = dr.select(right, F[j], f0), dr.select(right, F[j + 1], f1)
+    else:
+        i = dr.binary_search(0, n - 2, lambda k: dr.gather(mi.Float, positions, k + 1) <= u)
+        x0 = dr.gather(mi.Float, positions, i)
+        x1 = dr.gather(mi.Float, positions, i + 1)
+        f0 = dr.gather(value_type, values, i)
+        f1 = dr.gather(value_type, values, i + 1)
 
     # Weight of f1: clamped to [0, 1] outside the points; across a zero-width segment
     # (a step, only possible at the ends) 0 before the position and 1 from it on. The

@@ -1,0 +1,33 @@
+"""mitvol on the peer scene (see ``peer.py``): the scene dict and its render."""
+
+from __future__ import annotations
+
+import mitsuba as mi
+import numpy as np
+
+from peer import (CENTRE, COLOURS, ERT, EYE, FOV, OPACITY, RES, STEP, UNIT_DISTANCE, UP,
+                  marschner_lobb)
+
+
+def peer_scene(data: np.ndarray | None = None, shaded: bool = False, skip_empty: bool = True,
+               res: int = RES, step: float = STEP) -> mi.Scene:
+    import mitvol.transfer as tf
+    from mitvol.media.classified import classified_volume
+
+    data = marschner_lobb() if data is None else data
+    colours = dict(zip(("low", "mid", "high"), (c for _, c in COLOURS)))
+    transfer = tf.ThreeColour(**colours, mid_position=COLOURS[1][0],
+                              opacity=list(OPACITY), opacity_unit="alpha", unit_distance=UNIT_DISTANCE)
+    box = mi.ScalarTransform4f().translate(list(CENTRE)).scale(0.5)     # the unit cube
+    volume = classified_volume(data, transfer, to_world=box, value_range=(0.0, 1.0))
+    return mi.load_dict({
+        "type": "scene",
+        "integrator": {"type": "raymarch", "step_size": step, "jitter": False,
+                       "opacity_threshold": ERT, "skip_empty": skip_empty},
+        "sensor": {"type": "perspective", "fov": FOV, "fov_axis": "y",
+                   "to_world": mi.ScalarTransform4f().look_at(list(EYE), list(CENTRE), list(UP)),
+                   "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}},
+                   "sampler": {"type": "independent", "sample_count": 1}},
+        "volume": volume,
+        "env": {"type": "constant", "radiance": {"type": "rgb", "value": [1.0, 1.0, 1.0]}},
+    })
