@@ -25,7 +25,11 @@ def add_view_parser(sub) -> None:
 
 def cmd_view(args) -> int:
     from ..cli import parse_defines
-    from .server import serve
+    try:
+        from .server import serve
+    except ImportError as e:
+        raise SystemExit(f"mitvol: the viewer needs its web server ({e.name}): "
+                         "pip install 'mitvol[viewer]'")
     if not os.path.isfile(args.scene):
         raise SystemExit(f"mitvol: scene {args.scene!r} does not exist")
     if not 0 <= args.port <= 65535:
