@@ -31,5 +31,13 @@ render: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
+# The benchmark suite (docs/performance.md): the full run measures and rewrites
+# docs/benchmarks/ and docs/performance.md; the quick one (CI smoke) writes out/bench-quick.
+bench: $(STAMP)
+	$(BIN)/python benchmarks/run.py
+
+bench-quick: $(STAMP)
+	$(BIN)/python benchmarks/run.py --quick
+
 clean:
 	rm -rf $(VENV) out
