@@ -69,10 +69,12 @@ class BrickGrid:
         index = mi.UInt32((brick.z * by + brick.y) * bx + brick.x)
         return dr.gather(mi.Float, self.occupied, index, active) == 0.0
 
-    def exit_distance(self, brick, p_local, d_local):
-        """Distance along ``d_local`` from ``p_local`` to where the ray leaves ``brick``."""
+    def exit_distance(self, brick, p_local, inv_d_local):
+        """Distance from ``p_local`` to where the ray leaves ``brick``, given the
+        reciprocal of its local direction (``±inf`` for zero components, whose sign
+        picks the face; ``fmin`` drops the ``0·inf`` of a point on that face)."""
         size = 2.0 / mi.Vector3f(*self.res)
         lo = -1.0 + mi.Vector3f(brick) * size
-        bound = dr.select(d_local > 0.0, lo + size, lo)
-        t = dr.select(d_local == 0.0, dr.inf, (bound - p_local) / d_local)
-        return dr.minimum(dr.minimum(t.x, t.y), t.z)
+        bound = dr.select(inv_d_local > 0.0, lo + size, lo)
+        t = (bound - p_local) * inv_d_local
+        return dr.fmin(dr.fmin(t.x, t.y), t.z)

@@ -427,6 +427,8 @@ class RayMarchIntegrator(RBIntegrator):
         bricks = volumes[0].bricks if len(volumes) == 1 and primal else None
         o_local = volumes[0].to_local @ o if bricks is not None else None
         d_local = volumes[0].to_local @ ray.d if bricks is not None else None
+        inv_d_local = 1.0 / d_local if bricks is not None else None
+        inv_Δt = 1.0 / Δt
 
         while dr.hint(march, label="raymarch"):
             u_b, u_event, in_any = step_end(u, u_seg, k, Δt, u_end, u0s, u1s)
@@ -441,8 +443,8 @@ class RayMarchIntegrator(RBIntegrator):
                 p_local = o_local + u_s * d_local
                 brick = bricks.brick_of(p_local)
                 skip = march & in_any & bricks.is_empty(brick, march)
-                u_exit = u_s + bricks.exit_distance(brick, p_local, d_local)
-                k_next = dr.maximum(dr.ceil((u_exit - u_seg) / Δt - ξ), k + 1.0)
+                u_exit = u_s + bricks.exit_distance(brick, p_local, inv_d_local)
+                k_next = dr.maximum(dr.ceil((u_exit - u_seg) * inv_Δt - ξ), k + 1.0)
                 u_b[skip] = dr.minimum(u_seg + k_next * Δt, u_event)
                 k[skip] = k_next - 1.0
 
