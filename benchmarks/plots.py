@@ -3,9 +3,11 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import matplotlib
+import matplotlib.ticker
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -18,6 +20,10 @@ DPI = 110
 
 
 def _save(fig, path: Path) -> Path:
+    for ax in fig.axes:            # log axes: label the decades only
+        for axis in (ax.xaxis, ax.yaxis):
+            if axis.get_scale() == "log":
+                axis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     fig.tight_layout()
     fig.savefig(path, dpi=DPI)
     plt.close(fig)
@@ -49,8 +55,13 @@ def error_time(rows: list[dict], scene: dict, path: Path) -> Path:
         if thr:
             ax.plot([r["wall_s"] for r in thr], [r[metric] for r in thr], "^", color="C3", ms=6,
                     label="raymarch, early termination")
+            # One label per point: thresholds that change nothing coincide.
+            labels = {}
             for r in thr:
-                ax.annotate(f"{r['opacity_threshold']:g}", (r["wall_s"], r[metric]), fontsize=7,
+                labels.setdefault((round(math.log(r["wall_s"]), 1), round(math.log(max(r[metric], 1e-30)), 1)),
+                                  [r, []])[1].append(f"{r['opacity_threshold']:g}")
+            for r, names in labels.values():
+                ax.annotate(", ".join(names), (r["wall_s"], r[metric]), fontsize=7,
                             xytext=(4, -2), textcoords="offset points", color="C3")
         vp = sorted([r for r in mine if r["method"] == "volpath"], key=lambda r: r["spp"])
         if vp:
@@ -60,9 +71,7 @@ def error_time(rows: list[dict], scene: dict, path: Path) -> Path:
                             textcoords="offset points", color="C1")
         q = scene.get("average_quadrature_" + ("rmse" if metric == "rmse" else "max"))
         if q:
-            ax.axhline(q, color="grey", ls=":", lw=1)
-            ax.annotate("pixel-average reference's own error (estimate)", (ax.get_xlim()[0], q), fontsize=7,
-                        color="grey", xytext=(2, 2), textcoords="offset points")
+            ax.axhline(q, color="grey", ls=":", lw=1, label="pixel-average reference: own error (estimate)")
         for t in TARGETS:
             ax.axhline(t, color="k", lw=0.4, alpha=0.25)
         ax.set_xscale("log")
@@ -91,15 +100,18 @@ def convergence(rows: list[dict], per_ray: list[dict], orders: dict, path: Path)
                      label=f"{name} (slope {o:.2f})" if np.isfinite(o) else f"{name} (exact)")
     for ax, title, slopes in ((axes[0], "jitter off: image RMSE (pixel centres)", (2,)),
                               (axes[1], "jitter on: RMS error of single rays", (1, 2))):
-        h = np.array(ax.get_xlim())
-        y0 = ax.get_ylim()[1] / 3
-        for p, ls in zip(slopes, ("--", ":")):
-            ax.plot(h, y0 * (h / h[1]) ** p, "k" + ls, lw=0.8, label=f"∝ h^{p}")
-        ax.axhline(FLOAT32_FLOOR, color="grey", lw=0.8, ls="-.")
-        ax.annotate("fit floor (float32)", (h[0], FLOAT32_FLOOR), fontsize=7, color="grey",
-                    xytext=(2, 2), textcoords="offset points")
         ax.set_xscale("log")
         ax.set_yscale("log")
+        # Reference slopes through the middle of the data above the float32 floor.
+        xs = np.concatenate([line.get_xdata() for line in ax.get_lines()])
+        ys = np.concatenate([line.get_ydata() for line in ax.get_lines()])
+        ok = ys > FLOAT32_FLOOR
+        h = np.array([xs.min(), xs.max()])
+        anchor_x, anchor_y = np.exp(np.log(xs[ok]).mean()), np.exp(np.log(ys[ok]).mean())
+        for p, ls in zip(slopes, ("--", ":")):
+            ax.plot(h, anchor_y * (h / anchor_x) ** p, "k" + ls, lw=0.8, label=f"∝ h^{p}")
+        ax.axhline(FLOAT32_FLOOR, color="grey", lw=0.8, ls="-.", label="fit floor (float32)")
+        ax.set_ylim(bottom=0.3 * ys.min(), top=3 * ys.max())
         ax.set_xlabel("step size h [world units]")
         ax.set_ylabel("error against the float64 reference")
         ax.set_title(title, fontsize=10)
@@ -110,7 +122,7 @@ def convergence(rows: list[dict], per_ray: list[dict], orders: dict, path: Path)
 
 def thresholds(rows: list[dict], path: Path) -> Path:
     """Early termination: the change it makes (max over the image) against its bound,
-    and the time relative to no termination."""
+    and the time and steps relative to no termination."""
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.3))
     names = sorted({r["scene"] for r in rows if r["sweep"] == "threshold"}, key=[r["scene"] for r in rows].index)
     for i, name in enumerate(names):
@@ -119,19 +131,20 @@ def thresholds(rows: list[dict], path: Path) -> Path:
         full = next(r for r in thr if r["opacity_threshold"] == 1.0)
         part = [r for r in thr if r["opacity_threshold"] < 1.0]
         x = [1.0 - r["opacity_threshold"] for r in part]
-        axes[0].plot(x, [max(r["ert_delta_max"], 1e-9) for r in part], "o-", color=f"C{i}", label=f"{name}: change")
+        changed = [(xi, r["ert_delta_max"]) for xi, r in zip(x, part) if r["ert_delta_max"] > 0]
+        axes[0].plot(*zip(*changed) if changed else ([], []), "o-", color=f"C{i}", label=name)
         axes[0].plot(x, [r["ert_bound"] for r in part], ":", color=f"C{i}", lw=1)
-        axes[1].plot([r["opacity_threshold"] for r in thr], [r["wall_s"] / full["wall_s"] for r in thr], "o-",
-                     color=f"C{i}", label=name)
+        axes[1].plot(x, [r["wall_s"] / full["wall_s"] for r in part], "o-", color=f"C{i}", label=f"{name}: time")
+        axes[1].plot(x, [r["mean_steps"] / full["mean_steps"] for r in part], "x--", color=f"C{i}", lw=0.8)
     axes[0].plot([], [], "k:", label="bound (1 − threshold)·max(c, L_bg)")
-    axes[0].set_xscale("log")
     axes[0].set_yscale("log")
-    axes[0].set_xlabel("1 − opacity_threshold")
-    axes[0].set_ylabel("max |image − image without termination|")
-    axes[1].set_xscale("logit")
-    axes[1].set_xlabel("opacity_threshold")
-    axes[1].set_ylabel("time / time without termination")
+    axes[0].set_ylabel("max |image − image without termination|\n(scenes where nothing stops: not shown)")
+    axes[1].plot([], [], "kx--", lw=0.8, label="steps per pixel (same colours)")
+    axes[1].axhline(1.0, color="k", lw=0.5)
+    axes[1].set_ylabel("relative to no termination (threshold 1)")
     for ax in axes:
+        ax.set_xscale("log")
+        ax.set_xlabel("1 − opacity_threshold")
         ax.grid(True, which="both", alpha=0.2)
         ax.legend(fontsize=7)
     return _save(fig, path)

@@ -31,7 +31,7 @@ from mitvol import reference as R
 
 #: Sub-pixel Gauss points per axis for pixel averages, by medium type: the closed form
 #: of the homogeneous box is cheap, a classified grid costs the most.
-GAUSS_POINTS = {"Homogeneous": 10, "Grid": 4, "Classified": 3}
+GAUSS_POINTS = {"Homogeneous": 10, "Grid": 4, "Classified": 4}
 
 
 @dataclass

@@ -43,9 +43,6 @@ UP = (0.0, 0.0, 1.0)
 FOV = 35.0
 WHITE = (1.0, 1.0, 1.0)
 
-KINDS = ("transmittance", "emission")
-
-
 # ------------------------------------------------------------------ media, as plain data
 
 @dataclass(frozen=True)
@@ -263,13 +260,6 @@ SCENES = {
     "ct_like": (_ct_like, 128, "emission"),
     "dense": (_dense, 64, "emission"),
 }
-
-
-def names(kind: str | None = None) -> list[str]:
-    """The scene names (of one ``kind``), in the benchmark's fixed order."""
-    if kind is not None and kind not in KINDS:
-        raise ValueError(f"kind = {kind!r} is invalid: expected one of {KINDS}")
-    return [n for n, (_, _, k) in SCENES.items() if kind in (None, k)]
 
 
 def check_names(requested) -> list[str]:

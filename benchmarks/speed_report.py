@@ -58,7 +58,8 @@ def fmt_speedup(s: dict | None) -> str:
     if not s or s["ratio"] is None:
         return "—"
     q = "" if s["qualifier"] == "=" else s["qualifier"] + " "
-    return f"{q}{s['ratio']:,.0f}×" if s["ratio"] >= 10 else f"{q}{s['ratio']:.2g}×"
+    r = float(f"{s['ratio']:.2g}")          # two significant digits: the times are medians on a shared machine
+    return f"{q}{r:,.0f}×" if r >= 10 else f"{q}{r:.2g}×"
 
 
 def table(header, rows) -> str:
@@ -97,6 +98,7 @@ def speed_fragment(res: dict, derived: dict, figures: dict, report_dir: Path, ou
            "small render timed between the parts shows how the load moved "
            f"({', '.join(fmt_time(s['wall_s']) for s in res.get('sentinel', []))}).", ""]
 
+    md += findings(res, derived)
     md += ["### Scenes", "", table(
         ["scene", "kind", "what", "grid", "default step", "covered pixels", "reference (centres / average)"],
         [[f"`{n}`", m["kind"], m["title"], "—" if m["resolution"] is None else "×".join(map(str, m["resolution"])),
@@ -198,8 +200,7 @@ def speed_fragment(res: dict, derived: dict, figures: dict, report_dir: Path, ou
             steady = (at_default or mine or [None])[0]
             comp_rows.append([f"`{n}`", label, fmt_time(c["cold_compile_s"]), c["kernels_compiled"],
                               fmt_time(c["cold_first_wall_s"]),
-                              f"{fmt_time(first['compile_s'])} ({first['kernels_from_disk']} of "
-                              f"{first['kernels_compiled']} from disk)" if first else "—",
+                              _in_run(first),
                               fmt_time(steady["wall_s"]) if steady else "—"])
     md += [table(["scene", "configuration", "cold compile", "kernels", "cold first render", "in the run",
                   "steady render"], comp_rows), ""]
@@ -223,6 +224,57 @@ def speed_fragment(res: dict, derived: dict, figures: dict, report_dir: Path, ou
            "and minimum wall time, execution time from the kernel history, compile time and kernel counts, "
            "runs, samples per second, steps per pixel), `per_ray.csv`, `equal_error.csv`, `compile.csv`.", ""]
     return "\n".join(md)
+
+
+def _in_run(first: dict | None) -> str:
+    if first is None:
+        return "—"
+    if not first["kernels_compiled"]:
+        return "0 (kernels already compiled earlier in the run)"
+    return f"{fmt_time(first['compile_s'])} ({first['kernels_from_disk']} of {first['kernels_compiled']} from disk)"
+
+
+def findings(res: dict, derived: dict) -> list[str]:
+    """The headline numbers, as bullets computed from the results."""
+    scenes, rows = res["scenes"], res["sweeps"]
+    out = ["### In short", ""]
+    for name, m in scenes.items():
+        if m["kind"] != "transmittance":
+            continue
+        t = {r["target"]: r for r in derived["equal_error"][f"{name}/rmse"]}
+        parts = []
+        for tg in summary.TARGETS:
+            r = t[tg]
+            parts.append(f"{tg:g}: `volpath` {fmt_reach(r.get('volpath'))}, `raymarch` "
+                         f"{fmt_reach(r.get('raymarch (jitter off)'))} "
+                         f"({fmt_speedup(r.get('speedup raymarch (jitter off)'))})")
+        out.append(f"- **{m['title']}**, time to an RMSE of " + "; ".join(parts) + ".")
+    o = derived["orders"]
+    graded = {n: v for n, v in o.items() if v["jitter_off"]["predicted"] is not None}
+    if graded:
+        out.append("- Convergence order, jitter off (predicted 2): "
+                   + ", ".join(f"`{n}` {fmt_num(v['jitter_off']['order'], 3)}" for n, v in graded.items())
+                   + "; jittered single rays: "
+                   + ", ".join(f"`{n}` {fmt_num(v['jitter_per_ray']['order'], 3)} (predicted "
+                               f"{v['jitter_per_ray']['predicted']:g})" for n, v in graded.items())
+                   + ". The homogeneous box is exact at every step (float32 round-off, RMSE "
+                   + fmt_num(max([r["rmse"] for r in rows if r["scene"] == "homogeneous" and r["sweep"] == "step"
+                                  and not r["jitter"]] or [math.nan]), 2) + ").")
+    ert = []
+    for n in scenes:
+        thr = {r["opacity_threshold"]: r for r in rows if r["scene"] == n and r["sweep"] == "threshold"}
+        if 0.99 in thr and 1.0 in thr and thr[0.99]["ert_delta_max"] > 0:
+            ert.append(f"`{n}` {fmt_num(thr[0.99]['rmse'], 2)} (vs {fmt_num(thr[1.0]['rmse'], 2)} without; "
+                       f"{100 * (1 - thr[0.99]['mean_steps'] / thr[1.0]['mean_steps']):.0f} % fewer steps)")
+    if ert:
+        out.append("- Early termination at the default threshold 0.99 costs, at the default step, an RMSE of "
+                   + ", ".join(ert) + ": for errors below about 1e-3 raise `opacity_threshold` to 0.999 or more.")
+    jit = [r for r in rows if r["sweep"] == "step" and r["jitter"]]
+    if jit:
+        out.append("- With jitter on, the error of a few spp is dominated by where in the pixel the samples "
+                   "fall (the comparison is with the pixel average) and hardly changes with the step; it "
+                   "falls with spp like Monte Carlo, far below `volpath`'s at the same spp.")
+    return out + [""]
 
 
 def _pred(o: dict) -> str:
@@ -273,12 +325,14 @@ def scaling_fragment(res: dict, derived: dict, figures: dict, report_dir: Path) 
            f"64³ scene in the same process). At half a voxel the steps grow with n: time ∝ "
            f"n^**{f['half_voxel_ratio']['exponent']:.2f}**. Peak resident memory above the process's start "
            f"(imports) ∝ n^**{f['memory']['exponent']:.2f}**, "
-           f"{f['memory_affine_voxels']['slope']:.3g} bytes per voxel at the margin.", "",
+           f"{f['memory_affine_voxels']['slope']:.3g} bytes per voxel at the margin (fitted against n³); "
+           "the set-up column is the peak reached by the end of loading the scene, before any render.", "",
            table(["grid", "data", "time, fixed step", "ratio to 64³", "time, half voxel", "ratio to 64³",
-                  "peak RSS", "above start", "bytes/voxel"],
+                  "peak RSS", "above start", "of it: set-up", "bytes/voxel"],
                  [[f"{r['n']}³", f"{r['data_mib']:.0f} MiB", fmt_time(r["fixed"]["wall_s"]),
                    fmt_num(r["fixed_ratio_to_64"]), fmt_time(r["half_voxel"]["wall_s"]),
                    fmt_num(r["half_voxel_ratio_to_64"]), f"{r['peak_mib']:.0f} MiB", f"{r['render_mib']:.0f} MiB",
+                   f"{r['after_load_mib'] - r['baseline_mib']:.0f} MiB",
                    fmt_num(r["bytes_per_voxel"])] for r in gr]), "",
            f"![time against grid resolution]({link(figures['scaling_grid'], report_dir)})",
            f"![memory against grid resolution]({link(figures['memory'], report_dir)})", ""]
