@@ -44,37 +44,69 @@ def dilated_brick_reduce(data: np.ndarray, brick: int, reduce=np.maximum) -> np.
     return out
 
 
-class BrickGrid:
-    """Occupancy of the bricks of a volume that fills its box's ``[-1, 1]³``.
+def empty_distance(occupied: np.ndarray) -> np.ndarray:
+    """Per brick, the chessboard distance (in bricks) to the nearest occupied brick:
+    0 for an occupied brick, ``d`` when every brick within ``d - 1`` bricks (along
+    each axis) is empty. Iterated 3×3×3 dilation, at the edges in numpy."""
+    occupied = np.asarray(occupied, bool)
+    far = max(occupied.shape) + 1                  # no occupied brick at all
+    dist = np.where(occupied, 0, far).astype(np.float32)
+    reached = occupied.copy()
+    for d in range(1, far):
+        if reached.all() or not reached.any():
+            break
+        grown = reached.copy()
+        for axis in range(3):
+            shifted = np.zeros_like(grown)
+            n = grown.shape[axis]
+            lo, hi = [slice(None)] * 3, [slice(None)] * 3
+            lo[axis], hi[axis] = slice(0, n - 1), slice(1, n)
+            shifted[tuple(lo)] |= grown[tuple(hi)]
+            shifted[tuple(hi)] |= grown[tuple(lo)]
+            grown |= shifted
+        dist[grown & ~reached] = d
+        reached = grown
+    return dist
 
-    ``occupied`` is a ``Float`` array (1 occupied, 0 empty) in (z, y, x) order over
-    ``res = (bx, by, bz)`` bricks; it can be replaced between renders (e.g. when a
-    transfer function changes) without compiling a new kernel.
+
+class BrickGrid:
+    """Which bricks of a volume that fills its box's ``[-1, 1]³`` are empty, and how
+    far empty space reaches around them.
+
+    ``distance`` is a ``Float`` array in (z, y, x) order over ``res = (bx, by, bz)``
+    bricks: 0 for an occupied brick, else the chessboard distance ``d`` to the nearest
+    occupied one (:func:`empty_distance`). A ray in an empty brick may leap to where
+    it leaves the cube of ``2d - 1`` bricks around it: all of it is empty. It can be
+    replaced between renders (e.g. when a transfer function changes) without
+    compiling a new kernel.
     """
 
     def __init__(self, occupied: np.ndarray):
-        occupied = np.asarray(occupied, np.float32)
+        occupied = np.asarray(occupied, bool)
         self.res = (occupied.shape[2], occupied.shape[1], occupied.shape[0])
-        self.occupied = mi.Float(occupied.ravel())
+        self.distance = mi.Float(empty_distance(occupied).ravel())
         self.fraction = float(occupied.mean())
-        dr.make_opaque(self.occupied)
+        dr.make_opaque(self.distance)
 
     def brick_of(self, p_local):
         """Integer brick coordinates of local points ``p_local`` ∈ [-1, 1]³ (clamped)."""
         res = mi.Vector3f(*self.res)
         return mi.Vector3i(dr.clip(dr.floor((p_local + 1.0) * 0.5 * res), 0, res - 1))
 
-    def is_empty(self, brick, active):
+    def empty_reach(self, brick, active):
+        """The distance of ``brick`` to occupied space (0: occupied)."""
         bx, by, _ = self.res
         index = mi.UInt32((brick.z * by + brick.y) * bx + brick.x)
-        return dr.gather(mi.Float, self.occupied, index, active) == 0.0
+        return dr.gather(mi.Float, self.distance, index, active)
 
-    def exit_distance(self, brick, p_local, inv_d_local):
-        """Distance from ``p_local`` to where the ray leaves ``brick``, given the
-        reciprocal of its local direction (``±inf`` for zero components, whose sign
-        picks the face; ``fmin`` drops the ``0·inf`` of a point on that face)."""
+    def exit_distance(self, brick, reach, p_local, inv_d_local):
+        """Distance from ``p_local`` to where the ray leaves the empty cube of
+        ``2·reach - 1`` bricks around ``brick``, given the reciprocal of its local
+        direction (``±inf`` for zero components, whose sign picks the face; ``fmin``
+        drops the ``0·inf`` of a point on that face)."""
         size = 2.0 / mi.Vector3f(*self.res)
-        lo = -1.0 + mi.Vector3f(brick) * size
-        bound = dr.select(inv_d_local > 0.0, lo + size, lo)
+        lo = -1.0 + (mi.Vector3f(brick) - (reach - 1.0)) * size
+        hi = -1.0 + (mi.Vector3f(brick) + reach) * size
+        bound = dr.select(inv_d_local > 0.0, hi, lo)
         t = (bound - p_local) * inv_d_local
         return dr.fmin(dr.fmin(t.x, t.y), t.z)

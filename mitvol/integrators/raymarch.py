@@ -436,14 +436,16 @@ class RayMarchIntegrator(RBIntegrator):
             Δ = u_b - u
             u_s = u + ξ * Δ                           # where this step is sampled
 
-            # Sampled in an empty brick: this step and all that follow with their
-            # samples in that brick see σ = 0. Jump to the first sampled beyond it.
+            # Sampled in empty space: this step and all that follow with their samples
+            # in the empty cube of bricks around it see σ = 0. Jump to the first
+            # sampled beyond it.
             skip = mi.Bool(False)
             if dr.hint(bricks is not None, mode="scalar"):
                 p_local = o_local + u_s * d_local
                 brick = bricks.brick_of(p_local)
-                skip = march & in_any & bricks.is_empty(brick, march)
-                u_exit = u_s + bricks.exit_distance(brick, p_local, inv_d_local)
+                reach = bricks.empty_reach(brick, march)
+                skip = march & in_any & (reach > 0.0)
+                u_exit = u_s + bricks.exit_distance(brick, reach, p_local, inv_d_local)
                 k_next = dr.maximum(dr.ceil((u_exit - u_seg) * inv_Δt - ξ), k + 1.0)
                 u_b[skip] = dr.minimum(u_seg + k_next * Δt, u_event)
                 k[skip] = k_next - 1.0
