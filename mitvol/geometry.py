@@ -147,29 +147,38 @@ def grid_follows_box(volume, box_to_world: np.ndarray, samples: int = 512) -> bo
     bricks of its data are bricks of the box).
 
     Checked without touching the volume (its data may carry gradients): its values
-    at random points of the box must equal the float64 trilinear interpolant of its
-    data placed in the box. Bounds alone cannot tell: a grid turned inside its cube
-    has the same bounds. Data that looks the same either way (constant, symmetric)
-    has the same bricks either way too.
+    at random points of the box must equal the trilinear interpolant of its data
+    placed in the box (texel-centred, edge-clamped), computed here from the eight
+    voxels around each point (gathered, not copying the grid). Bounds alone cannot
+    tell: a grid turned inside its cube has the same bounds. Data that looks the
+    same either way (constant, symmetric) has the same bricks either way too.
     """
-    from .reference import default_grid_to_world, grid_interpolate
-
     box_to_world = np.asarray(box_to_world, np.float64)
-    data = np.array(mi.traverse(volume)["data"], np.float64)
-    finite = np.isfinite(data)
-    data = np.where(finite, data, 0.0)          # points that blend a NaN voxel are left out
+    tensor = mi.traverse(volume)["data"]
+    nz, ny, nx, nc = (int(n) for n in tensor.shape)
     local = np.random.default_rng(0).uniform(-1.0, 1.0, (samples, 3))
     points = local @ box_to_world[:3, :3].T + box_to_world[:3, 3]
-    expected = grid_interpolate(data, default_grid_to_world(box_to_world), points)
+
+    g = (local + 1.0) * 0.5 * np.array([nx, ny, nz]) - 0.5     # voxel coordinates, texel centres at i
+    i0 = np.floor(g).astype(np.int64)
+    f = g - i0
+    res = np.array([nx, ny, nz])
+    expected = np.zeros((samples, nc))
     with dr.suspend_grad():
+        for corner in range(8):
+            bits = np.array([(corner >> k) & 1 for k in range(3)])
+            idx = np.clip(i0 + bits, 0, res - 1)
+            w = np.prod(np.where(bits, f, 1.0 - f), axis=1)
+            flat = ((idx[:, 2] * ny + idx[:, 1]) * nx + idx[:, 0]) * nc
+            for c in range(nc):
+                voxels = dr.gather(mi.Float, tensor.array, mi.UInt32((flat + c).astype(np.uint32)))
+                expected[:, c] += w * np.array(voxels, np.float64)
         it = dr.zeros(mi.Interaction3f, samples)
         it.p = mi.Point3f(points.T.astype(np.float32))
-        if data.shape[3] == 1:
+        if nc == 1:
             got = np.array(volume.eval_1(it), np.float64)[:, None]
         else:
-            got = np.array(volume.eval(it), np.float64).T[:, : data.shape[3]]
-    keep = np.all(np.isfinite(got), axis=1)
-    if finite.all():
-        keep[:] = True
-    size = max(float(np.abs(data).max()), 1e-30)
+            got = np.array(volume.eval(it), np.float64).T[:, :nc]
+    keep = np.all(np.isfinite(got), axis=1) & np.all(np.isfinite(expected), axis=1)
+    size = max(float(np.abs(np.where(np.isfinite(expected), expected, 0)).max()), 1e-30)
     return bool(keep.mean() > 0.5 and np.allclose(got[keep], expected[keep], rtol=0, atol=1e-4 * size))

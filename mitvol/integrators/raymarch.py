@@ -136,7 +136,8 @@ class _Volume:
         data = mi.traverse(volume)["data"]
         key = (id(volume), data.array.index)
         if key not in cache:
-            sigma_max = np.array(data).max(axis=3)
+            values = np.array(data)
+            sigma_max = values[..., 0] if values.shape[3] == 1 else values.max(axis=3)
             cache[key] = BrickGrid(dilated_brick_reduce(sigma_max, BRICK_SIZE) > 0.0)
         return cache[key]
 

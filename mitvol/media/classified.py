@@ -389,11 +389,15 @@ class ClassifiedMedium(mi.Medium):
         data = mi.traverse(self.volume)["data"]
         key = data.array.index
         if self._ranges is None or self._ranges[0] != key:
-            v = np.array(data, np.float64)[..., 0]
+            v = np.array(data)[..., 0]             # float32, as stored: min and max are exact
             nan = np.isnan(v)
+            if nan.any():
+                low, high = np.where(nan, np.inf, v), np.where(nan, -np.inf, v)
+            else:
+                low = high = v                      # no full-size copies for clean data
             self._ranges = (key,
-                            dilated_brick_reduce(np.where(nan, np.inf, v), BRICK_SIZE, np.minimum),
-                            dilated_brick_reduce(np.where(nan, -np.inf, v), BRICK_SIZE, np.maximum),
+                            dilated_brick_reduce(low, BRICK_SIZE, np.minimum).astype(np.float64),
+                            dilated_brick_reduce(high, BRICK_SIZE, np.maximum).astype(np.float64),
                             dilated_brick_reduce(nan, BRICK_SIZE, np.maximum))
         return self._ranges[1:]
 
