@@ -33,8 +33,14 @@ test: $(STAMP)
 
 # The benchmark suite (docs/performance.md): the full run measures and rewrites
 # docs/benchmarks/ and docs/performance.md; the quick one (CI smoke) writes out/bench-quick.
+# `bench` also runs the comparison with VTK, which it installs (with OSMesa) first.
 bench: $(STAMP)
+	@ls /usr/lib/*-linux-gnu/libOSMesa.so* >/dev/null 2>&1 || \
+	  ( $(SUDO) apt-get update && $(SUDO) apt-get install -y libosmesa6 )
+	$(BIN)/pip install --quiet -e '.[test,bench]'
 	$(BIN)/python benchmarks/run.py
+	$(BIN)/python benchmarks/peer_compare.py
+	$(BIN)/python benchmarks/report.py
 
 bench-quick: $(STAMP)
 	$(BIN)/python benchmarks/run.py --quick

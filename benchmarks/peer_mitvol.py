@@ -9,8 +9,10 @@ from peer import (CENTRE, COLOURS, ERT, EYE, FOV, OPACITY, RES, STEP, UNIT_DISTA
                   marschner_lobb)
 
 
-def peer_scene(data: np.ndarray | None = None, shaded: bool = False, skip_empty: bool = True,
-               res: int = RES, step: float = STEP) -> mi.Scene:
+def peer_scene(data: np.ndarray | None = None, skip_empty: bool = True, res: int = RES,
+               step: float = STEP, shading: dict | None = None, headlight: bool = False) -> mi.Scene:
+    """The peer scene; ``shading`` nests a shading plugin in the medium, ``headlight``
+    adds a directional light along the view (VTK's default light)."""
     import mitvol.transfer as tf
     from mitvol.media.classified import classified_volume
 
@@ -20,7 +22,14 @@ def peer_scene(data: np.ndarray | None = None, shaded: bool = False, skip_empty:
                               opacity=list(OPACITY), opacity_unit="alpha", unit_distance=UNIT_DISTANCE)
     box = mi.ScalarTransform4f().translate(list(CENTRE)).scale(0.5)     # the unit cube
     volume = classified_volume(data, transfer, to_world=box, value_range=(0.0, 1.0))
-    return mi.load_dict({
+    extra = {}
+    if shading is not None:
+        volume["interior"]["shading"] = shading
+    if headlight:
+        view = np.subtract(CENTRE, EYE)
+        extra["light"] = {"type": "directional", "direction": (view / np.linalg.norm(view)).tolist(),
+                          "irradiance": {"type": "rgb", "value": [1.0, 1.0, 1.0]}}
+    return mi.load_dict({**extra,
         "type": "scene",
         "integrator": {"type": "raymarch", "step_size": step, "jitter": False,
                        "opacity_threshold": ERT, "skip_empty": skip_empty},

@@ -20,80 +20,88 @@ from peer import (AMBIENT, CENTRE, COLOURS, DIFFUSE, ERT, EYE, FOV, N, OPACITY, 
                   SHININESS, SPECULAR, STEP, UNIT_DISTANCE, UP, marschner_lobb)
 
 
-def render_vtk(data: np.ndarray, shaded: bool, runs: int = 7):
-    """Median frame time (s) over ``runs`` renders after a warm-up, and the image (RGB float)."""
-    import vtk
-    from vtk.util import numpy_support
+class VtkPeer:
+    """The peer scene set up once in VTK; :meth:`frame` times one render."""
 
-    image = vtk.vtkImageData()
-    image.SetDimensions(N, N, N)
-    image.SetSpacing(1.0 / N, 1.0 / N, 1.0 / N)
-    image.SetOrigin(0.5 / N, 0.5 / N, 0.5 / N)
-    scalars = numpy_support.numpy_to_vtk(np.ascontiguousarray(data).ravel(), deep=True)
-    image.GetPointData().SetScalars(scalars)
+    def __init__(self, data: np.ndarray, shaded: bool, res: int = RES):
+        import vtk
+        from vtk.util import numpy_support
 
-    colour = vtk.vtkColorTransferFunction()
-    for x, rgb in COLOURS:
-        colour.AddRGBPoint(x, *rgb)
-    opacity = vtk.vtkPiecewiseFunction()
-    for x, a in OPACITY:
-        opacity.AddPoint(x, a)
+        self._support = numpy_support
+        image = vtk.vtkImageData()
+        image.SetDimensions(N, N, N)
+        image.SetSpacing(1.0 / N, 1.0 / N, 1.0 / N)
+        image.SetOrigin(0.5 / N, 0.5 / N, 0.5 / N)
+        image.GetPointData().SetScalars(numpy_support.numpy_to_vtk(np.ascontiguousarray(data).ravel(), deep=True))
 
-    prop = vtk.vtkVolumeProperty()
-    prop.SetColor(colour)
-    prop.SetScalarOpacity(opacity)
-    prop.SetScalarOpacityUnitDistance(UNIT_DISTANCE)
-    prop.SetInterpolationTypeToLinear()
-    if shaded:
-        prop.ShadeOn()
-        prop.SetAmbient(AMBIENT)
-        prop.SetDiffuse(DIFFUSE)
-        prop.SetSpecular(SPECULAR)
-        prop.SetSpecularPower(SHININESS)
+        colour = vtk.vtkColorTransferFunction()
+        for x, rgb in COLOURS:
+            colour.AddRGBPoint(x, *rgb)
+        opacity = vtk.vtkPiecewiseFunction()
+        for x, a in OPACITY:
+            opacity.AddPoint(x, a)
 
-    mapper = vtk.vtkFixedPointVolumeRayCastMapper()
-    mapper.SetInputData(image)
-    mapper.SetAutoAdjustSampleDistances(False)
-    mapper.SetSampleDistance(STEP)
-    mapper.SetInteractiveSampleDistance(STEP)
-    mapper.SetImageSampleDistance(1.0)
-    mapper.SetNumberOfThreads(os.cpu_count() or 1)
+        prop = vtk.vtkVolumeProperty()
+        prop.SetColor(colour)
+        prop.SetScalarOpacity(opacity)
+        prop.SetScalarOpacityUnitDistance(UNIT_DISTANCE)
+        prop.SetInterpolationTypeToLinear()
+        if shaded:
+            prop.ShadeOn()
+            prop.SetAmbient(AMBIENT)
+            prop.SetDiffuse(DIFFUSE)
+            prop.SetSpecular(SPECULAR)
+            prop.SetSpecularPower(SHININESS)
 
-    volume = vtk.vtkVolume()
-    volume.SetMapper(mapper)
-    volume.SetProperty(prop)
+        mapper = vtk.vtkFixedPointVolumeRayCastMapper()
+        mapper.SetInputData(image)
+        mapper.SetAutoAdjustSampleDistances(False)
+        mapper.SetSampleDistance(STEP)
+        mapper.SetInteractiveSampleDistance(STEP)
+        mapper.SetImageSampleDistance(1.0)
+        mapper.SetNumberOfThreads(os.cpu_count() or 1)
 
-    renderer = vtk.vtkRenderer()
-    renderer.AddVolume(volume)
-    renderer.SetBackground(1.0, 1.0, 1.0)
-    camera = renderer.GetActiveCamera()
-    camera.SetPosition(*EYE)
-    camera.SetFocalPoint(*CENTRE)
-    camera.SetViewUp(*UP)
-    camera.SetViewAngle(FOV)
-    renderer.ResetCameraClippingRange()
+        self.volume = vtk.vtkVolume()
+        self.volume.SetMapper(mapper)
+        self.volume.SetProperty(prop)
+        renderer = vtk.vtkRenderer()
+        renderer.AddVolume(self.volume)
+        renderer.SetBackground(1.0, 1.0, 1.0)
+        camera = renderer.GetActiveCamera()
+        camera.SetPosition(*EYE)
+        camera.SetFocalPoint(*CENTRE)
+        camera.SetViewUp(*UP)
+        camera.SetViewAngle(FOV)
+        renderer.ResetCameraClippingRange()
+        self.window = vtk.vtkRenderWindow()
+        self.window.SetOffScreenRendering(1)
+        self.window.AddRenderer(renderer)
+        self.window.SetSize(res, res)
+        self.window.Render()                   # warm-up: builds the mapper's tables
+        self._vtk = vtk
 
-    window = vtk.vtkRenderWindow()
-    window.SetOffScreenRendering(1)
-    window.AddRenderer(renderer)
-    window.SetSize(RES, RES)
-    window.Render()                      # warm-up: builds the mapper's tables
-
-    times = []
-    for _ in range(runs):
-        volume.Modified()
+    def frame(self) -> float:
+        self.volume.Modified()
         t0 = time.perf_counter()
-        window.Render()
-        times.append(time.perf_counter() - t0)
+        self.window.Render()
+        return time.perf_counter() - t0
 
-    grab = vtk.vtkWindowToImageFilter()
-    grab.SetInput(window)
-    grab.ReadFrontBufferOff()
-    grab.Update()
-    out = grab.GetOutput()
-    w, h, _ = out.GetDimensions()
-    rgb = numpy_support.vtk_to_numpy(out.GetPointData().GetScalars()).reshape(h, w, -1)[::-1, :, :3]
-    return statistics.median(times), rgb.astype(np.float32) / 255.0, times
+    def image(self) -> np.ndarray:
+        grab = self._vtk.vtkWindowToImageFilter()
+        grab.SetInput(self.window)
+        grab.ReadFrontBufferOff()
+        grab.Update()
+        out = grab.GetOutput()
+        w, h, _ = out.GetDimensions()
+        rgb = self._support.vtk_to_numpy(out.GetPointData().GetScalars()).reshape(h, w, -1)[::-1, :, :3]
+        return rgb.astype(np.float32) / 255.0
+
+
+def render_vtk(data: np.ndarray, shaded: bool, runs: int = 7):
+    """Median frame time (s) over ``runs`` renders after a warm-up, the image, the times."""
+    peer = VtkPeer(data, shaded)
+    times = [peer.frame() for _ in range(runs)]
+    return statistics.median(times), peer.image(), times
 
 
 if __name__ == "__main__":
