@@ -83,6 +83,17 @@ def supports(variant: str | None) -> bool:
             and "_ad_" in variant and variant.split("_")[-1] in ("rgb", "mono"))
 
 
+def __getattr__(name):
+    # The Python API's builders, importable once a variant is set (their plugins'
+    # classes derive from the active variant's Mitsuba types).
+    if name == "classified_volume":
+        from .media.classified import classified_volume
+        return classified_volume
+    if name == "transfer":
+        return importlib.import_module("mitvol.transfer")
+    raise AttributeError(f"module 'mitvol' has no attribute {name!r}")
+
+
 def _on_variant_change(old, new) -> None:
     if supports(new):
         register()
