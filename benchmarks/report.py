@@ -13,7 +13,8 @@ Numbers in use: ``10`` speed against error and ``20`` scaling (``benchmarks/run.
 issue 6). Further suites add their own fragments with other numbers (e.g. ``30`` the
 peer comparison with VTK, ``40`` sparse volumes, ``50`` empty-fraction scaling) and
 need no change here. Any other ``.md`` file in the directory is refused by name, so
-that nothing lands in the report by accident.
+that nothing lands in the report by accident (the report itself may share the
+directory: a quick run writes ``out/bench-quick/performance.md`` next to its fragments).
 """
 
 from __future__ import annotations
@@ -37,11 +38,12 @@ ran on.
 """
 
 
-def fragments(directory: Path) -> list[Path]:
-    """The fragment files of ``directory`` in report order; other ``.md`` files are refused."""
+def fragments(directory: Path, output: Path | None = None) -> list[Path]:
+    """The fragment files of ``directory`` in report order; other ``.md`` files are refused
+    (but the report ``output`` itself, where it is written into the same directory)."""
     if not directory.is_dir():
         raise ValueError(f"fragments directory {directory} does not exist")
-    found = sorted(directory.glob("*.md"))
+    found = sorted(p for p in directory.glob("*.md") if output is None or p.resolve() != output.resolve())
     bad = [p.name for p in found if not NAME.match(p.name)]
     if bad:
         raise ValueError(f"{directory}: {', '.join(bad)} is not named as a fragment: expected NN-name.md "
@@ -70,7 +72,7 @@ def anchor(heading: str) -> str:
 def assemble(directory: Path, output: Path) -> Path:
     """Writes the report from the fragments of ``directory`` to ``output``; returns ``output``."""
     parts = []
-    for path in fragments(directory):
+    for path in fragments(directory, output):
         text = path.read_text().strip()
         parts.append((title(text, path), text))
     try:

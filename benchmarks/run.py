@@ -22,6 +22,9 @@ the memory with grid resolution (:mod:`scaling`). Then it
 
 Options: ``--scenes a,b`` (a subset; unknown names are refused), ``--parts`` (any of
 ``errors,scaling,compile``), ``--ref-cache DIR`` (keep reference images between runs).
+A run of some parts keeps the other parts' results already in ``--out`` (with the
+machine, date and command they were measured with: ``provenance``), so that the
+report stays whole.
 """
 
 from __future__ import annotations
@@ -40,6 +43,8 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 PARTS = ("errors", "scaling", "compile")
+#: The sections of results.json each part writes.
+SECTIONS = {"errors": ("scenes", "sweeps", "per_ray"), "scaling": ("scaling",), "compile": ("compile",)}
 
 
 def parse_args(argv=None):
@@ -164,6 +169,21 @@ def measure_compile(plan, names, results, tqdm):
     results["compile"] = probes
 
 
+def carry_over(path: Path, results: dict, parts) -> None:
+    """The sections of the parts not measured now, from the results already at ``path``."""
+    if not path.is_file():
+        return
+    with open(path) as f:
+        previous = json.load(f)
+    for part, keys in SECTIONS.items():
+        if part in parts or not all(k in previous for k in keys):
+            continue
+        for k in keys:
+            results[k] = previous[k]
+        results["provenance"][part] = previous.get("provenance", {}).get(part) or {
+            "machine": previous["machine"], "command": previous.get("command"), "plan": previous["plan"]}
+
+
 def sentinel(plan, results, label):
     """The same small render timed between the parts: how much the machine's load moved."""
     import scenes
@@ -248,6 +268,8 @@ def main(argv=None) -> int:
     results = {"suite": "issue 6: speed against error", "plan": asdict(plan), "machine": machine.describe(),
                "command": " ".join(["python", "benchmarks/run.py", *(argv if argv is not None else sys.argv[1:])]),
                "scene_names": args.scenes, "parts": args.parts}
+    results["provenance"] = {part: {"machine": results["machine"], "command": results["command"],
+                                    "plan": asdict(plan)} for part in args.parts}
     print(machine.markdown(results["machine"]), file=sys.stderr)
 
     sentinel(plan, results, "start")
@@ -260,6 +282,7 @@ def main(argv=None) -> int:
     if "compile" in args.parts:
         measure_compile(plan, args.scenes or ["transmittance"], results, tqdm)
     results["duration_s"] = time.perf_counter() - started
+    carry_over(args.out / "results.json", results, args.parts)
 
     results["derived"] = summary.derive(results)
     results["checks"] = checks.run(results)

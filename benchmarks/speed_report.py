@@ -72,15 +72,23 @@ def link(path: Path, report_dir: Path) -> str:
     return Path(os.path.relpath(path, report_dir)).as_posix()
 
 
+def provenance(res: dict, part: str) -> dict:
+    """Machine, command and plan a part of the results was measured with (results may
+    merge several runs, see ``run.py``)."""
+    p = res.get("provenance", {}).get(part, {})
+    return {"machine": p.get("machine", res["machine"]), "command": p.get("command", res["command"]),
+            "plan": p.get("plan", res["plan"])}
+
+
 # ------------------------------------------------------------------ the speed-vs-error fragment
 
 def speed_fragment(res: dict, derived: dict, figures: dict, report_dir: Path, out: Path) -> str:
     scenes, rows = res["scenes"], res["sweeps"]
-    plan = res["plan"]
+    prov = provenance(res, "errors")
+    plan = prov["plan"]
     w = plan["width"]
     md = ["## Speed against error: `raymarch` vs `volpath`", "",
-          machine.markdown(res["machine"]) +
-          f" Command: `{res['command']}` ({plan['name']} plan, {res['duration_s'] / 60:.1f} min of measurement).", ""]
+          machine.markdown(prov["machine"]) + f" Command: `{prov['command']}` ({plan['name']} plan).", ""]
     md += ["Every image is compared with the float64 reference of `mitvol.reference` (exact for the "
            "trilinear grid and the piecewise-linear transfer function, to round-off) over the pixels the "
            f"box covers, at {w}×{w} pixels. `raymarch` with jitter off takes one sample at each pixel "
@@ -135,6 +143,27 @@ def speed_fragment(res: dict, derived: dict, figures: dict, report_dir: Path, ou
                      [[f"`{n}`", *[fmt_reach(r.get("raymarch (jitter off)")) for r in derived["equal_error"][f"{n}/rmse"]],
                        *[fmt_reach(r.get("raymarch (jitter on)")) for r in derived["equal_error"][f"{n}/rmse"]]]
                       for n in emission]), ""]
+
+    # ---------------------------------------------- throughput
+    thr_rows = []
+    for n, m in scenes.items():
+        off = [r for r in rows if r["scene"] == n and r["sweep"] == "step" and not r["jitter"]
+               and math.isclose(r["step_size"], m["default_step"], rel_tol=1e-6)]
+        vp = max([r for r in rows if r["scene"] == n and r["method"] == "volpath"], key=lambda r: r["spp"],
+                 default=None)
+        r = off[0] if off else None
+        thr_rows.append([f"`{n}`", fmt_time(r["wall_s"]) if r else "—",
+                         fmt_num(r["samples_per_s"] / 1e6) if r else "—", fmt_num(r["mean_steps"]) if r else "—",
+                         fmt_num(r["steps_per_s"] / 1e9) if r else "—",
+                         f"{vp['spp']} spp: {fmt_time(vp['wall_s'])}" if vp else "—",
+                         fmt_num(vp["samples_per_s"] / 1e6) if vp else "—"])
+    md += ["### Throughput", "",
+           "`raymarch` at the default step (jitter off, no early termination) and `volpath` at its largest "
+           "spp, per image; ray steps per second count the steps of the covered pixels. At this image size "
+           "a render's fixed cost (about a millisecond or two, see the scaling section) is a large part of "
+           "`raymarch`'s time; on large images it approaches its per-step cost.", "",
+           table(["scene", "raymarch time", "Msamples/s", "steps per pixel", "G ray steps/s", "volpath time",
+                  "Msamples/s"], thr_rows), ""]
 
     # ---------------------------------------------- orders
     md += ["### Convergence order of `raymarch`", "",
@@ -292,7 +321,7 @@ def _fit_range(o: dict) -> str:
 
 def scaling_fragment(res: dict, derived: dict, figures: dict, report_dir: Path) -> str:
     sc, fits = res["scaling"], derived["scaling"]
-    md = ["## Scaling of `raymarch`", "", machine.markdown(res["machine"]), "",
+    md = ["## Scaling of `raymarch`", "", machine.markdown(provenance(res, "scaling")["machine"]), "",
           f"The `{sc['scene']}` scene, jitter off, no early termination, so that every ray marches its whole "
           "chord. Ratios are against the first point of each series, measured in the same process.", ""]
     img = sc["image"]

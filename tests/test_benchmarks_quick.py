@@ -123,6 +123,11 @@ def test_report_assembles_fragments_in_order_and_refuses_strays(tmp_path, bench_
     assert text.index("first") < text.index("second") < text.index("third")
     assert "- [Peer comparison](#peer-comparison)" in text and "do not edit" in text
 
+    # The report may be written among its fragments, and assembled again.
+    again = report.assemble(frag, frag / "performance.md").read_text()
+    assert report.assemble(frag, frag / "performance.md").read_text() == again
+    (frag / "performance.md").unlink()
+
     (frag / "notes.md").write_text("## Notes\n")
     with pytest.raises(ValueError, match="notes.md"):
         report.assemble(frag, tmp_path / "performance.md")
