@@ -150,10 +150,11 @@ def thresholds(rows: list[dict], path: Path) -> Path:
     return _save(fig, path)
 
 
-def scaling_line(x, y, fit: dict, xlabel: str, ylabel: str, title: str, path: Path, series=None) -> Path:
+def scaling_line(x, y, fit: dict, xlabel: str, ylabel: str, title: str, path: Path, series=None,
+                 label: str = "measured") -> Path:
     """One log-log scaling plot with its fitted power law; ``series``: extra ``(x, y, label)``."""
     fig, ax = plt.subplots(figsize=(5.6, 4.2))
-    ax.plot(x, y, "o-", label=f"measured (exponent {fit['exponent']:.2f})")
+    ax.plot(x, y, "o-", label=f"{label} (exponent {fit['exponent']:.2f})")
     xs = np.geomspace(min(x), max(x), 50)
     ax.plot(xs, fit["prefactor"] * xs ** fit["exponent"], "k--", lw=0.8, label="power-law fit")
     for sx, sy, label in series or ():

@@ -54,12 +54,17 @@ def fmt_reach(t: dict) -> str:
     return {"at most": f"≤ {s}", "extrapolated": f"≈ {s} (extrap.)"}.get(t["status"], s)
 
 
+def fmt_ratio(x: float) -> str:
+    """Two significant digits (the times are medians on a shared machine), no exponent."""
+    r = float(f"{x:.2g}")
+    return f"{r:,.0f}" if r >= 10 else f"{r:.2g}"
+
+
 def fmt_speedup(s: dict | None) -> str:
     if not s or s["ratio"] is None:
         return "—"
     q = "" if s["qualifier"] == "=" else s["qualifier"] + " "
-    r = float(f"{s['ratio']:.2g}")          # two significant digits: the times are medians on a shared machine
-    return f"{q}{r:,.0f}×" if r >= 10 else f"{q}{r:.2g}×"
+    return f"{q}{fmt_ratio(s['ratio'])}×"
 
 
 def table(header, rows) -> str:
@@ -300,9 +305,22 @@ def findings(res: dict, derived: dict) -> list[str]:
                    + ", ".join(ert) + ": for errors below about 1e-3 raise `opacity_threshold` to 0.999 or more.")
     jit = [r for r in rows if r["sweep"] == "step" and r["jitter"]]
     if jit:
-        out.append("- With jitter on, the error of a few spp is dominated by where in the pixel the samples "
-                   "fall (the comparison is with the pixel average) and hardly changes with the step; it "
-                   "falls with spp like Monte Carlo, far below `volpath`'s at the same spp.")
+        groups = {}
+        for r in jit:
+            groups.setdefault((r["scene"], r["spp"]), []).append(r["rmse"])
+        spread = max(max(v) / min(v) for v in groups.values())
+        ratios = []
+        for r in jit:
+            vp = [v for v in rows if v["scene"] == r["scene"] and v["method"] == "volpath" and v["spp"] == r["spp"]]
+            if vp and math.isclose(r["step_size"], scenes[r["scene"]]["default_step"], rel_tol=1e-6):
+                ratios.append(vp[0]["rmse"] / r["rmse"])
+        text = (f"- With jitter on, the error of a few spp is dominated by where in the pixel the samples fall "
+                f"(the comparison is with the pixel average): at a fixed spp the RMSE changes by at most "
+                f"{fmt_ratio(spread)}× over the steps swept, and falls with spp.")
+        if ratios:
+            text += (f" At equal spp and the default step it is {fmt_ratio(min(ratios))}–{fmt_ratio(max(ratios))}× below "
+                     "`volpath`'s on the transmittance scenes.")
+        out.append(text)
     return out + [""]
 
 
@@ -391,11 +409,11 @@ def draw(res: dict, derived: dict, out: Path) -> dict:
             out / "scaling_steps.png")
         gr = sc["grid"]
         figures["scaling_grid"] = plots.scaling_line(
-            [r["n"] for r in gr], [r["fixed"]["wall_s"] for r in gr], fits["grid"]["fixed_step"],
-            "grid resolution n (n³ voxels)", "time per image [s]", "raymarch: time against grid resolution",
-            out / "scaling_grid.png",
-            series=[([r["n"] for r in gr], [r["half_voxel"]["wall_s"] for r in gr],
-                     f"half-voxel step (exponent {fits['grid']['half_voxel']['exponent']:.2f})")])
+            [r["n"] for r in gr], [r["fixed_ratio_to_64"] for r in gr], fits["grid"]["fixed_step_ratio"],
+            "grid resolution n (n³ voxels)", "time / time of the 64³ scene (same process)",
+            "raymarch: time against grid resolution", out / "scaling_grid.png", label="fixed step",
+            series=[([r["n"] for r in gr], [r["half_voxel_ratio_to_64"] for r in gr],
+                     f"half-voxel step (exponent {fits['grid']['half_voxel_ratio']['exponent']:.2f})")])
         figures["memory"] = plots.scaling_line(
             [r["n"] for r in gr], [r["render_mib"] for r in gr], fits["grid"]["memory"],
             "grid resolution n (n³ voxels)", "peak RSS above the start [MiB]", "raymarch: peak memory",
