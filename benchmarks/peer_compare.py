@@ -53,10 +53,10 @@ def frame(scene, seed=0, integrator=None) -> float:
     return time.perf_counter() - t0
 
 
-def shaded_peer_scene(data, res):
+def shaded_peer_scene(data, res, gradient="central"):
     """The peer scene with Blinn–Phong from the gradient and a headlight (VTK's default light)."""
     scene = peer_scene(data, res=res, shading={"type": "blinn_phong", "k_a": AMBIENT, "k_d": DIFFUSE,
-                                                "k_s": SPECULAR, "shininess": SHININESS},
+                                                "k_s": SPECULAR, "shininess": SHININESS, "gradient": gradient},
                        headlight=True)
     return scene
 
@@ -64,10 +64,10 @@ def shaded_peer_scene(data, res):
 # ---------------------------------------------------------------------- the peer comparison
 
 
-def compare_with_vtk(data, shaded: bool, runs: int, res: int) -> dict:
+def compare_with_vtk(data, shaded: bool, runs: int, res: int, gradient: str = "central") -> dict:
     from vtk_peer import VtkPeer
 
-    scene = shaded_peer_scene(data, res) if shaded else peer_scene(data, res=res)
+    scene = shaded_peer_scene(data, res, gradient) if shaded else peer_scene(data, res=res)
     vtk = VtkPeer(data, shaded, res)
     t_first = frame(scene)                      # compiles (or loads from the kernel cache)
     frame(scene)
@@ -82,7 +82,7 @@ def compare_with_vtk(data, shaded: bool, runs: int, res: int) -> dict:
     image = np.clip(np.array(mi.render(scene))[..., :3], 0.0, 1.0)
     ref = vtk.image()
     diff = np.abs(image - ref)
-    return {"shaded": shaded, "mitvol_s": statistics.median(ours), "vtk_s": statistics.median(theirs),
+    return {"shaded": shaded, "gradient": gradient if shaded else None, "mitvol_s": statistics.median(ours), "vtk_s": statistics.median(theirs),
             "speedup": statistics.median(ratios), "mitvol_runs_s": ours, "vtk_runs_s": theirs,
             "first_frame_s": t_first, "mean_abs_diff": float(diff.mean()),
             "rmse": float(np.sqrt((diff**2).mean())), "p99_abs_diff": float(np.quantile(diff, 0.99)),
@@ -150,23 +150,25 @@ COLD = """
 import time; t0 = time.perf_counter()
 import sys; sys.path.insert(0, {here!r})
 import mitsuba as mi, drjit as dr; mi.set_variant('llvm_ad_rgb')
-import mitvol
+import mitvol, mitvol.io
 from peer_mitvol import peer_scene
-from peer import marschner_lobb
-t1 = time.perf_counter(); scene = peer_scene(marschner_lobb()); t2 = time.perf_counter()
+t1 = time.perf_counter(); scene = peer_scene(mitvol.io.load({path!r}).data); t2 = time.perf_counter()
 img = mi.render(scene); dr.eval(img); dr.sync_thread(); t3 = time.perf_counter()
 print(t1 - t0, t2 - t1, t3 - t2)
 """
 
 
-def cold_start() -> dict:
-    """Import, scene load (the 256³ volume made in numpy) and first frame, in fresh
-    processes: with an empty kernel cache, then with the cache it left."""
+def cold_start(data) -> dict:
+    """Import, scene load (reading the 256³ volume from a ``.npy`` file, as a user's
+    scan would be) and first frame, in fresh processes: with an empty kernel cache,
+    then with the cache it left."""
     out = {}
-    with tempfile.TemporaryDirectory() as cache:
-        env = dict(os.environ, DRJIT_CACHE_DIR=cache)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "marschner_lobb_256.npy")
+        np.save(path, data)
+        env = dict(os.environ, DRJIT_CACHE_DIR=os.path.join(tmp, "kernels"))
         for label in ("empty_cache", "warm_cache"):
-            run = subprocess.run([sys.executable, "-c", COLD.format(here=str(HERE))], env=env,
+            run = subprocess.run([sys.executable, "-c", COLD.format(here=str(HERE), path=path)], env=env,
                                  capture_output=True, text=True, check=True)
             imp, load, first = map(float, run.stdout.split())
             out[label] = {"import_s": imp, "load_s": load, "first_frame_s": first, "total_s": imp + load + first}
@@ -217,9 +219,13 @@ def sparse(data, res, runs, thresholds) -> dict:
 
 def write_images(out: Path, peer: list[dict]):
     for r in peer:
-        name = "shaded" if r["shaded"] else "unshaded"
+        name = peer_label(r).replace(", ", "_").replace(" ", "_")
         both = np.concatenate([r["image"], r["vtk_image"]], axis=1)
         mi.util.write_bitmap(str(out / f"peer_{name}.png"), both, write_async=False)
+
+
+def peer_label(r: dict) -> str:
+    return f"shaded, {r['gradient']} differences" if r["shaded"] else "unshaded"
 
 
 def fragment_peer(res: dict) -> str:
@@ -234,10 +240,14 @@ def fragment_peer(res: dict) -> str:
              f"{res['runs']} frames; the speed-up is the median of the per-frame ratios.", "",
              "| | mitvol | VTK | speed-up | mean abs. difference | RMSE |", "|---|---|---|---|---|---|"]
     for r in res["peer"]:
-        lines.append(f"| {'shaded' if r['shaded'] else 'unshaded'} | {r['mitvol_s'] * 1e3:.0f} ms | "
+        lines.append(f"| {peer_label(r)} | {r['mitvol_s'] * 1e3:.0f} ms | "
                      f"{r['vtk_s'] * 1e3:.0f} ms | **{r['speedup']:.2f}×** | {r['mean_abs_diff']:.4f} | {r['rmse']:.4f} |")
-    lines += ["", "![unshaded: mitvol left, VTK right](benchmarks/peer_unshaded.png)", "",
-              "![shaded: mitvol left, VTK right](benchmarks/peer_shaded.png)" if any(r["shaded"] for r in res["peer"]) else "",
+    lines += ["", "Shading uses the gradient of the interpolated intensity: by central differences (six lookups "
+              "per shaded sample, mitvol's default: mean normal error 0.3° on a sampled ball) or forward "
+              "differences (`<string name=\"gradient\" value=\"forward\"/>`, three lookups: 2.4°); VTK "
+              "precomputes central-difference gradients per voxel and quantises their directions.", "",
+              "![unshaded: mitvol left, VTK right](benchmarks/peer_unshaded.png)", "",
+              "![shaded, central differences: mitvol left, VTK right](benchmarks/peer_shaded_central_differences.png)",
               "",
               "The two tools' conventions differ, so the images are close, not equal: VTK's volume ends at its "
               "outermost sample points (half a voxel inside mitvol's cube, whose texels are cell-centred); VTK "
@@ -254,7 +264,8 @@ def fragment_peer(res: dict) -> str:
               f"| wall time of the frame | {p['wall_s'] * 1e3:.1f} ms |", ""]
     c = res["cold_start"]
     lines += ["### Cold start", "",
-              "A fresh process: import, scene load (the 256³ volume is generated in numpy), first frame.", "",
+              "A fresh process: import, scene load (the 256³ volume read from a `.npy` file, then the scene "
+              "built), first frame (including the skipping set-up and, with an empty cache, compilation).", "",
               "| kernel cache | import | scene load | first frame | total |", "|---|---|---|---|---|"]
     for label in ("empty_cache", "warm_cache"):
         r = c[label]
@@ -335,7 +346,9 @@ def main(argv=None) -> int:
                "empty_voxels": float((ct == 0).mean())}
     steps = tqdm(total=6, desc="issue-7 benchmarks")
     if not args.no_vtk:
-        results["peer"] = [compare_with_vtk(data, shaded, runs, res_px) for shaded in (False, True)]
+        results["peer"] = [compare_with_vtk(data, False, runs, res_px),
+                           compare_with_vtk(data, True, runs, res_px, "central"),
+                           compare_with_vtk(data, True, runs, res_px, "forward")]
     steps.update()
     results["profile"] = profile(peer_scene(data, res=res_px))
     steps.update()
@@ -343,7 +356,7 @@ def main(argv=None) -> int:
     steps.update()
     results["tf_edit"] = tf_edit_cost(data, res_px, runs)
     steps.update()
-    results["cold_start"] = cold_start()
+    results["cold_start"] = cold_start(data)
     steps.update()
     results["sparse"] = sparse(ct, res_px, runs, [0.2, 0.3, 0.4, 0.5, 0.7, 0.85] if not args.quick else [0.2, 0.5])
     steps.update()
@@ -358,7 +371,7 @@ def main(argv=None) -> int:
         r.pop("image"), r.pop("vtk_image")
     (out / "peer.json").write_text(json.dumps(results, indent=1))
     for r in results.get("peer", []):
-        print(f"peer {'shaded' if r['shaded'] else 'unshaded'}: mitvol {r['mitvol_s'] * 1e3:.0f} ms, "
+        print(f"peer {peer_label(r)}: mitvol {r['mitvol_s'] * 1e3:.0f} ms, "
               f"VTK {r['vtk_s'] * 1e3:.0f} ms, speed-up {r['speedup']:.2f}x")
     print("sparse:", [(round(r["occupied_fraction"], 3), round(r["skip_s"] * 1e3, 1)) for r in results["sparse"]["rows"]])
     return 0

@@ -426,3 +426,44 @@ def test_hard_cases_give_finite_pixels(case):
         np.testing.assert_allclose(centre, np.broadcast_to(COLOUR, centre.shape), rtol=1e-5)
     if case == "radius_0":
         np.testing.assert_allclose(img.reshape(-1, 3), np.broadcast_to(AMBIENT, (32 * 32, 3)), rtol=1e-5)
+
+
+def test_forward_differences_are_exact_on_a_linear_field_and_close_on_a_ball():
+    """Both schemes recover a linear field's slope; on a sampled ball the forward
+    scheme's normals stay within a few degrees (first order, three lookups)."""
+    from mitvol.shading.gradient import gradient
+
+    n = 32
+    x = (np.arange(n) + 0.5) / n * 2 - 1
+    Z, Y, X = np.meshgrid(x, x, x, indexing="ij")
+    unit = mi.ScalarTransform4f().translate([-1, -1, -1]).scale(2)
+    ramp = mi.load_dict({"type": "gridvolume", "to_world": unit,
+                         "grid": mi.VolumeGrid((0.3 * X - 0.2 * Y + 0.5 * Z)[..., None].astype(np.float32))})
+    p = mi.Point3f(np.random.default_rng(1).uniform(-0.8, 0.8, (3, 500)).astype(np.float32))
+    it = dr.zeros(mi.Interaction3f)
+    it.p = p
+    for scheme in ("central", "forward"):
+        g = np.array(gradient(ramp, p, scheme=scheme, value=ramp.eval_1(it)))
+        np.testing.assert_allclose(g, np.array([[0.3], [-0.2], [0.5]]) * np.ones((1, 500)), atol=2e-4)
+
+    R, w = 0.6, 0.2
+    ball = mi.load_dict({"type": "gridvolume", "to_world": unit, "grid": mi.VolumeGrid(
+        np.clip((R - np.sqrt(X**2 + Y**2 + Z**2)) / w, 0, 1)[..., None].astype(np.float32))})
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(5000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    q = d * rng.uniform(R - w + 0.05, R - 0.05, 5000)[:, None]
+    q_jit = mi.Point3f(q.T.astype(np.float32))
+    it.p = q_jit
+    angles = {}
+    for scheme in ("central", "forward"):
+        g = np.array(gradient(ball, q_jit, scheme=scheme, value=ball.eval_1(it))).T
+        normal = -g / np.linalg.norm(g, axis=1, keepdims=True)
+        angles[scheme] = np.degrees(np.arccos(np.clip((normal * d).sum(1), -1, 1)))
+    assert angles["central"].mean() < 0.5 and angles["forward"].mean() < 3.0
+    assert angles["forward"].mean() > angles["central"].mean()       # the price of three lookups
+
+
+def test_unknown_gradient_scheme_is_refused_by_name():
+    with pytest.raises(Exception, match='gradient = "sobel" is invalid'):   # wrapped by the loader
+        mi.load_dict({"type": "blinn_phong", "gradient": "sobel"})

@@ -339,20 +339,32 @@ class ClassifiedMedium(mi.Medium):
     # ------------------------------------------------------------------ emission–absorption protocol
 
     def eval_ea(self, p, ctx, active):
-        σ, c = self.classify(p, active)
-        if self.shading is not None:       # Python-side: without shading nothing more is traced
-            c = self._shade(σ, c, p, ctx, active)
-        return σ, c
+        if self.shading is None:           # Python-side: without shading nothing more is traced
+            return self.classify(p, active)
+        v = None
+        if self.classification == "post":
+            # The raw intensity, kept for forward-difference gradients
+            it = dr.zeros(mi.Interaction3f)
+            it.p = p
+            v = self.volume.eval_1(it, active)
+            u = normalise(v, self.range_min, self.range_max)
+            σ = self.transfer_function.eval_extinction(u, active) * self.scale
+            c = self.transfer_function.eval_colour(u, active)
+        else:
+            σ, c = self.classify(p, active)
+        return σ, self._shade(σ, c, p, ctx, active, v)
 
     @dr.syntax
-    def _shade(self, σ, c, p, ctx, active):
+    def _shade(self, σ, c, p, ctx, active, v=None):
         """The shaded colour where ``σ > 0``, ``c`` elsewhere. A symbolic branch, so
         that packets with nothing to shade skip the gradient (six lookups on a grid):
         measured 3x faster on a 64³ grid whose box is mostly clear."""
         shaded = active & (σ > 0.0)
         if shaded:
             Δu = self.range_max - self.range_min
-            c = self.shading.shade(c, gradient(self.volume, p, shaded) / Δu, p, ctx, shaded)
+            scheme = self.shading.gradient if v is not None else "central"
+            g = gradient(self.volume, p, shaded, scheme=scheme, value=v)
+            c = self.shading.shade(c, g / Δu, p, ctx, shaded)
         return c
 
     def voxel_resolution(self):

@@ -106,6 +106,12 @@ class BlinnPhongShading(mi.Texture):
      * - shininess
        - |float|
        - Specular exponent ``α``, >= 0. (Default: 10)
+     * - gradient
+       - |string|
+       - How a grid's gradient is estimated: ``central`` differences, six lookups
+         per shaded sample (default), or ``forward`` differences from the sample's
+         own value, three lookups: faster, first order (see docs/shading.md for the
+         measured normal error). Volumes with an analytic gradient ignore it.
      * - gradient_threshold
        - |float|
        - A sample whose gradient magnitude ``|∇v|`` (value units per world unit)
@@ -143,9 +149,14 @@ class BlinnPhongShading(mi.Texture):
 
     PARAMETERS = {"k_a": 0.1, "k_d": 0.7, "k_s": 0.2, "shininess": 10.0, "gradient_threshold": 1e-3}
 
+    GRADIENTS = ("central", "forward")
+
     def __init__(self, props: mi.Properties):
         super().__init__(props)
         self._id = props.id()
+        self.gradient = props.get("gradient", "central")
+        if self.gradient not in self.GRADIENTS:
+            raise ValueError(f'blinn_phong: gradient = "{self.gradient}" is invalid: expected one of {self.GRADIENTS}')
         for name, default in self.PARAMETERS.items():
             value = self._check(name, props.get(name, default))
             setattr(self, name, mi.Float(value))

@@ -54,11 +54,28 @@ def central_difference_gradient(volume, p, h, active=True):
     return mi.Vector3f(g)
 
 
-def gradient(volume, p, active=True, h=None):
+def forward_difference_gradient(volume, p, v, h, active=True):
+    """``∇v(p)`` by forward differences from the value ``v = v(p)`` already looked up:
+    ``(v(p + h_i e_i) - v) / h_i``. Three lookups instead of six, first order in ``h``."""
+    it = dr.zeros(mi.Interaction3f)
+    g = []
+    for axis in range(3):
+        e = [0.0, 0.0, 0.0]
+        e[axis] = float(h[axis])
+        it.p = p + mi.Vector3f(e)
+        g.append((volume.eval_1(it, active) - v) * (1.0 / float(h[axis])))
+    return mi.Vector3f(g)
+
+
+def gradient(volume, p, active=True, h=None, scheme="central", value=None):
     """``∇v(p)`` in world units: analytic where the volume has it, else central
-    differences with half-width ``h`` (default :func:`half_voxel`)."""
+    differences with half-width ``h`` (default :func:`half_voxel`), or with
+    ``scheme="forward"`` forward differences from ``value = v(p)``."""
     if has_analytic_gradient(volume):
         it = dr.zeros(mi.Interaction3f)
         it.p = p
         return mi.Vector3f(volume.eval_gradient(it, active)[1])
-    return central_difference_gradient(volume, p, half_voxel(volume) if h is None else h, active)
+    h = half_voxel(volume) if h is None else h
+    if scheme == "forward":
+        return forward_difference_gradient(volume, p, value, h, active)
+    return central_difference_gradient(volume, p, h, active)
