@@ -12,10 +12,10 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import tempfile
 import time
 
 from .io.convert import add_convert_parser
+from .io.files import atomic_write
 from .llvm import select_libllvm
 from .viewer.cli import add_view_parser
 
@@ -62,16 +62,8 @@ def write_image_atomic(bitmap, path: str) -> None:
         # 8-bit formats: tonemap to sRGB and drop AOV channels.
         bitmap = bitmap.split()[0][1] if len(bitmap.split()) > 1 else bitmap
         bitmap = bitmap.convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=True)
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(suffix=ext, dir=folder)
-    os.close(fd)
-    try:
+    with atomic_write(path) as tmp:
         bitmap.write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def add_render_parser(sub) -> None:

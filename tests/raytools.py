@@ -7,6 +7,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from mitvol.reference import box_chord
+
 T = mi.ScalarTransform4f
 
 
@@ -48,19 +50,11 @@ def float32_rays(o, d):
 
 
 def slab_chord(to_world: np.ndarray, o: np.ndarray, d: np.ndarray, t_max=np.inf) -> np.ndarray:
-    """Float64 length of each ray's path inside the box ``to_world·[-1, 1]³``, from t ≥ 0 to t_max."""
-    inv = np.linalg.inv(np.asarray(to_world, np.float64))
-    d = d / np.linalg.norm(d, axis=1, keepdims=True)
-    ol = o @ inv[:3, :3].T + inv[:3, 3]
-    dl = d @ inv[:3, :3].T
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ta = (-1.0 - ol) / dl
-        tb = (1.0 - ol) / dl
-    lo = np.fmin(ta, tb)
-    hi = np.fmax(ta, tb)
-    t0 = np.maximum(np.nanmax(lo, axis=1), 0.0)
-    t1 = np.minimum(np.nanmin(hi, axis=1), t_max)
-    return np.maximum(t1 - t0, 0.0)
+    """Float64 length of each ray's path inside the box ``to_world·[-1, 1]³``, from
+    t ≥ 0 to t_max (the float64 slab test of :mod:`mitvol.reference`)."""
+    t_enter, t_exit, hit = box_chord(o, d / np.linalg.norm(d, axis=1, keepdims=True), to_world)
+    chord = np.minimum(t_exit, t_max) - np.maximum(t_enter, 0.0)
+    return np.where(hit, np.maximum(chord, 0.0), 0.0)
 
 
 def rays_through_box(to_world: np.ndarray, n: int, rng, distance=4.0):

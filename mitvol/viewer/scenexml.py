@@ -17,8 +17,9 @@ from __future__ import annotations
 import copy
 import os
 import re
-import tempfile
 import xml.etree.ElementTree as ET
+
+from ..io.files import atomic_write
 
 # Properties that name files on disk (relative names resolve from the scene's folder).
 _FILE_PROPERTIES = ("filename",)
@@ -150,13 +151,6 @@ def _relocate_files(root: ET.Element, src_folder: str, dst_folder: str) -> None:
 
 def write_text_atomic(path: str, text: str) -> None:
     """Write ``text`` to ``path`` via a temporary file in the same folder and a rename."""
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(suffix=".tmp", dir=folder)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
+    with atomic_write(path) as tmp:
+        with open(tmp, "w", encoding="utf-8") as f:
             f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
