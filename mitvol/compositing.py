@@ -63,4 +63,4 @@ def opacity_correction(alpha, dt, dt0):
 def alpha_to_extinction(alpha, dt0):
     """The extinction ``σ = -ln(1 - α)/Δt₀`` of a per-sample opacity ``α`` at step ``Δt₀``
     (``α = 1`` is clamped to ``1 - 1e-7`` so that ``σ`` stays finite)."""
-    return -dr.log(1.0 - dr.minimum(alpha, 1.0 - 1e-7)) / dt0
+    return -dr.log(1.0 - dr.minimum(alpha, 1.0 - 1e-7)) * (1.0 / dt0)

@@ -28,7 +28,8 @@ MAJORANT_MARGIN = 1.0 + 1e-5
 
 def normalise(v, range_min, range_max):
     """``u = (v - min)/(max - min)`` clamped to [0, 1], NaN intensities to 0."""
-    return clamp_unit((v - range_min) / (range_max - range_min))
+    # A reciprocal of the (uniform) range: one division per kernel, not per sample
+    return clamp_unit((v - range_min) * (1.0 / (range_max - range_min)))
 
 
 def data_range(volume, plugin: str = "classified") -> tuple[float, float]:

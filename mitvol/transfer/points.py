@@ -52,11 +52,14 @@ def eval_piecewise(positions, values, u, channels: int = 1):
         # gathers (cheaper than a binary search in the rendering kernel).
         X = [dr.gather(mi.Float, positions, mi.UInt32(j)) for j in range(n)]
         F = [dr.gather(value_type, values, mi.UInt32(j)) for j in range(n)]
-        x0, x1, f0, f1 = X[0], X[1], F[0], F[1]
+        # Reciprocal segment widths of the uniform points: computed once, not per sample
+        R = [1.0 / dr.select(X[j + 1] > X[j], X[j + 1] - X[j], 1.0) for j in range(n - 1)]
+        x0, x1, f0, f1, r = X[0], X[1], F[0], F[1], R[0]
         for j in range(1, n - 1):
             right = X[j] <= u
             x0, x1 = dr.select(right, X[j], x0), dr.select(right, X[j + 1], x1)
             f0, f1 = dr.select(right, F[j], f0), dr.select(right, F[j + 1], f1)
+            r = dr.select(right, R[j], r)
     else:
         i = dr.binary_search(0, n - 2, lambda k: dr.gather(mi.Float, positions, k + 1) <= u)
         x0 = dr.gather(mi.Float, positions, i)
@@ -68,8 +71,10 @@ def eval_piecewise(positions, values, u, channels: int = 1):
     # (a step, only possible at the ends) 0 before the position and 1 from it on. The
     # division is guarded so that the unselected lanes hold no NaN either.
     width = x1 - x0
+    if n > UNROLL_POINTS:
+        r = 1.0 / dr.select(width > 0.0, width, 1.0)
     w = dr.select(width > 0.0,
-                  dr.fmin(dr.fmax((u - x0) / dr.select(width > 0.0, width, 1.0), 0.0), 1.0),
+                  dr.fmin(dr.fmax((u - x0) * r, 0.0), 1.0),
                   dr.select(u >= x1, 1.0, 0.0))
     return dr.lerp(f0, f1, w)
 

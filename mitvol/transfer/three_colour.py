@@ -24,8 +24,11 @@ def eval_three_colour(low, mid, high, m, u):
     """
     u = clamp_unit(u)
     upper = u >= m
-    w_low = u / dr.select(m > 0.0, m, 1.0)
-    w_high = (u - m) / dr.select(m < 1.0, 1.0 - m, 1.0)
+    # Reciprocals of the uniform mid position: computed once, not per sample. A
+    # product with a reciprocal may miss 1 by an ulp, so u = 1 is pinned to the high
+    # colour (unless m = 1, where it is the mid colour's).
+    w_low = u * (1.0 / dr.select(m > 0.0, m, 1.0))
+    w_high = dr.select((u >= 1.0) & (m < 1.0), 1.0, (u - m) * (1.0 / dr.select(m < 1.0, 1.0 - m, 1.0)))
     return dr.select(upper, dr.lerp(mid, high, w_high), dr.lerp(low, mid, w_low))
 
 
