@@ -446,24 +446,29 @@ class RayMarchIntegrator(RBIntegrator):
                 brick = bricks.brick_of(p_local)
                 reach = bricks.empty_reach(brick, march)
                 skip = march & in_any & (reach > 0.0)
-                u_exit = u_s + bricks.exit_distance(brick, reach, p_local, inv_d_local)
-                k_next = dr.maximum(dr.ceil((u_exit - u_seg) * inv_Δt - ξ), k + 1.0)
-                u_b[skip] = dr.minimum(u_seg + k_next * Δt, u_event)
-                k[skip] = k_next - 1.0
+                if skip:           # a symbolic branch: packets in occupied space pass it by
+                    u_exit = u_s + bricks.exit_distance(brick, reach, p_local, inv_d_local)
+                    k_next = dr.maximum(dr.ceil((u_exit - u_seg) * inv_Δt - ξ), k + 1.0)
+                    u_b = dr.minimum(u_seg + k_next * Δt, u_event)
+                    k = k_next - 1.0
 
-            # Sample the media inside the step
+            # Sample the media inside the step: its emission reaching the origin,
+            # and its transmittance
             p = o + u_s * ray.d
-            with dr.resume_grad(when=not primal):
-                σ, c = sample_media(volumes, u0s, u1s, p, u, ctx, march & ~skip, grey)
-                # This step's emission reaching the origin, and its transmittance
-                Le, T_step = step_terms(T, σ, c, Δ)
-
+            sampled = march & ~skip
+            T_step = mi.Float(1.0) if grey else mi.Spectrum(1.0)
             if dr.hint(primal, mode="scalar"):
-                L += Le
+                if sampled:        # a symbolic branch: packets leaping through empty space pass it by
+                    σ, c = sample_media(volumes, u0s, u1s, p, u, ctx, sampled, grey)
+                    Le, T_step = step_terms(T, σ, c, Δ)
+                    L += Le
             else:
                 # Replay (radiative backpropagation): L holds what the rest of the ray
                 # adds; the step's parameters act on its own emission and, through
                 # its transmittance, on everything behind it.
+                with dr.resume_grad():
+                    σ, c = sample_media(volumes, u0s, u1s, p, u, ctx, sampled, grey)
+                    Le, T_step = step_terms(T, σ, c, Δ)
                 L -= dr.detach(Le)
                 with dr.resume_grad():
                     Lo = Le + L * T_step / dr.detach(T_step)
