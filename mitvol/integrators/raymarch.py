@@ -469,8 +469,7 @@ class RayMarchIntegrator(RBIntegrator):
                 with dr.resume_grad():
                     σ, c = sample_media(volumes, u0s, u1s, p, u, ctx, sampled, grey)
                     Le, T_step = step_terms(T, σ, c, Δ)
-                L -= dr.detach(Le)
-                with dr.resume_grad():
+                    L -= dr.detach(Le)
                     Lo = Le + L * T_step / dr.detach(T_step)
                     Lo = dr.select(march & dr.isfinite(Lo), Lo, 0.0)
                     if dr.hint(mode == dr.ADMode.Backward, mode="scalar"):
