@@ -9,6 +9,8 @@ distances.
 
 from __future__ import annotations
 
+import functools
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
@@ -40,7 +42,10 @@ def slab_intersect(o, d):
     return hit, t_enter, t_exit
 
 
-def _canonical_cube_vertices() -> np.ndarray:
+@functools.lru_cache(maxsize=None)
+def _canonical_cube_vertices(variant: str) -> np.ndarray:
+    """The vertices of Mitsuba's untransformed cube (built once per variant: the
+    box of every volume is fitted against them at every render)."""
     cube = mi.load_dict({"type": "cube"})
     return np.array(mi.traverse(cube)["vertex_positions"], np.float64).reshape(-1, 3)
 
@@ -57,7 +62,7 @@ def cube_to_world(shape) -> np.ndarray | None:
     if shape.class_name() != "Cube":
         return None
     v_world = np.array(mi.traverse(shape)["vertex_positions"], np.float64).reshape(-1, 3)
-    v_canon = _canonical_cube_vertices()
+    v_canon = _canonical_cube_vertices(mi.variant())
     if v_world.shape != v_canon.shape:
         return None
     design = np.hstack([v_canon, np.ones((len(v_canon), 1))])

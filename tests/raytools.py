@@ -87,3 +87,11 @@ def chord_sensitivity(to_world: np.ndarray, o: np.ndarray, d: np.ndarray) -> np.
             shifted[:, axis] += sign * delta
             worst = np.maximum(worst, np.abs(slab_chord(to_world, shifted, d) - base))
     return worst
+
+
+def interior_pixels(mask: np.ndarray) -> np.ndarray:
+    """Pixels whose 3×3 neighbourhood agrees: all but the silhouette's boundary pixels."""
+    m = np.pad(mask, 1, mode="edge")
+    stack = [m[1 + dy:m.shape[0] - 1 + dy, 1 + dx:m.shape[1] - 1 + dx]
+             for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
+    return np.all(stack == mask[None], axis=0)

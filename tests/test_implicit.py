@@ -6,6 +6,8 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
+from raytools import interior_pixels
+
 T = mi.ScalarTransform4f
 
 
@@ -172,14 +174,6 @@ def test_raymarch_renders_the_chord_of_an_absorbing_ball():
     np.testing.assert_allclose(L[:, 0], expect, atol=2.5e-3)
 
 
-def _interior(mask):
-    """Pixels whose 3×3 neighbourhood agrees: all but the silhouette's boundary pixels."""
-    m = np.pad(mask, 1, mode="edge")
-    stack = [m[1 + dy:m.shape[0] - 1 + dy, 1 + dx:m.shape[1] - 1 + dx]
-             for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
-    return np.all(stack == mask[None], axis=0)
-
-
 def test_silhouette_is_the_footprint_of_mitsubas_sphere():
     """An opaque implicit sphere in a rotated, scaled box covers exactly the pixels
     that Mitsuba's ``sphere`` of the same world centre and radius covers, through the
@@ -205,7 +199,7 @@ def test_silhouette_is_the_footprint_of_mitsubas_sphere():
                          "integrator": {"type": "aov", "aovs": "i:shape_index"},
                          "ball": {"type": "sphere", "center": world_center.tolist(), "radius": 0.9 * radius}})
     theirs = np.array(mi.render(ball))[..., 0] > 0
-    keep = _interior(theirs)
+    keep = interior_pixels(theirs)
     assert 300 < theirs.sum() < 64 * 64 - 300
     assert np.array_equal(ours[keep], theirs[keep])
     assert (ours != theirs).sum() <= (~keep).sum()

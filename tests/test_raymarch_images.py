@@ -9,7 +9,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from raytools import T
+from raytools import T, interior_pixels
 
 SCENES = os.path.join(os.path.dirname(__file__), "..", "scenes")
 
@@ -32,14 +32,6 @@ def _scene(medium, to_world=T(), sensor=None, integrator=None):
         "env": {"type": "constant"}})
 
 
-def _interior(mask):
-    """Pixels whose 3×3 neighbourhood agrees: all but the silhouette's boundary pixels."""
-    m = np.pad(mask, 1, mode="edge")
-    stack = [m[1 + dy:m.shape[0] - 1 + dy, 1 + dx:m.shape[1] - 1 + dx]
-             for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
-    return np.all(stack == mask[None], axis=0)
-
-
 def test_perspective_footprint_matches_mitsubas_geometry():
     to_world = T().translate([0.1, -0.2, 0.05]).rotate([0.3, 1.0, 0.2], 40).scale([0.9, 0.35, 0.6])
     scene = _scene({"type": "homogeneous", "sigma_t": 1.0, "albedo": 0.0}, to_world,
@@ -48,7 +40,7 @@ def test_perspective_footprint_matches_mitsubas_geometry():
     ours = np.array(mi.render(scene))[..., 3] > 0
     theirs = np.array(mi.render(scene, integrator=mi.load_dict(
         {"type": "aov", "aovs": "i:shape_index,d:depth"})))[..., 1] > 0
-    keep = _interior(theirs)
+    keep = interior_pixels(theirs)
     assert theirs.sum() > 1000                       # the box covers a good part of the image
     assert np.array_equal(ours[keep], theirs[keep])
     assert (ours != theirs).sum() <= (~keep).sum()
@@ -137,7 +129,7 @@ def test_hard_cases_give_finite_pixels_and_valid_opacity(case):
         assert np.all(img[..., :3] == 1.0)
     if case == "sigma_1e6":
         # Saturated without overflow: opaque wherever the pixel lies inside the footprint.
-        assert np.all(a[(a > 0) & _interior(a > 0)] == 1.0)
+        assert np.all(a[(a > 0) & interior_pixels(a > 0)] == 1.0)
 
 
 @pytest.mark.parametrize("props, message", [

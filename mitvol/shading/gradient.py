@@ -38,33 +38,28 @@ def half_voxel(volume) -> mi.ScalarVector3f:
     return mi.ScalarVector3f(h.astype(np.float32))
 
 
+def _lookup_offset(volume, p, axis, offset, active):
+    """``v(p + offset·e_axis)``, ``offset`` in world units."""
+    e = [0.0, 0.0, 0.0]
+    e[axis] = offset
+    it = dr.zeros(mi.Interaction3f)
+    it.p = p + mi.Vector3f(e)
+    return volume.eval_1(it, active)
+
+
 def central_difference_gradient(volume, p, h, active=True):
     """``∇v(p)`` by central differences along the world axes:
     ``(v(p + h_i e_i) - v(p - h_i e_i)) / (2 h_i)``, ``h`` per axis (world units)."""
-    it = dr.zeros(mi.Interaction3f)
-    g = []
-    for axis in range(3):
-        e = [0.0, 0.0, 0.0]
-        e[axis] = float(h[axis])
-        it.p = p + mi.Vector3f(e)
-        v_plus = volume.eval_1(it, active)
-        it.p = p - mi.Vector3f(e)
-        v_minus = volume.eval_1(it, active)
-        g.append((v_plus - v_minus) * (0.5 / float(h[axis])))
-    return mi.Vector3f(g)
+    return mi.Vector3f([(_lookup_offset(volume, p, i, float(h[i]), active)
+                         - _lookup_offset(volume, p, i, -float(h[i]), active)) * (0.5 / float(h[i]))
+                        for i in range(3)])
 
 
 def forward_difference_gradient(volume, p, v, h, active=True):
     """``∇v(p)`` by forward differences from the value ``v = v(p)`` already looked up:
     ``(v(p + h_i e_i) - v) / h_i``. Three lookups instead of six, first order in ``h``."""
-    it = dr.zeros(mi.Interaction3f)
-    g = []
-    for axis in range(3):
-        e = [0.0, 0.0, 0.0]
-        e[axis] = float(h[axis])
-        it.p = p + mi.Vector3f(e)
-        g.append((volume.eval_1(it, active) - v) * (1.0 / float(h[axis])))
-    return mi.Vector3f(g)
+    return mi.Vector3f([(_lookup_offset(volume, p, i, float(h[i]), active) - v) * (1.0 / float(h[i]))
+                        for i in range(3)])
 
 
 def gradient(volume, p, active=True, h=None, scheme="central", value=None):
