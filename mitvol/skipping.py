@@ -79,11 +79,25 @@ class BrickGrid:
     it leaves the cube of ``2d - 1`` bricks around it: all of it is empty. It can be
     replaced between renders (e.g. when a transfer function changes) without
     compiling a new kernel.
+
+    Bricks are cut in *voxels*, as :func:`dilated_brick_reduce` cuts them: brick
+    ``b`` spans voxel coordinates ``[b·brick, (b + 1)·brick)`` of a grid of ``N``
+    voxels, i.e. local ``[-1 + 2·b·brick/N, …)``, and the last brick of an axis
+    whose ``N`` is not a multiple of ``brick`` is a partial one. (Cutting the box
+    into ``ceil(N/brick)`` equal parts instead misplaces every brick but the first.)
     """
 
-    def __init__(self, occupied: np.ndarray):
+    def __init__(self, occupied: np.ndarray, grid_shape, brick: int = BRICK_SIZE):
         occupied = np.asarray(occupied, bool)
+        nz, ny, nx = (int(n) for n in grid_shape[:3])
+        expected = tuple(-(-n // brick) for n in (nz, ny, nx))
+        if occupied.shape != expected:
+            raise ValueError(f"BrickGrid: occupancy of shape {occupied.shape} does not cut a grid "
+                             f"of {(nz, ny, nx)} voxels into bricks of {brick}: expected {expected}")
         self.res = (occupied.shape[2], occupied.shape[1], occupied.shape[0])
+        # Local units [-1, 1] per brick edge, and bricks per local unit (from the voxel counts)
+        self.brick_extent = tuple(2.0 * brick / n for n in (nx, ny, nz))
+        self.bricks_per_unit = tuple(0.5 * n / brick for n in (nx, ny, nz))
         self.distance = mi.Float(empty_distance(occupied).ravel())
         self.fraction = float(occupied.mean())
         dr.make_opaque(self.distance)
@@ -91,7 +105,8 @@ class BrickGrid:
     def brick_of(self, p_local):
         """Integer brick coordinates of local points ``p_local`` ∈ [-1, 1]³ (clamped)."""
         res = mi.Vector3f(*self.res)
-        return mi.Vector3i(dr.clip(dr.floor((p_local + 1.0) * 0.5 * res), 0, res - 1))
+        scale = mi.Vector3f(*self.bricks_per_unit)
+        return mi.Vector3i(dr.clip(dr.floor((p_local + 1.0) * scale), 0, res - 1))
 
     def empty_reach(self, brick, active):
         """The distance of ``brick`` to occupied space (0: occupied)."""
@@ -104,7 +119,7 @@ class BrickGrid:
         ``2·reach - 1`` bricks around ``brick``, given the reciprocal of its local
         direction (``±inf`` for zero components, whose sign picks the face; ``fmin``
         drops the ``0·inf`` of a point on that face)."""
-        size = 2.0 / mi.Vector3f(*self.res)
+        size = mi.Vector3f(*self.brick_extent)
         lo = -1.0 + (mi.Vector3f(brick) - (reach - 1.0)) * size
         hi = -1.0 + (mi.Vector3f(brick) + reach) * size
         bound = dr.select(inv_d_local > 0.0, hi, lo)

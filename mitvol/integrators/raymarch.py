@@ -138,7 +138,7 @@ class _Volume:
         if key not in cache:
             values = np.array(data)
             sigma_max = values[..., 0] if values.shape[3] == 1 else values.max(axis=3)
-            cache[key] = BrickGrid(dilated_brick_reduce(sigma_max, BRICK_SIZE) > 0.0)
+            cache[key] = BrickGrid(dilated_brick_reduce(sigma_max, BRICK_SIZE) > 0.0, sigma_max.shape)
         return cache[key]
 
     def interval(self, ray: mi.Ray3f, active: mi.Bool):

@@ -392,7 +392,8 @@ class ClassifiedMedium(mi.Medium):
         if key not in self._fills:            # the grid's placement is fixed: checked once
             self._fills[key] = grid_follows_box(self.volume, box_to_world)
         if key not in self._bricks:
-            self._bricks[key] = BrickGrid(self._occupancy()) if self._fills[key] else None
+            self._bricks[key] = (BrickGrid(self._occupancy(), mi.traverse(self.volume)["data"].shape)
+                                 if self._fills[key] else None)
         return self._bricks[key]
 
     def _brick_ranges(self):
