@@ -518,14 +518,17 @@ def test_nan_intensities_classify_as_zero_and_give_no_nan_pixels():
     data[1:3, 1:3, :] = np.nan
     data[0, 0, 0], data[3, 3, 3] = 0.0, 1.0
     tf = transfer.ThreeColour(opacity=[(0, 0), (1, 2)])
-    sc = scene(classified_volume(data, tf), perspective(res=16))
+    # The data's smallest finite value is 0, so NaN (read as it, docs/volumes.md) is u = 0
+    with pytest.warns(UserWarning, match="16 NaN"):
+        sc = scene(classified_volume(data, tf), perspective(res=16))
     img = rgb(mi.render(sc))
     assert np.all(np.isfinite(img))
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        for volpath_spp in (4,):
+    for volpath_spp in (4,):
+        with pytest.warns(UserWarning, match="16 NaN"):         # the load's one warning
             vp = scene(classified_volume(data, tf), perspective(res=16, sampler="independent", spp=volpath_spp),
                        integrator={"type": "volpath", "max_depth": 100})
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")                      # and none while rendering
             assert np.all(np.isfinite(rgb(mi.render(vp))))
 
 

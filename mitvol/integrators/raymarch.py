@@ -250,6 +250,7 @@ class RayMarchIntegrator(RBIntegrator):
         self._warned = set()
         self._boundaries = {}      # shape id -> one-shape scene for its own intersection
         self._brick_cache = {}     # (medium id, data version) -> BrickGrid of a Mitsuba grid
+        self._finite_data = set()  # versions of Mitsuba grid data known to be finite
         dr.make_opaque(self.step_size, self.opacity_threshold, self.jitter)
 
     # ------------------------------------------------------------------ parameters
@@ -293,6 +294,7 @@ class RayMarchIntegrator(RBIntegrator):
                 self._warned.add(id(medium))
                 warnings.warn(f"raymarch: the medium of shape \"{shape.id()}\" has a non-zero albedo; "
                               "scattering is not modelled, it is rendered as absorbing only.")
+            ea_media.replace_nonfinite(medium, self._finite_data)
             to_world = cube_to_world(shape)
             boundary = None
             if to_world is None:

@@ -30,22 +30,26 @@ from __future__ import annotations
 import mitsuba as mi
 import numpy as np
 
+from .finite import finite_voxels
 from .placement import grid_to_world, volume_box_to_world
 
 NORMALIZE = ("none", "dtype", "minmax")
 
 
 def normalized(data: np.ndarray, normalize="none", source="<array>") -> np.ndarray:
-    """``data`` as float32 values per ``normalize`` (see the module's table)."""
+    """``data`` as float32 values per ``normalize`` (see the module's table), with
+    non-finite voxels replaced as :mod:`mitvol.io.finite` states (after the
+    conversion, so that float64 values beyond float32's range are caught too)."""
     mode = str(normalize).strip().lower()
     if mode == "none":
-        return data.astype(np.float32)
+        return finite_voxels(data.astype(np.float32), source)
     if mode == "dtype":
         if data.dtype.kind != "u":
             raise ValueError(f"{source}: normalize = 'dtype' needs unsigned integer voxels, found "
                              f"{data.dtype}: use 'minmax' or 'none'")
         return (data.astype(np.float64) / np.iinfo(data.dtype).max).astype(np.float32)
     if mode == "minmax":
+        data = finite_voxels(data, source)
         lo, hi = float(data.min()), float(data.max())
         if not hi > lo:
             return np.zeros(data.shape, np.float32)

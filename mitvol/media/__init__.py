@@ -21,6 +21,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..io.finite import finite_tensor
+
 
 class EAContext:
     """What the marcher knows at a sample besides its position.
@@ -102,6 +104,25 @@ def extinction_volume(medium):
         if key.endswith("sigma_t.data"):
             return params.properties[key][2]      # the object that owns the parameter
     return None
+
+
+def replace_nonfinite(medium, checked: set) -> None:
+    """Non-finite voxels of a Mitsuba grid medium's extinction replaced in place (see
+    :mod:`mitvol.io.finite`), once per version of its data (``checked`` holds the
+    versions seen). mitvol's own media do it when their data is loaded."""
+    volume = extinction_volume(medium)
+    if volume is None:
+        return
+    params = mi.traverse(volume)
+    data = params["data"]
+    if data.array.index in checked:
+        return
+    clean = finite_tensor(data, "raymarch: sigma_t data")
+    if clean is not None:
+        params["data"] = clean
+        params.update()
+        data = params["data"]
+    checked.add(data.array.index)
 
 
 def scatters(medium) -> bool:

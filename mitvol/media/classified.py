@@ -11,6 +11,7 @@ import numpy as np
 
 from ..skipping import BRICK_SIZE, BrickGrid, dilated_brick_reduce
 from ..geometry import grid_follows_box, grid_to_local
+from ..io.finite import finite_tensor
 from ..shading.gradient import gradient
 from ..transfer.base import clamp_unit
 
@@ -27,13 +28,20 @@ MAJORANT_MARGIN = 1.0 + 1e-5
 
 
 def normalise(v, range_min, range_max):
-    """``u = (v - min)/(max - min)`` clamped to [0, 1], NaN intensities to 0."""
-    # A reciprocal of the (uniform) range: one division per kernel, not per sample
-    return clamp_unit((v - range_min) * (1.0 / (range_max - range_min)))
+    """``u = (v - min)/(max - min)`` clamped to [0, 1], NaN intensities to 0.
+
+    No division per sample: the (uniform) range's reciprocal, as the square of
+    ``r = 1/√(½·(max - min))`` applied to ``½·(v - min)``. The halves keep data near
+    float32's largest value from overflowing the width, and the two factors keep a
+    width near it (``1/3e38`` is subnormal, flushed to zero) from giving u = 0.
+    """
+    r = dr.rsqrt(range_max * 0.5 - range_min * 0.5)
+    return clamp_unit((v * 0.5 - range_min * 0.5) * r * r)
 
 
 def data_range(volume, plugin: str = "classified") -> tuple[float, float]:
-    """``(min, max)`` of a volume's data, ignoring NaNs (numpy, at the edges).
+    """``(min, max)`` of a volume's data (numpy, at the edges; non-finite voxels
+    were replaced when it was loaded, and NaNs are ignored all the same).
 
     A grid volume exposes its voxels as the parameter ``data``; trilinear
     interpolation stays within their range, so their min and max bound the
@@ -102,8 +110,8 @@ class ClassifiedMedium(mi.Medium):
        - |exposed|
      * - range_min, range_max
        - |float|
-       - The intensities that map to ``u = 0`` and ``u = 1``. (Default: the data's
-         own min and max, NaNs ignored)
+       - The intensities that map to ``u = 0`` and ``u = 1``. (Default: the min
+         and max of the data's finite values)
        - |exposed|
      * - classification
        - |string|
@@ -138,8 +146,9 @@ class ClassifiedMedium(mi.Medium):
     differences of the volume half a voxel either side. The extinction, and so
     ``volpath``'s view of the medium, does not change.
 
-    Intensities outside the range classify as its ends, NaN intensities as
-    ``u = 0``. Constant data has an empty range: it is widened to ``[v, v + 1]``
+    Intensities outside the range classify as its ends. Non-finite voxels are
+    replaced when the volume is loaded and after every update of its data (NaN and
+    −inf by the smallest finite value, +inf by the largest: :mod:`mitvol.io.finite`). Constant data has an empty range: it is widened to ``[v, v + 1]``
     (with a warning), so that every sample classifies as ``u = 0``. For integer
     data give the range explicitly so that the transfer function means the same
     for every scan: ``0, 255`` for uint8, ``0, 4095`` for 12-bit CT stored as uint16,
@@ -174,6 +183,8 @@ class ClassifiedMedium(mi.Medium):
         if self.volume.channel_count() > 1:           # 0: a volume that does not say (constvolume)
             raise ValueError(f"{self.plugin}: the volume has {self.volume.channel_count()} channels: "
                              "expected one (the intensity)")
+
+        self._replace_nonfinite()
 
         self.transfer_function = props.get("transfer_function", None)
         if self.transfer_function is None:
@@ -236,6 +247,17 @@ class ClassifiedMedium(mi.Medium):
                 continue
             raise ValueError(f'{self.plugin}: unknown nested object "{key}" ({value.class_name()}): '
                              f"expected one of {self.NESTED_OBJECTS}")
+
+    def _replace_nonfinite(self):
+        """Non-finite voxels of the volume's data replaced in place (see
+        :mod:`mitvol.io.finite`), so that ``raymarch``, ``volpath``, skipping and
+        gradients all see one finite field."""
+        params = mi.traverse(self.volume)
+        if "data" in params.keys():
+            clean = finite_tensor(params["data"], f"{self.plugin}: volume data")
+            if clean is not None:
+                params["data"] = clean
+                params.update()
 
     def _check_scale(self, scale):
         if not (math.isfinite(scale) and scale >= 0.0):
@@ -467,7 +489,8 @@ class ClassifiedMedium(mi.Medium):
                 self._user_range[k] = float(dr.slice(value))
         if "scale" in keys:
             self._check_scale(float(dr.slice(self.scale)))
-        if "volume" in keys:
+        if any(k == "volume" or k.startswith("volume.") for k in keys):
+            self._replace_nonfinite()
             self._cached_data_range = None
         self._update()
 
