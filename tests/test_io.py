@@ -210,12 +210,14 @@ def test_nrrd_space_directions_give_spacing_axes_and_origin(tmp_path):
     pynrrd.write(str(path), a, header, index_order="C")
     v = io.load(path)
     np.testing.assert_allclose(v.spacing, (0.5, 0.75, 2.0))
-    np.testing.assert_allclose(v.axes, [[0, 1, 0], [-1, 0, 0], [0, 0, 1]])
-    assert v.origin == (10.0, -20.0, 5.0)
-    # The written file keeps them: read back by pynrrd.
+    # In mitvol's RAS world: LPS x and y negated.
+    np.testing.assert_allclose(v.axes, [[0, -1, 0], [1, 0, 0], [0, 0, 1]])
+    assert v.origin == (-10.0, 20.0, 5.0)
+    # The written file (in LPS, as ITK writes) keeps them: read back by pynrrd.
     out = tmp_path / "ct2.nrrd"
     io.save(out, v, encoding="raw")
     _, h = pynrrd.read(str(out))
+    assert h["space"] == "left-posterior-superior"
     np.testing.assert_allclose(h["space directions"], directions)
     np.testing.assert_allclose(h["space origin"], [10.0, -20.0, 5.0])
 

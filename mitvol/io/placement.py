@@ -22,6 +22,15 @@ file        the file's own ``origin`` (centre of voxel (0, 0, 0)) and ``axes``
 A grid volume fills the box when its ``[0, 1]³`` maps onto the box's ``[-1, 1]³``:
 :func:`grid_to_world` = ``box_to_world · translate(-1) · scale(2)``.
 
+**World convention.** mitvol's world frame is RAS+: +x towards the subject's right,
++y anterior, +z superior, in the file's units (mm for medical scans), the frame of
+NIfTI's affine. Every reader converts the file's own frame into it before it
+returns (``origin`` and ``axes`` of a volume are always RAS): a NRRD in
+``left-posterior-superior`` (what ITK and 3D Slicer write) has its x and y
+coordinates negated (:func:`space_to_ras`). The anchors ``center`` and ``corner``
+ignore ``axes`` and ``origin`` (the voxel grid as stored, index x along world +x),
+so they too give the same image for the same voxels whatever frame the file named.
+
 All functions here are pure float64 numpy; :mod:`mitvol.io.scene_dict` turns them
 into Mitsuba transforms.
 """
@@ -33,6 +42,62 @@ import numpy as np
 from .volume_data import check_dims, check_spacing
 
 ANCHORS = ("center", "corner", "file")
+
+#: Named coordinate frames → (the sign of each axis against RAS, the space's dimension).
+#: Keys are lower case with separators removed (NRRD and teem accept "RAS",
+#: "right-anterior-superior", "right_anterior_superior", any case). A frame's
+#: coordinate c is the world (RAS) coordinate ``sign · c``: the map is a diagonal
+#: of ±1, its own inverse. DICOM's patient frame is LPS. ``scanner-xyz`` and
+#: ``3D-right-handed`` name no anatomy: their coordinates are taken as world
+#: coordinates unchanged. A left-handed frame has no defined relation to RAS
+#: (which axis to mirror is a guess), so it is refused. ``-time`` variants have a
+#: fourth (time) coordinate after the three spatial ones.
+_SPACE_NAMES = {
+    "right-anterior-superior": ("ras", (1.0, 1.0, 1.0)),
+    "left-anterior-superior": ("las", (-1.0, 1.0, 1.0)),
+    "left-posterior-superior": ("lps", (-1.0, -1.0, 1.0)),
+    "scanner-xyz": (None, (1.0, 1.0, 1.0)),
+    "3D-right-handed": ("3drh", (1.0, 1.0, 1.0)),
+}
+SPACES: dict[str, tuple[tuple[float, float, float], int]] = {}
+for _name, (_short, _signs) in _SPACE_NAMES.items():
+    for _key, _dim in ((_name, 3), (_name + "-time", 4)):
+        SPACES[_key.replace("-", "").lower()] = (_signs, _dim)
+    if _short is not None:
+        SPACES[_short] = (_signs, 3)
+        SPACES[_short + "t"] = (_signs, 4)
+_LEFT_HANDED = {"3dlefthanded", "3dlh", "3dlefthandedtime", "3dlht"}
+
+
+def _space_key(space) -> str:
+    return "".join(c for c in str(space).lower() if c not in "-_ \t")
+
+
+def space_dimension(space, source: str = "<header>", field: str = "space") -> int:
+    """3 for a spatial frame, 4 for its ``-time`` variant; refuses unknown names."""
+    return _space_entry(space, source, field)[1]
+
+
+def space_to_ras(space, source: str = "<header>", field: str = "space") -> np.ndarray:
+    """The 3×3 diagonal of ±1 that takes coordinates in the named frame ``space``
+    (``"LPS"``, ``"left-posterior-superior"``, ``"RAS"``, ...; see :data:`SPACES`) to
+    mitvol's RAS world, and back (it is its own inverse). A refusal starts with
+    ``source`` (the file) and names ``field``."""
+    return np.diag(_space_entry(space, source, field)[0])
+
+
+def _space_entry(space, source, field):
+    key = _space_key(space)
+    if key in _LEFT_HANDED:
+        raise ValueError(f"{source}: {field} is {space!r}, a left-handed frame with no defined relation to "
+                         "mitvol's RAS world: expected an anatomical space (right-anterior-superior, "
+                         "left-anterior-superior, left-posterior-superior), scanner-xyz or 3D-right-handed")
+    if key not in SPACES:
+        raise ValueError(f"{source}: {field} is {space!r}, which is not a space mitvol knows: expected "
+                         "right-anterior-superior (RAS), left-anterior-superior (LAS), "
+                         "left-posterior-superior (LPS), scanner-xyz or 3D-right-handed "
+                         "(or one of them with -time)")
+    return SPACES[key]
 
 
 def check_anchor(anchor: str, parameter: str = "anchor") -> str:
