@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import tempfile
 
 import numpy as np
@@ -20,25 +21,69 @@ import numpy as np
 CHUNK_BYTES = 16 << 20
 
 
+#: Characters refused in the name of a file mitvol writes: the C0 and C1 control
+#: characters and DEL. A newline in a file name breaks every line-based tool and
+#: log that later lists it, and is never what a user meant to type.
+_CONTROL = re.compile("[\x00-\x1f\x7f-\x9f]")
+
+
+def check_file_name(path) -> str:
+    """``path`` as a string, or a clear error when it holds a control character."""
+    path = os.fspath(path)
+    bad = _CONTROL.search(path)
+    if bad is not None:
+        raise ValueError(f"{path!r}: the file name holds the control character {bad.group()!r} at "
+                         f"position {bad.start()}: expected printable characters only")
+    return path
+
+
+def check_writable(path) -> str:
+    """``path`` as a string when a file can be written there, else a clear error that
+    names it: meant to be called before work that would be lost if the write failed."""
+    path = check_file_name(path)
+    if os.path.isdir(path):
+        raise IsADirectoryError(f"{path}: is a folder: expected the name of a file to write")
+    if os.path.lexists(path) and not os.path.isfile(path):
+        # os.replace would replace a device or a pipe by a regular file
+        raise ValueError(f"{path}: exists and is not a regular file: expected a file to replace")
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.exists(folder):
+        raise FileNotFoundError(f"{path}: cannot be written: the folder {folder} does not exist")
+    if not os.path.isdir(folder):
+        raise NotADirectoryError(f"{path}: cannot be written: {folder} is not a folder")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise PermissionError(f"{path}: cannot be written: no permission to create files in {folder}")
+    return path
+
+
 @contextlib.contextmanager
 def atomic_write(path: str):
     """Yields a temporary path next to ``path``; moves it onto ``path`` on success.
 
     The temporary name keeps ``path``'s extension, since some writers (pynrrd)
     choose the layout from it. On any exception the temporary file is removed and
-    ``path`` is left as it was.
+    ``path`` is left as it was. A ``path`` that cannot be written is refused with
+    an ``OSError`` (or ``ValueError``) naming it, before anything is written.
     """
-    path = os.fspath(path)
+    path = check_writable(path)
     folder = os.path.dirname(os.path.abspath(path))
     base = os.path.basename(path)
     ext = ".nii.gz" if base.endswith(".nii.gz") else os.path.splitext(base)[1]
-    fd, tmp = tempfile.mkstemp(prefix=f".{base}.", suffix=ext, dir=folder)
+    try:
+        # A short prefix, so that the temporary name fits wherever ``path`` itself fits
+        # (file names are limited to 255 bytes)
+        fd, tmp = tempfile.mkstemp(prefix=f".{base[:32]}.", suffix=ext[:16], dir=folder)
+    except OSError as e:
+        raise type(e)(f"{path}: cannot be written: {e.strerror or e}") from e
     os.close(fd)
     try:
         yield tmp
         # mkstemp creates the file private (0600); give it the mode a plain open() would.
         os.chmod(tmp, _default_mode(path))
-        os.replace(tmp, path)
+        try:
+            os.replace(tmp, path)
+        except OSError as e:
+            raise type(e)(f"{path}: cannot be replaced: {e.strerror or e}") from e
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
@@ -65,6 +110,26 @@ def require_file(path: str) -> str:
     return path
 
 
+def in_file(path: str, error: Exception) -> ValueError:
+    """``error`` as a ValueError whose message starts with ``path``: the checks shared by
+    every format (dims, spacing, types) do not know which file they are checking."""
+    message = str(error)
+    return ValueError(message if message.startswith(f"{path}:") else f"{path}: {message}")
+
+
+def check_count(value, parameter: str, minimum: int, path: str) -> int:
+    """``value`` as an int >= ``minimum``; a fraction or a non-number is refused, not
+    truncated (``channels = 2.5`` is a mistake, not 2)."""
+    try:
+        number = int(value)
+        exact = float(value) == number
+    except (TypeError, ValueError, OverflowError):
+        number, exact = None, False
+    if not exact or number < minimum or isinstance(value, bool):
+        raise ValueError(f"{path}: {parameter} = {value!r} is invalid: expected an integer >= {minimum}")
+    return number
+
+
 def describe_bytes(n: int) -> str:
     """``n`` bytes for a message: exact, with a readable size where it helps."""
     for unit, size in (("GiB", 1 << 30), ("MiB", 1 << 20), ("KiB", 1 << 10)):
@@ -78,7 +143,9 @@ def check_size(path: str, found: int, expected: int, what: str) -> None:
     where ``expected`` comes from (e.g. "256×256×256 uint8 voxels")."""
     if found == expected:
         return
-    if found < expected:
+    if found == 0:
+        verdict = "the file is empty"
+    elif found < expected:
         verdict = f"the file is truncated ({describe_bytes(expected - found)} missing)"
     else:
         verdict = f"the file is too long ({describe_bytes(found - expected)} extra)"

@@ -15,10 +15,11 @@ spacing        ``(1, 1, 1)``   ``(sx, sy, sz)``, voxel size in world units
 from __future__ import annotations
 
 import os
+import tokenize
 
 import numpy as np
 
-from .files import atomic_write, check_size, read_array, require_file, write_array
+from .files import atomic_write, check_size, in_file, read_array, require_file, write_array
 from .volume_data import VolumeData, VolumeInfo, dtype_name
 
 EXTENSIONS = (".npy",)
@@ -27,6 +28,8 @@ EXTENSIONS = (".npy",)
 def _header(path: str):
     """``(shape, dtype, fortran_order, data_offset)`` of the ``.npy`` file at ``path``."""
     with open(path, "rb") as f:
+        if os.fstat(f.fileno()).st_size == 0:
+            raise ValueError(f"{path}: the file is empty: expected a .npy array")
         try:
             version = np.lib.format.read_magic(f)
             if version == (1, 0):
@@ -36,8 +39,20 @@ def _header(path: str):
             else:
                 raise ValueError(f"format version {version} is not supported: expected 1.0 or 2.0")
         except ValueError as e:
-            raise ValueError(f"{path}: not a readable .npy file: {e}") from None
+            text = str(e)
+            if "<ast." in text or "Cannot parse header" in text:
+                text = _NOT_A_HEADER      # numpy's words name Python's parser, not the file
+            raise ValueError(f"{path}: not a readable .npy file: {text}") from None
+        except (SyntaxError, tokenize.TokenError):
+            # numpy tokenizes the header before it evaluates it; a cut or garbled
+            # header fails there, with the tokenizer's own exceptions
+            raise ValueError(f"{path}: not a readable .npy file: {_NOT_A_HEADER}") from None
         return shape, dtype, fortran, f.tell()
+
+
+#: What a .npy header is, for the message about one that is not.
+_NOT_A_HEADER = ("the header is not a dictionary of 'descr', 'fortran_order' and 'shape' "
+                 "as numpy writes it")
 
 
 def read_info(path, spacing=(1.0, 1.0, 1.0)) -> VolumeInfo:
@@ -49,11 +64,11 @@ def read_info(path, spacing=(1.0, 1.0, 1.0)) -> VolumeInfo:
         raise ValueError(f"{path}: array of shape {shape}: expected (Z, Y, X) or (Z, Y, X, C)")
     try:
         name = dtype_name(dtype)
+        z, y, x = shape[:3]
+        channels = shape[3] if len(shape) == 4 else 1
+        info = VolumeInfo((x, y, z), name, channels, spacing, source=path)
     except ValueError as e:
-        raise ValueError(f"{path}: {e}") from None
-    z, y, x = shape[:3]
-    channels = shape[3] if len(shape) == 4 else 1
-    info = VolumeInfo((x, y, z), name, channels, spacing, source=path)
+        raise in_file(path, e) from None
     check_size(path, os.path.getsize(path), offset + info.voxel_count * dtype.itemsize,
                f"the header (shape {shape}, {dtype_name(dtype)}, {offset} header bytes)")
     return info

@@ -30,7 +30,8 @@ import os
 import re
 
 
-from .files import atomic_write, check_size, read_array, require_file, write_array
+from .files import (atomic_write, check_count, check_size, in_file, read_array, require_file,
+                    write_array)
 from .volume_data import (DTYPES, VolumeData, VolumeInfo, check_dims, dtype_name, parse_dtype,
                           with_byte_order)
 
@@ -88,15 +89,18 @@ def read_info(path, dims=None, dtype=None, byte_order="little", spacing=(1.0, 1.
               channels=1, offset=0) -> VolumeInfo:
     """What ``path`` holds, checked against its size, without reading the voxels."""
     path = require_file(path)
-    dims, dt = _layout(path, dims, dtype)
-    with_byte_order(dt, byte_order)
-    if int(offset) < 0:
-        raise ValueError(f"{path}: offset = {offset} is invalid: expected a value >= 0")
-    info = VolumeInfo(dims, dtype_name(dt), channels, spacing, source=path)
+    try:
+        dims, dt = _layout(path, dims, dtype)
+        with_byte_order(dt, byte_order)
+        offset = check_count(offset, "offset", 0, path)
+        channels = check_count(channels, "channels", 1, path)
+        info = VolumeInfo(dims, dtype_name(dt), channels, spacing, source=path)
+    except ValueError as e:
+        raise in_file(path, e) from None
     x, y, z = dims
     ch = f" × {info.channels} channels" if info.channels > 1 else ""
-    head = f" + {int(offset)} header bytes" if offset else ""
-    check_size(path, os.path.getsize(path), int(offset) + info.voxel_count * dt.itemsize,
+    head = f" + {offset} header bytes" if offset else ""
+    check_size(path, os.path.getsize(path), offset + info.voxel_count * dt.itemsize,
                f"{x}×{y}×{z}{ch} {dtype_name(dt)} voxels{head}")
     return info
 

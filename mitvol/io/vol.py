@@ -44,8 +44,15 @@ _HEAD = struct.Struct("<3sBi3ii6f")
 
 
 def _parse_header(path: str, head: bytes):
+    if not head:
+        raise ValueError(f"{path}: the file is empty: expected a .vol header of {HEADER_BYTES} bytes")
+    if not head.startswith(b"VOL"[:len(head)]):
+        # a short file that is not a .vol at all is named as such, not as truncated
+        raise ValueError(f"{path}: not a Mitsuba .vol file: expected the bytes b'VOL' first, "
+                         f"found {head[:3]!r}")
     if len(head) < HEADER_BYTES:
-        raise ValueError(f"{path}: file holds {len(head)} bytes, but a .vol header needs {HEADER_BYTES}")
+        raise ValueError(f"{path}: file holds {len(head)} bytes, but a .vol header needs {HEADER_BYTES}: "
+                         "the file is truncated")
     magic, version, encoding, x, y, z, channels, *bbox = _HEAD.unpack(head[:HEADER_BYTES])
     if magic != b"VOL":
         raise ValueError(f"{path}: not a Mitsuba .vol file: expected the bytes b'VOL' first, found {magic!r}")

@@ -16,6 +16,12 @@ def srgb_to_linear(c: np.ndarray) -> np.ndarray:
     return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 
 
+#: The most control points a colour map is sampled to: 256 times the 256 entries of
+#: matplotlib's maps, far finer than any difference an image can show. Beyond it the
+#: construction itself takes seconds (10⁸ samples: about 24 s and 5 GB) for nothing.
+MAX_SAMPLES = 65536
+
+
 def sample_colour_map(name: str, samples: int | None = None, raw: bool = False,
                       plugin: str = "colourmap") -> tuple[np.ndarray, np.ndarray]:
     """``(positions, colours (n, 3))``: matplotlib's colour map ``name`` at ``n`` evenly
@@ -38,8 +44,9 @@ def sample_colour_map(name: str, samples: int | None = None, raw: bool = False,
                          + (f"; did you mean {', '.join(repr(c) for c in close)}?" if close else
                             "; see matplotlib.colormaps for the names")) from None
     n = cmap.N if samples is None else samples
-    if not (isinstance(n, int) and n >= 2):
-        raise ValueError(f"{plugin}: samples = {n} is invalid: expected an integer >= 2")
+    if not (isinstance(n, int) and not isinstance(n, bool) and 2 <= n <= MAX_SAMPLES):
+        raise ValueError(f"{plugin}: samples = {n!r} is invalid: expected an integer from 2 to "
+                         f"{MAX_SAMPLES}")
     positions = np.linspace(0.0, 1.0, n)
     colours = np.asarray(cmap(positions), np.float64)[:, :3]
     return positions, (colours if raw else srgb_to_linear(colours))
@@ -60,8 +67,8 @@ class ColourMapTransfer(PiecewiseTransfer):
          ``_r`` reverses it). (Default: ``viridis``)
      * - samples
        - |int|
-       - Number of control points it is sampled to, evenly spaced in [0, 1].
-         (Default: the map's own size, 256 for most)
+       - Number of control points it is sampled to, evenly spaced in [0, 1]: 2 to
+         65536. (Default: the map's own size, 256 for most)
      * - raw
        - |bool|
        - Use matplotlib's sRGB-encoded values as they are, instead of converting
