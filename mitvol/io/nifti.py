@@ -11,7 +11,10 @@ NIfTI             becomes
 dim               dims ``(X, Y, Z)``; a 4-D file with one volume is read as 3-D
 datatype          the dtype (after the ``scl_slope``/``scl_inter`` scaling, if any)
 affine (q/sform)  spacing = the length of each column, axes = their directions,
-                  origin = the world position of voxel (0, 0, 0)'s centre
+                  origin = the world position of voxel (0, 0, 0)'s centre, in RAS
+                  (mitvol's world frame, and NIfTI's): the sform if ``sform_code`` > 0,
+                  else the qform if ``qform_code`` > 0 (nibabel's choice); neither:
+                  spacing from ``pixdim``, no origin or axes
 ================  =======================================================================
 
 Options: none.
@@ -52,6 +55,23 @@ def _image(path: str):
 
 
 def _placement(img):
+    """``(spacing, origin, axes)`` in mitvol's RAS world (NIfTI's own frame).
+
+    The transform is nibabel's choice (``img.affine``): the sform when its code is
+    set, else the qform when its code is set. ITK (and so 3D Slicer) makes the same
+    choice, except that it may take the qform when both are set, differ, and the
+    sform's code is not "scanner" (1), or the sform is sheared. With neither code
+    set the file has no world placement: nibabel would invent an Analyze-style
+    one (x mirrored, centred) and ITK another (identity at 0), so mitvol takes only
+    the voxel size from ``pixdim`` and leaves origin and axes unset (``anchor =
+    'file'`` is then refused, saying so).
+    """
+    header = img.header
+    codes = [int(header.get(k, 0)) for k in ("sform_code", "qform_code")] \
+        if "sform_code" in header else [1]          # NIfTI only: Analyze has no codes
+    if not any(codes):
+        zooms = tuple(float(z) for z in header.get_zooms()[:3])
+        return zooms, None, None
     affine = np.asarray(img.affine, np.float64)
     columns = affine[:3, :3]
     spacing = np.linalg.norm(columns, axis=0)
