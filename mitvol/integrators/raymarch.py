@@ -7,13 +7,25 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from mitsuba.ad.integrators.common import RBIntegrator
+from mitsuba.ad.integrators.common import ADIntegrator, RBIntegrator
 
 from .. import media as ea_media
 from ..compositing import step_terms
 from ..geometry import box_edge_lengths, cube_to_world, grid_follows_box, slab_intersect
+from ..properties import refuse_unread
 from ..shading.lights import SceneLights
 from ..skipping import BRICK_SIZE, BrickGrid, dilated_brick_reduce
+
+#: The most steps a ray may take along a volume's longest diagonal: a ``step_size``
+#: that needs more is refused (a 1024³ volume at half a voxel takes about 3,500; a
+#: step of 1e-9 would hang the render for hours, uninterruptibly inside one kernel).
+MAX_STEPS_PER_DIAGONAL = 100_000
+
+#: Properties ``raymarch`` takes. ``max_depth`` and ``rr_depth`` are read and
+#: ignored (an emission–absorption march has no bounces), so that one scene file
+#: sets them for ``volpath`` and still runs under ``raymarch``.
+PROPERTIES = ("step_size", "opacity_threshold", "jitter", "skip_empty", "aovs", "hide_emitters",
+              "max_depth", "rr_depth", "(a nested integrator)")
 
 #: AOV types: the channel suffixes each one writes, as Mitsuba's ``aov`` integrator names them.
 AOV_CHANNELS = {
@@ -106,6 +118,10 @@ class _Volume:
             self.to_local = mi.Transform4f(np.linalg.inv(to_world).astype(np.float32))
             dr.make_opaque(self.to_local)
             extent = box_edge_lengths(to_world)
+            # The longest of the box's four diagonals: the longest chord a ray can take
+            m = np.asarray(to_world, np.float64)[:3, :3]
+            self.diagonal = max(float(np.linalg.norm(m @ np.array([sx, sy, 1.0]) * 2.0))
+                                for sx in (-1.0, 1.0) for sy in (-1.0, 1.0))
             if skip_cache is not None:
                 self.bricks = self._brick_grid(skip_cache)
         else:
@@ -192,6 +208,15 @@ class RayMarchIntegrator(RBIntegrator):
        - |string|
        - Extra output channels, ``name:type`` separated by commas, with ``type`` one
          of ``depth``, ``opacity``, ``entry``, ``exit``, ``steps``. (Default: none)
+     * - hide_emitters
+       - |bool|
+       - Hide the emitters seen directly behind (and through) the volumes: the
+         background is black and, on a film with alpha (``pixel_format = rgba``),
+         transparent. (Default: false)
+     * - max_depth, rr_depth
+       - |int|
+       - Accepted and ignored (there are no bounces to count), so that a scene file
+         written for ``volpath`` runs unchanged.
      * - (nested)
        - |integrator|
        - Renders what the ray reaches behind the volumes, attenuated by their
@@ -207,7 +232,18 @@ class RayMarchIntegrator(RBIntegrator):
         α = 1 - e^{-σ Δt}, \qquad L \mathrel{+}= T α c, \qquad T \mathrel{*}= 1 - α,
 
     and finally ``L += T·L_bg``. Steps never straddle a volume's entry or exit, so
-    the last step of each segment has its true length.
+    the last step of each segment has its true length. ``L`` is premultiplied by
+    the volumes' opacity; on a film with alpha the alpha is 1 where the ray ends on
+    something opaque (a surface, a visible environment), else ``1 - mean(T)``, as
+    Mitsuba's films and EXR files hold it.
+
+    The default step is resolved at each render from the scene's grids, in place
+    (a ``mi.traverse`` handle taken before the first render stays valid), and
+    follows the grid's resolution when its data is replaced by one of another size,
+    until ``step_size`` is set by the user. A step that would take more than
+    ``MAX_STEPS_PER_DIAGONAL`` (100,000) steps along a volume's longest diagonal is
+    refused, at the render and at ``params.update()``. Unknown properties are refused
+    at load.
 
     .. tabs::
 
@@ -223,10 +259,11 @@ class RayMarchIntegrator(RBIntegrator):
         super().__init__(props)
 
         step = props.get("step_size", None)
-        if step is not None and not (float(step) > 0.0 and math.isfinite(float(step))):
-            raise ValueError(f"raymarch: step_size = {step} is invalid: expected a finite value > 0")
-        self.auto_step = step is None
+        if step is not None:
+            self._check_step(float(step))
+        self.auto_step = step is None          # the default, resolved per render (see prepare_scene)
         self.step_size = mi.Float(0.0 if step is None else float(step))
+        self._diagonals = None                 # (shape id, longest diagonal) of the volumes last seen
 
         threshold = float(props.get("opacity_threshold", 0.99))
         self._check_threshold(threshold)
@@ -238,15 +275,21 @@ class RayMarchIntegrator(RBIntegrator):
 
         self.nested = None
         for key in props.keys():
+            if props.type(key) != mi.Properties.Type.Object:   # reading a value marks it as read
+                continue
             value = props[key]
-            if isinstance(value, mi.Integrator):
-                if self.nested is not None:
-                    raise ValueError("raymarch: at most one nested integrator is allowed")
-                self.nested = value
+            if not isinstance(value, mi.Integrator):
+                raise ValueError(f'raymarch: nested object "{key}" ({value.class_name()}) is invalid: '
+                                 "expected a nested integrator")
+            if self.nested is not None:
+                raise ValueError("raymarch: at most one nested integrator is allowed")
+            self.nested = value
 
         self.skip_empty = bool(props.get("skip_empty", True))   # structural: set at load time
+        refuse_unread(props, "raymarch", PROPERTIES)   # hide_emitters, max_depth, rr_depth: read by the base
 
         self._volumes = None
+        self._with_alpha = False   # sample() appends the alpha (see _render_with_alpha)
         self._warned = set()
         self._boundaries = {}      # shape id -> one-shape scene for its own intersection
         self._brick_cache = {}     # (medium id, data version) -> BrickGrid of a Mitsuba grid
@@ -254,6 +297,21 @@ class RayMarchIntegrator(RBIntegrator):
         dr.make_opaque(self.step_size, self.opacity_threshold, self.jitter)
 
     # ------------------------------------------------------------------ parameters
+
+    @staticmethod
+    def _check_step(step):
+        if not (step > 0.0 and math.isfinite(step)):
+            raise ValueError(f"raymarch: step_size = {step} is invalid: expected a finite value > 0")
+
+    def _check_step_count(self, step):
+        """Refuse a step that needs more than MAX_STEPS_PER_DIAGONAL steps along the
+        longest diagonal of a volume last seen."""
+        for name, diagonal in self._diagonals or ():
+            if diagonal / step > MAX_STEPS_PER_DIAGONAL:
+                raise ValueError(
+                    f"raymarch: step_size = {step:.6g} is invalid: it takes {diagonal / step:.3g} steps "
+                    f'along the diagonal ({diagonal:.6g}) of volume "{name}": expected at most '
+                    f"{MAX_STEPS_PER_DIAGONAL} (step_size >= {diagonal / MAX_STEPS_PER_DIAGONAL:.3g})")
 
     @staticmethod
     def _check_threshold(value):
@@ -269,8 +327,8 @@ class RayMarchIntegrator(RBIntegrator):
     def parameters_changed(self, keys):
         if "step_size" in keys:
             step = float(dr.slice(self.step_size))
-            if not (step > 0.0):
-                raise ValueError(f"raymarch: step_size = {step} is invalid: expected a value > 0")
+            self._check_step(step)
+            self._check_step_count(step)
             self.auto_step = False
         if "opacity_threshold" in keys:
             self._check_threshold(float(dr.slice(self.opacity_threshold)))
@@ -306,10 +364,16 @@ class RayMarchIntegrator(RBIntegrator):
         if not volumes:
             raise ValueError("raymarch: the scene has no volume: expected a shape with an "
                              "interior medium (e.g. a cube with a null BSDF and an <medium name=\"interior\">)")
+        self._diagonals = [(v.shape.id(), v.diagonal) for v in volumes]
         if self.auto_step:
-            self.step_size = mi.Float(min(v.default_step for v in volumes))
-            dr.make_opaque(self.step_size)
-            self.auto_step = False
+            # Re-derived at every render (the grid may have been replaced by one of
+            # another resolution), in place: mi.traverse() handed out this object
+            default = min(v.default_step for v in volumes)
+            if float(dr.slice(self.step_size)) != default:
+                mi.set_property(self.step_size, mi.Float(default))
+                dr.make_opaque(self.step_size)
+        else:
+            self._check_step_count(float(dr.slice(self.step_size)))
 
         # Only a scene with visible surfaces pays for the search of what truncates the march.
         self._has_surfaces = any(not _is_null(s) for s in scene.shapes())
@@ -318,7 +382,34 @@ class RayMarchIntegrator(RBIntegrator):
 
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         self.prepare_scene(scene)
-        return super().render(scene, sensor, seed, spp, develop, evaluate)
+        if isinstance(sensor, int):
+            sensor = scene.sensors()[sensor]
+        if not mi.has_flag(sensor.film().flags(), mi.FilmFlags.Alpha):
+            return super().render(scene, sensor, seed, spp, develop, evaluate)
+        return self._render_with_alpha(scene, sensor, seed, spp)
+
+    def _render_with_alpha(self, scene, sensor, seed, spp):
+        """``ADIntegrator.render`` with a fractional alpha: Mitsuba's splats the
+        ``valid`` mask (0 or 1); a volume's alpha is its opacity, which ``sample()``
+        appends as a last AOV while this runs."""
+        film = sensor.film()
+        with dr.suspend_grad():
+            sampler, spp = self.prepare(sensor=sensor, seed=seed, spp=spp, aovs=self.aov_names())
+            ray, weight, pos = self.sample_rays(scene, sensor, sampler)
+            self._with_alpha = True
+            try:
+                L, valid, aovs, _ = self.sample(mode=dr.ADMode.Primal, scene=scene, sampler=sampler,
+                                                ray=ray, δL=None, state_in=None, active=mi.Bool(True))
+            finally:
+                self._with_alpha = False
+            alpha = aovs.pop()
+            block = film.create_block()
+            block.set_coalesce(block.coalesce() and spp >= 4)
+            ADIntegrator._splat_to_block(block, film, pos, value=L * weight, weight=1.0,
+                                         alpha=dr.select(valid, alpha, 0.0), aovs=aovs,
+                                         wavelengths=ray.wavelengths)
+            film.put_block(block)
+            return film.develop()
 
     # ------------------------------------------------------------------ light transport
 
@@ -334,24 +425,31 @@ class RayMarchIntegrator(RBIntegrator):
         return si, t
 
     def background(self, scene, sampler, ray, si, active):
-        """Radiance that reaches the ray's origin from behind the volumes (unattenuated)."""
+        """Radiance that reaches the ray's origin from behind the volumes (unattenuated),
+        and whether what it comes from is opaque (for the alpha channel)."""
         if self.nested is not None:
-            return mi.Spectrum(self.nested.sample(scene, sampler, ray, None, active)[0])
-        if si is not None:
-            return dr.select(active, si.emitter(scene).eval(si, active), 0.0)
+            L, valid = self.nested.sample(scene, sampler, ray, None, active)[:2]
+            return mi.Spectrum(L), mi.Bool(valid)
         env = scene.environment()
-        if env is None:
-            return mi.Spectrum(0.0)
+        seen = not self.hide_emitters          # Python-side: hidden emitters trace nothing
+        opaque = mi.Bool(seen and env is not None)
+        if si is not None:
+            opaque |= si.is_valid()            # a surface is opaque, lit or not
+            L = si.emitter(scene).eval(si, active) if seen else 0.0
+            return mi.Spectrum(dr.select(active, L, 0.0)), opaque
+        if env is None or not seen:
+            return mi.Spectrum(0.0), opaque
         si = dr.zeros(mi.SurfaceInteraction3f)
         si.wi = -ray.d
         si.p = ray.o
         si.wavelengths = ray.wavelengths
-        return env.eval(si, active)
+        return env.eval(si, active), opaque
 
     def aov_values(self, entered, t_begin, p_entry, p_exit, T, n_steps):
+        """The AOVs asked for, from the march's results (``T``: mean transmittance)."""
         values = {
             "depth": lambda: [dr.select(entered, t_begin, 0.0)],
-            "opacity": lambda: [1.0 - (T if isinstance(T, mi.Float) else dr.mean(T))],
+            "opacity": lambda: [1.0 - T],
             "entry": lambda: list(dr.select(entered, p_entry, 0.0)),
             "exit": lambda: list(dr.select(entered, p_exit, 0.0)),
             "steps": lambda: [mi.Float(n_steps)],
@@ -491,10 +589,13 @@ class RayMarchIntegrator(RBIntegrator):
             # Stopping criterion: end of the last segment, or early ray termination
             march &= (u < u_end) & (1.0 - (T if grey else dr.max(T)) < threshold)
 
+        T_mean = T if grey else dr.mean(T)
+        aovs = self.aov_values(u_end > 0.0, t_begin, o, o + u * ray.d, T_mean, n_steps)
         if dr.hint(primal, mode="scalar"):
-            L += T * self.background(scene, sampler, ray, si_bg, active)
-
-        aovs = self.aov_values(u_end > 0.0, t_begin, o, o + u * ray.d, T, n_steps)
+            L_bg, opaque = self.background(scene, sampler, ray, si_bg, active)
+            L += T * L_bg
+            if self._with_alpha:               # only while render() fills a film with alpha
+                aovs.append(dr.select(opaque, 1.0, 1.0 - T_mean))
         return (
             L if primal else δL,    # Radiance or differential radiance
             active,                 # Ray validity flag
@@ -510,4 +611,4 @@ class RayMarchIntegrator(RBIntegrator):
 
 mi.register_integrator("raymarch", lambda props: RayMarchIntegrator(props))
 
-del RBIntegrator
+del RBIntegrator    # ADIntegrator stays: _render_with_alpha splats through it

@@ -8,12 +8,20 @@ from .. import io
 from ..io.placement import check_anchor, volume_box_to_world
 from ..io.props import matrix, read_request
 from ..io.scene_dict import NORMALIZE, transform
+from ..properties import refuse_unread
+
+#: Properties ``volumebox`` takes (the file's, then the box's and its default medium's).
+PROPERTIES = ("filename", "dataset", "format", "dims", "dtype", "byte_order", "channels", "offset",
+              "spacing", "anchor", "to_world", "scale", "albedo", "normalize", "filter_type",
+              "(a nested interior medium)", "(a nested bsdf)")
 
 
 def _nested(props: mi.Properties, kind, names, plugin):
     """The nested object of type ``kind`` named one of ``names`` (or unnamed), or None."""
     found = None
     for key in props.keys():
+        if props.type(key) != mi.Properties.Type.Object:   # reading a value marks it as read
+            continue
         value = props[key]
         if isinstance(value, kind) and (key in names or key.startswith("_arg_")):
             if found is not None:
@@ -110,6 +118,7 @@ def create(props: mi.Properties):
                 raise ValueError(f"{plugin}: {key} is a parameter of the default medium: set it on "
                                  "the nested interior medium instead")
         placed = io.load_info(path, format=fmt, **options)
+    refuse_unread(props, plugin, PROPERTIES)
     shape = mi.load_dict({
         "type": "cube",
         "to_world": transform(volume_box_to_world(placed, anchor, to_world)),
