@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import os
+import re
 
 import numpy as np
 import pytest
@@ -71,15 +72,16 @@ def test_convert_info_writes_nothing(tmp_path, capsys):
     assert sorted(os.listdir(tmp_path)) == ["src.nrrd"]
 
 
-def test_convert_refuses_bad_input_and_leaves_no_output(tmp_path):
+def test_convert_refuses_bad_input_and_leaves_no_output(tmp_path, capsys):
+    # The command line prints a refusal as one line and exits with status 1.
     bad = tmp_path / "cut_8x8x8_uint8.raw"
     bad.write_bytes(bytes(500))
-    with pytest.raises(SystemExit, match=r"mitvol convert: .*holds 500 bytes, but 8×8×8 uint8 voxels need 512 bytes"):
-        main(["convert", str(bad), str(tmp_path / "o.vol")])
-    with pytest.raises(SystemExit, match=r"--dims '8x8' is invalid: expected three numbers"):
-        main(["convert", str(bad), str(tmp_path / "o.vol"), "--dims", "8x8"])
-    with pytest.raises(SystemExit, match="extension '.tif' is not a volume format"):
-        main(["convert", str(bad), str(tmp_path / "o.tif")])
+    for args, match in [([str(tmp_path / "o.vol")], r"holds 500 bytes, but 8×8×8 uint8 voxels need 512 bytes"),
+                        ([str(tmp_path / "o.vol"), "--dims", "8x8"], r"--dims '8x8' is invalid: expected three numbers"),
+                        ([str(tmp_path / "o.tif")], r"extension '.tif' is not a volume format")]:
+        assert main(["convert", str(bad), *args]) == 1
+        err = capsys.readouterr().err
+        assert err.startswith("mitvol: convert: ") and err.count("\n") == 1 and re.search(match, err), err
     assert os.listdir(tmp_path) == [bad.name]
 
 
@@ -91,3 +93,33 @@ def test_convert_keep_name_and_explicit_formats(tmp_path):
     assert main(["convert", str(out), str(tmp_path / "back.npy"), "--from", "raw",
                  "--dims", "5x4x3", "--dtype", "uint16"]) == 0
     np.testing.assert_array_equal(np.load(tmp_path / "back.npy"), a)
+
+
+def test_convert_nifti_to_nrrd_and_back_keeps_the_world_placement(tmp_path, capsys):
+    # convert wrote NIfTI's RAS numbers into the NRRD without a `space` field, which
+    # ITK and 3D Slicer read as LPS: the scan came out mirrored in x and y there.
+    import nibabel as nib
+    import nrrd as pynrrd
+
+    c, s = np.cos(0.4), np.sin(0.4)
+    affine = np.eye(4)
+    affine[:3, :3] = np.array([[-c, -s, 0.0], [s, -c, 0.0], [0.0, 0.0, 1.0]]) * [0.8, 0.9, 2.5]
+    affine[:3, 3] = (40.0, -25.0, 12.0)
+    ijk = np.arange(6 * 5 * 4, dtype=np.int16).reshape(6, 5, 4)
+    nii = tmp_path / "scan.nii.gz"
+    nib.save(nib.Nifti1Image(ijk, affine), nii)
+    assert main(["convert", str(nii), str(tmp_path / "scan.nrrd")]) == 0
+    _, header = pynrrd.read(str(tmp_path / "scan.nrrd"))
+    lps = np.diag([-1.0, -1.0, 1.0])
+    assert header["space"] == "left-posterior-superior"
+    np.testing.assert_allclose(header["space directions"], (lps @ affine[:3, :3]).T, atol=1e-12)
+    np.testing.assert_allclose(header["space origin"], lps @ affine[:3, 3], atol=1e-12)
+    a, b = io.load(nii), io.load(tmp_path / "scan.nrrd")
+    box = io.box_to_world(a.dims, a.spacing, "file", a.origin, a.axes)
+    np.testing.assert_allclose(io.box_to_world(b.dims, b.spacing, "file", b.origin, b.axes), box, atol=1e-12)
+    np.testing.assert_array_equal(b.data, a.data)
+    # ... and back to NIfTI: the affine the scan started with.
+    assert main(["convert", str(tmp_path / "scan.nrrd"), str(tmp_path / "back.nii")]) == 0
+    np.testing.assert_allclose(nib.load(tmp_path / "back.nii").affine, affine, atol=1e-6)
+    assert main(["convert", str(tmp_path / "scan.nrrd"), "--info"]) == 0
+    assert "origin (40, -25, 12) in the RAS world" in capsys.readouterr().out

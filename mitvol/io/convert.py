@@ -9,7 +9,10 @@
 The formats come from the extensions (``--from``/``--to`` override them). Reading
 and writing show one progress bar in bytes (tqdm, on stderr). The output is written
 to a temporary file and renamed into place, so a failed or interrupted conversion
-leaves no partial file. Converting to ``.vol`` stores float32 (exact up to 16-bit
+leaves no partial file. Placement is kept in mitvol's RAS world: a NIfTI affine
+becomes NRRD ``space directions``/``space origin`` in ``space:
+left-posterior-superior`` (as ITK and 3D Slicer write), and back. Converting to
+``.vol`` stores float32 (exact up to 16-bit
 integers; a warning says when values are rounded); converting to ``.raw`` drops the
 spacing, which the command says.
 """
@@ -105,7 +108,8 @@ def cmd_convert(args) -> int:
         if args.info:
             print(f"{args.input}: {fmt_in}, {info.describe()}, extent "
                   f"{' × '.join(f'{e:g}' for e in info.extent)}"
-                  + (f", origin {info.origin}" if info.origin is not None else ""))
+                  + (f", origin ({', '.join(f'{o:g}' for o in info.origin)}) in the RAS world"
+                     if info.origin is not None else ""))
             return 0
         nbytes = info.voxel_count * np.dtype(info.dtype_name).itemsize
         t0 = time.perf_counter()
