@@ -175,7 +175,10 @@ class VolumeData(_Placed):
     holds (never normalised or converted).
     ``spacing``: ``(sx, sy, sz)``, the voxel size in world units.
     ``origin``: the world position of the *centre* of voxel ``(0, 0, 0)`` as the file
-    states it (NRRD's ``space origin``, the ``.vol`` bounding box), or None.
+    states it (NRRD's ``space origin``, the NIfTI affine, the ``.vol`` bounding box),
+    or None. World positions and directions are in mitvol's RAS+ frame (NIfTI's):
+    readers convert the file's frame (an NRRD's ``space``, e.g. LPS) into it, see
+    :func:`mitvol.io.placement.space_to_ras`.
     ``axes``: a 3×3 matrix whose columns are the unit world directions of the file's
     x, y and z index axes (NRRD's ``space directions`` normalised), or None for the
     world axes.
