@@ -1,7 +1,8 @@
 """The viewer end to end in headless Chromium (Debian's, driven by Playwright):
-the page loads and shows the image, the mouse orbits, pans and zooms, inputs
-reach the server's scene, bad input is explained, reloads keep the state, and a
-saved scene renders the image shown."""
+the page loads from the printed address (with the session's token) and shows the
+image, the mouse orbits, pans and zooms, inputs reach the server's scene, bad
+input is explained, reloads keep the state, a saved scene renders the image
+shown, and replacing a file asks first."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ import time
 import mitsuba as mi
 import numpy as np
 import pytest
-from viewer_tools import copy_scenes, decode_png, request, srgb8
+from viewer_tools import api, copy_scenes, decode_png, srgb8
 
 import mitvol.viewer
 
@@ -91,7 +92,7 @@ def shown_image(pg) -> np.ndarray:
 
 
 def server_values(viewer) -> dict:
-    return request(viewer.url + "api/values").json()["values"]
+    return api(viewer, "api/values").json()["values"]
 
 
 def drag(pg, dx, dy, shift=False, steps=8):
@@ -185,7 +186,7 @@ def test_shift_drag_pans_wheel_zooms_reset_restores(page, viewer):
     assert distance(cam2["origin"], cam2["target"]) < 0.9 * distance(cam["origin"], cam["target"])
     page.click("#reset-camera")
     wait_idle(page, n)
-    default = request(viewer.url + "api/state").json()["default"]["camera"]
+    default = api(viewer, "api/state").json()["default"]["camera"]
     assert server_values(viewer)["sensor"]["origin"] == pytest.approx(default["origin"], abs=1e-6)
 
 
@@ -211,13 +212,13 @@ def test_rendering_inputs_reach_the_scene(page, viewer):
 
 
 def test_bad_input_is_explained_and_reverted(page, viewer):
-    before = request(viewer.url + "api/state").json()["state"]
+    before = api(viewer, "api/state").json()["state"]
     page.fill("#width", "99999")
     page.press("#width", "Enter")
     page.wait_for_selector("#error:not([hidden])")
     assert "render.width = 99999 is invalid: expected an integer in [8, 2048]" in page.inner_text("#error")
     assert page.input_value("#width") == str(before["render"]["width"])
-    assert request(viewer.url + "api/state").json()["state"] == before
+    assert api(viewer, "api/state").json()["state"] == before
     n = shown_request(page)
     page.fill("#width", str(RES))
     page.press("#width", "Enter")
@@ -249,6 +250,61 @@ def test_saved_scene_renders_the_displayed_image(page, viewer, scenes):
     page.click("text=PNG")
     page.wait_for_function("document.getElementById('save-result').textContent.includes('from-browser.png')")
     np.testing.assert_array_equal(np.array(mi.Bitmap(os.path.join(scenes, "from-browser.png"))), shown)
+
+
+def save_result(pg, button, answer):
+    """Click a save button, answer the page's question (if it asks), return the
+    question and the line the page shows after."""
+    asked = []
+
+    def on_dialog(dialog):
+        asked.append(dialog.message)
+        dialog.accept() if answer else dialog.dismiss()
+
+    pg.on("dialog", on_dialog)
+    pg.evaluate("document.getElementById('save-result').textContent = ''")
+    pg.click(button)
+    pg.wait_for_function("""() => { const t = document.getElementById('save-result').textContent;
+                                    return t.startsWith('saved') || t.startsWith('not saved'); }""")
+    pg.remove_listener("dialog", on_dialog)
+    return asked, pg.inner_text("#save-result")
+
+
+def test_replacing_a_file_asks_first(page, scenes):
+    other = os.path.join(scenes, "marschner_lobb.xml")        # another scene beside this one
+    before = open(other, "rb").read()
+    page.fill("#save-name", "marschner_lobb")
+    asked, result = save_result(page, "text=Scene XML", answer=False)
+    assert asked == ["marschner_lobb.xml exists beside the scene. Replace it?"]
+    assert result == "not saved: marschner_lobb.xml exists"
+    assert open(other, "rb").read() == before
+    page.fill("#save-name", "asked-first")
+    asked, result = save_result(page, "text=PNG", answer=False)
+    assert asked == [] and result.startswith("saved asked-first.png")      # a new name: no question
+    path = os.path.join(scenes, "asked-first.png")
+    os.utime(path, (0, 0))
+    asked, result = save_result(page, "text=PNG", answer=True)
+    assert asked == ["asked-first.png exists beside the scene. Replace it?"]
+    assert result.startswith("saved asked-first.png")
+    assert os.stat(path).st_mtime > 0                                       # replaced
+    np.testing.assert_array_equal(np.array(mi.Bitmap(path)), shown_image(page))
+
+
+def test_the_page_without_the_token_explains_and_drives_nothing(browser, viewer):
+    pg = browser.new_page()
+    try:
+        renders = viewer.service.stats["renders"]
+        pg.goto(viewer.base_url)                         # the address without ?token=
+        pg.wait_for_selector("#error:not([hidden])")
+        assert pg.inner_text("#error").startswith("token is missing: expected the token of this session")
+        pg.goto(viewer.base_url + "?token=wrong")
+        pg.wait_for_selector("#error:not([hidden])")
+        assert pg.inner_text("#error").startswith("token is wrong")
+        assert viewer.service.stats["renders"] == renders
+        assert pg.get_attribute("#view", "src") is None
+    finally:
+        pg.close()
+
 
 
 # ---------------------------------------------------------------------- the transfer function
@@ -299,7 +355,7 @@ def drag_slider(pg, selector, fraction):
 
 
 def test_mid_slider_and_colour_change_the_image_and_the_server_transfer(cpage, classified):
-    request(classified.url + "api/render", "POST", {"preview": True})      # both sizes compiled before
+    api(classified, "api/render", "POST", {"preview": True})      # both sizes compiled before
     compiled = compiled_kernels(cpage)
     before = shown_image(cpage)
     assert cpage.is_visible("#transfer") and cpage.is_visible("#tf-bar")

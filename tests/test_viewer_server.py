@@ -1,5 +1,6 @@
-"""The viewer's server without a browser: state, bad requests, newest-wins, saves,
-persistence, kernel re-use and a clean stop."""
+"""The viewer's server without a browser: the token and the Origin check, state,
+bad requests, newest-wins, saves (never over a file unless asked), persistence
+(also when the state file cannot be written), kernel re-use and a clean stop."""
 
 from __future__ import annotations
 
@@ -7,18 +8,23 @@ import json
 import os
 import signal
 import socket
+import http.client
 import subprocess
 import sys
 import threading
+import types
+import urllib.parse
+import warnings
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
-from viewer_tools import copy_scenes, decode_png, request, srgb8
+from viewer_tools import api, copy_scenes, decode_png, request, srgb8
 
 import mitvol.viewer
 from mitvol.viewer.render import RenderService, ServiceStopped, Superseded
+from mitvol.viewer.server import MAX_BODY, TOKEN_HEADER
 from mitvol.viewer.state import StateError
 from mitvol.viewer.transfer import shading_available
 
@@ -39,17 +45,17 @@ def viewer(scenes):
 
 
 def render(viewer, state=None, preview=False):
-    return request(viewer.url + "api/render", "POST", {"state": state or {}, "preview": preview})
+    return api(viewer, "api/render", "POST", {"state": state or {}, "preview": preview})
 
 
 def values(viewer):
-    return request(viewer.url + "api/values").json()
+    return api(viewer, "api/values").json()
 
 
 # ---------------------------------------------------------------------- state and rendering
 
 def test_state_comes_from_the_scene(viewer):
-    info = request(viewer.url + "api/state").json()
+    info = api(viewer, "api/state").json()
     s = info["state"]
     assert s["camera"]["origin"] == [2.2, 1.8, 2.6]
     assert s["camera"]["target"] == [0.0, 0.0, 0.0]
@@ -122,12 +128,12 @@ BAD_STATES = [
 
 @pytest.mark.parametrize("state,message", BAD_STATES, ids=[m.split(" ")[0] for _, m in BAD_STATES])
 def test_bad_state_is_refused_with_a_clear_message(viewer, state, message):
-    before = request(viewer.url + "api/state").json()["state"]
+    before = api(viewer, "api/state").json()["state"]
     r = render(viewer, state)
     assert r.status == 400
     assert message in r.json()["error"]
     assert "is invalid: expected" in r.json()["error"]
-    assert request(viewer.url + "api/state").json()["state"] == before      # nothing changed
+    assert api(viewer, "api/state").json()["state"] == before      # nothing changed
     assert render(viewer).status == 200                                      # still serving
 
 
@@ -135,21 +141,28 @@ def test_non_finite_json_numbers_are_refused(viewer):
     # Python's json reads NaN and 1e999 (inf): they must not reach the renderer.
     for text in ('{"state": {"render": {"step_size": NaN}}}', '{"state": {"camera": {"fov": 1e999}}}',
                  '{"state": {"render": {"width": 1e999}}}'):
-        r = request(viewer.url + "api/render", "POST", raw=text.encode(),
+        r = api(viewer, "api/render", "POST", raw=text.encode(),
                     headers={"Content-Type": "application/json"})
         assert r.status == 400, text
         assert "is invalid" in r.json()["error"]
 
 
 @pytest.mark.parametrize("body,headers,status,message", [
-    (b"not json", {"Content-Type": "application/json"}, 400, "not a JSON object"),
+    (b"not json", {"Content-Type": "application/json"}, 400, 'body = "not json" is invalid: expected a JSON object'),
     (b'{"state": {}}', {"Content-Type": "text/plain"}, 415, "expected a JSON body"),
     (b'{"state": {}, "preview": "yes"}', {"Content-Type": "application/json"}, 400, "preview"),
     (b'{"state": {}, "colour": 1}', {"Content-Type": "application/json"}, 400, "not a parameter"),
     (b'{"state": {"x": "' + b"a" * (2 << 20) + b'"}}', {"Content-Type": "application/json"}, 413, "Too Large"),
+    # Deeper than Python's json decoder goes (RecursionError), and deep but decodable.
+    (b'{"state": ' + b"[" * 100000 + b"]" * 100000 + b"}", {"Content-Type": "application/json"}, 400,
+     # the value shown as JSON, cut at 80 characters
+     (json.dumps('{"state": ' + "[" * 100)[:77] + '... is invalid: expected a JSON object nested at most 16 '
+      'levels deep')),
+    (b'{"state": {"render": ' + b"[" * 200 + b"]" * 200 + b"}}", {"Content-Type": "application/json"}, 400,
+     "is invalid: expected a JSON object nested at most 16 levels deep"),
 ])
 def test_malformed_requests_are_refused(viewer, body, headers, status, message):
-    r = request(viewer.url + "api/render", "POST", raw=body, headers=headers)
+    r = api(viewer, "api/render", "POST", raw=body, headers=headers)
     assert r.status == status
     assert message in r.json()["error"]
     assert render(viewer).status == 200
@@ -165,36 +178,78 @@ def test_malformed_requests_are_refused(viewer, body, headers, status, message):
     ("heterogeneous_box.xml", "the scene being viewed"),
     ("", "is invalid"),
     (42, "is invalid"),
+    ("a" * 300 + ".png", 'path = "' + "a" * 76 + '... is invalid: a name in it is longer than 200 bytes'),
+    ("saved/" + "é" * 101 + ".xml", "longer than 200 bytes"),      # 202 bytes in UTF-8
+    ("a-folder.png", 'path = "a-folder.png" is invalid: it is a folder; expected a file name'),
+    ("a-folder.png/", "it is a folder"),
+    ("two\nlines.png", "control character"),
 ])
 def test_saving_outside_the_scene_folder_is_refused(viewer, scenes, tmp_path, path, message):
     link = os.path.join(scenes, "escape")
     if not os.path.islink(link):
         os.symlink(str(tmp_path), link)
-    r = request(viewer.url + "api/save", "POST", {"path": path})
+    os.makedirs(os.path.join(scenes, "a-folder.png"), exist_ok=True)
+    os.makedirs(os.path.join(scenes, "saved"), exist_ok=True)
+    r = api(viewer, "api/save", "POST", {"path": path})
     assert r.status == 400
-    assert message in r.json()["error"]
+    error = r.json()["error"]
+    assert message in error
+    assert r.json()["parameter"] == "path"
+    assert "\n" not in error and len(error) < 300         # one line, the value truncated
     assert os.listdir(tmp_path) == []
+    assert os.listdir(os.path.join(scenes, "a-folder.png")) == []
     assert not os.path.exists(os.path.join(os.path.dirname(scenes), "outside.png"))
+
+
+def test_oversized_chunked_body_is_refused_413(viewer):
+    # Transfer-Encoding: chunked has no Content-Length for werkzeug to check first.
+    c = http.client.HTTPConnection("127.0.0.1", viewer.port, timeout=60)
+    try:
+        c.putrequest("POST", "/api/render")
+        c.putheader("Content-Type", "application/json")
+        c.putheader(TOKEN_HEADER, viewer.token)
+        c.putheader("Transfer-Encoding", "chunked")
+        c.endheaders()
+        body = b'{"state": {"x": "' + b"a" * (MAX_BODY + 1000) + b'"}}'
+        for i in range(0, len(body), 1 << 16):
+            part = body[i:i + (1 << 16)]
+            c.send(b"%x\r\n%s\r\n" % (len(part), part))
+        c.send(b"0\r\n\r\n")
+        r = c.getresponse()
+        assert r.status == 413
+        assert f"body is too large: expected at most {MAX_BODY} bytes" in json.loads(r.read())["error"]
+    finally:
+        c.close()
+    # A chunked body under the limit is read whole.
+    c = http.client.HTTPConnection("127.0.0.1", viewer.port, timeout=60)
+    try:
+        c.request("POST", "/api/render", body=iter([b'{"state": ', b'{}, "preview": true}']),
+                  headers={"Content-Type": "application/json", TOKEN_HEADER: viewer.token})
+        r = c.getresponse()
+        assert r.status == 200 and r.getheader("X-Preview") == "1"
+        r.read()
+    finally:
+        c.close()
 
 
 def test_only_its_own_assets_are_served(viewer):
     assert request(viewer.url).status == 200
     assert b"mitvol view" in request(viewer.url).body
     for asset in ("viewer.js", "camera.js", "viewer.css"):
-        assert request(viewer.url + "static/" + asset).status == 200
+        assert api(viewer, "static/" + asset).status == 200
     for path in ("static/../server.py", "static/%2e%2e/server.py", "static/..%2fserver.py",
                  "static/%2e%2e/%2e%2e/scenes/heterogeneous_box.xml", "heterogeneous_box.xml",
                  "data/blobs_32.vol", "etc/passwd", "static/../../../../etc/passwd"):
-        r = request(viewer.url + path)
+        r = api(viewer, path)
         assert r.status == 404, path
         assert b"import" not in r.body and b"<scene" not in r.body
-    assert request(viewer.url + "api/nothing").json()["error"].startswith("Not Found")
-    assert request(viewer.url + "api/state", "DELETE").status == 405
+    assert api(viewer, "api/nothing").json()["error"].startswith("Not Found")
+    assert api(viewer, "api/state", "DELETE").status == 405
 
 
 def test_a_failing_render_is_reported_and_the_state_restored(viewer, monkeypatch):
     assert render(viewer, {"render": {"spp": 2}}).status == 200
-    good = request(viewer.url + "api/state").json()["state"]
+    good = api(viewer, "api/state").json()["state"]
     real = viewer.service.render
 
     def fail_once(*args, **kwargs):
@@ -204,15 +259,15 @@ def test_a_failing_render_is_reported_and_the_state_restored(viewer, monkeypatch
     monkeypatch.setattr(viewer.service, "render", fail_once)
     r = render(viewer, {"render": {"spp": 3}})
     assert r.status == 500 and "the renderer failed on purpose" in r.json()["error"]
-    assert request(viewer.url + "api/state").json()["state"] == good
+    assert api(viewer, "api/state").json()["state"] == good
     assert render(viewer).status == 200
 
 
 def test_requests_for_other_host_names_are_refused(viewer):
     # DNS rebinding: a page of another site reaching the loopback port under its own name.
-    r = request(viewer.url + "api/state", headers={"Host": "attacker.example:80"})
+    r = api(viewer, "api/state", headers={"Host": "attacker.example:80"})
     assert r.status == 403 and "loopback" in r.json()["error"]
-    assert request(viewer.url + "api/state", headers={"Host": f"localhost:{viewer.port}"}).status == 200
+    assert api(viewer, "api/state", headers={"Host": f"localhost:{viewer.port}"}).status == 200
 
 
 def test_listening_off_loopback_is_refused(scenes):
@@ -278,7 +333,7 @@ def test_saved_scene_renders_the_shown_image(viewer, scenes):
     shown = decode_png(render(viewer, state).body)
     os.makedirs(os.path.join(scenes, "saved"), exist_ok=True)
     for name in ("viewed.xml", "saved/viewed.xml"):       # relative data paths are rewritten
-        r = request(viewer.url + "api/save", "POST", {"state": state, "path": name})
+        r = api(viewer, "api/save", "POST", {"state": state, "path": name})
         assert r.status == 200, r.body
         assert r.json()["relative"] == name
         path = os.path.join(scenes, name)
@@ -295,7 +350,7 @@ def test_saved_images_png_and_exr(viewer, scenes):
     state = {"render": {"width": 36, "height": 20}}
     shown = decode_png(render(viewer, state).body)
     for name in ("shot.png", "shot.exr"):
-        r = request(viewer.url + "api/save", "POST", {"state": state, "path": name})
+        r = api(viewer, "api/save", "POST", {"state": state, "path": name})
         assert r.status == 200 and r.json()["width"] == 36 and r.json()["height"] == 20
     png = np.array(mi.Bitmap(os.path.join(scenes, "shot.png")))
     np.testing.assert_array_equal(png, shown)
@@ -303,6 +358,101 @@ def test_saved_images_png_and_exr(viewer, scenes):
     assert list(exr.size()) == [36, 20]
     np.testing.assert_array_equal(srgb8(np.array(exr)), shown)
     assert not [f for f in os.listdir(scenes) if f.startswith("tmp")]
+
+
+def test_saving_never_replaces_a_file_unless_asked(viewer, scenes):
+    other = os.path.join(scenes, "marschner_lobb.xml")            # another scene of the folder
+    before = open(other, "rb").read()
+    r = api(viewer, "api/save", "POST", {"path": "marschner_lobb.xml"})
+    assert r.status == 409
+    assert r.json() == {"error": 'path = "marschner_lobb.xml" is refused: the file exists; expected another '
+                                 'name, or "overwrite": true to replace it', "exists": True, "parameter": "path"}
+    assert open(other, "rb").read() == before
+    assert api(viewer, "api/save", "POST", {"path": "keep.png", "state": {"render": {"width": 20}}}).status == 200
+    first = open(os.path.join(scenes, "keep.png"), "rb").read()
+    r = api(viewer, "api/save", "POST", {"path": "keep.png", "state": {"render": {"width": 30}}})
+    assert r.status == 409 and r.json()["exists"] is True
+    assert open(os.path.join(scenes, "keep.png"), "rb").read() == first
+    assert api(viewer, "api/save", "POST", {"path": "keep.png", "overwrite": "yes"}).status == 400
+    r = api(viewer, "api/save", "POST", {"path": "keep.png", "overwrite": True,
+                                          "state": {"render": {"width": 30, "height": RES}}})
+    assert r.status == 200 and r.json()["width"] == 30
+    assert list(mi.Bitmap(os.path.join(scenes, "keep.png")).size()) == [30, RES]
+    assert not [f for f in os.listdir(scenes) if f.startswith(".keep.png")]       # no temporary left
+    assert api(viewer, "api/save", "POST", {"path": "heterogeneous_box.xml", "overwrite": True}).status == 400
+
+
+def test_two_saves_to_one_new_name_write_once(viewer, scenes):
+    # Both pass the HTTP thread's check while the worker is busy; the worker, which
+    # runs saves one at a time, refuses the second.
+    service = viewer.service
+    path = os.path.join(scenes, "raced.xml")
+    with service._cond:
+        first = service.submit_save(service.state, "scene", path)
+        second = service.submit_save(service.state, "scene", path)
+    assert first.wait(60)["path"] == path
+    with pytest.raises(FileExistsError):
+        second.wait(60)
+    assert render(viewer).status == 200
+
+
+# ---------------------------------------------------------------------- the token and the Origin
+
+def test_the_url_carries_a_per_session_token(viewer, scenes):
+    parts = urllib.parse.urlsplit(viewer.url)
+    assert viewer.url.startswith(viewer.base_url) and parts.path == "/"
+    assert urllib.parse.parse_qs(parts.query) == {"token": [viewer.token]}
+    assert len(viewer.token) >= 40                                 # secrets.token_urlsafe(32)
+    with mitvol.viewer.serve(os.path.join(scenes, "heterogeneous_box.xml"), defines={"res": str(RES)},
+                             state_path=False, block=False, quiet=True) as other:
+        assert other.token != viewer.token
+        assert api(other, "api/state", token=viewer.token).status == 403   # one session's token only
+
+
+@pytest.mark.parametrize("method,path,data", [
+    ("GET", "api/state", None), ("GET", "api/values", None), ("POST", "api/render", {"state": {}}),
+    ("POST", "api/save", {"path": "no-token.png"}), ("GET", "api/nothing", None)])
+def test_requests_without_the_right_token_are_refused(viewer, scenes, method, path, data):
+    renders = viewer.service.stats["renders"]
+    for token, why in (("", "token is missing"), ("x" + viewer.token[1:], "token is wrong"),
+                       (viewer.token.upper(), "token is wrong")):
+        r = api(viewer, path, method, data, token=token)
+        assert r.status == 403, (token, r.body)
+        assert r.json()["error"].startswith(f"{why}: expected the token of this session")
+        assert viewer.token not in r.body.decode()
+    assert viewer.service.stats["renders"] == renders
+    assert not os.path.exists(os.path.join(scenes, "no-token.png"))
+    # The token as a query parameter, as the printed address carries it (scripts, curl).
+    r = request(f"{viewer.base_url}api/state?token={viewer.token}")
+    assert r.status == 200
+
+
+def test_the_page_and_its_assets_need_no_token(viewer):
+    # They are the shipped files, the same for everyone; the page then sends the token.
+    assert request(viewer.base_url).status == 200
+    assert request(viewer.base_url + "static/viewer.js").status == 200
+    assert request(viewer.base_url).headers["Referrer-Policy"] == "no-referrer"
+
+
+@pytest.mark.parametrize("origin", ["http://attacker.example", "null", "http://127.0.0.1:1",
+                                    "https://127.0.0.1:{port}", "http://localhost:{port}.attacker.example"])
+def test_state_changing_requests_from_another_origin_are_refused(viewer, scenes, origin):
+    origin = origin.format(port=viewer.port)
+    renders = viewer.service.stats["renders"]
+    for path, data in (("api/render", {"state": {"render": {"spp": 2}}}), ("api/save", {"path": "foreign.xml"})):
+        r = api(viewer, path, "POST", data, headers={"Origin": origin})
+        assert r.status == 403, (path, r.body)
+        assert r.json()["error"].startswith(f"Origin = {json.dumps(origin)} is refused: expected this viewer's own")
+    assert viewer.service.stats["renders"] == renders
+    assert not os.path.exists(os.path.join(scenes, "foreign.xml"))
+
+
+def test_requests_from_the_own_origin_pass(viewer):
+    for host in (f"127.0.0.1:{viewer.port}", f"localhost:{viewer.port}"):
+        r = api(viewer, "api/render", "POST", {"state": {}}, headers={"Origin": f"http://{host}", "Host": host})
+        assert r.status == 200, r.body
+    # Reading needs the token, not an Origin check (browsers send none on a same-origin GET).
+    assert api(viewer, "api/state", headers={"Origin": "http://attacker.example"}).status == 200
 
 
 # ---------------------------------------------------------------------- persistence and stop
@@ -320,7 +470,7 @@ def test_state_survives_a_restart(scenes):
     saved = json.load(open(state_file))
     assert saved["version"] == 1 and saved["state"]["camera"]["origin"] == [0.5, 2.9, 1.1]
     with mitvol.viewer.serve(scene, defines={"res": str(RES)}, block=False, quiet=True) as v:
-        s = request(v.url + "api/state").json()["state"]
+        s = api(v, "api/state").json()["state"]
         assert s["camera"]["origin"] == [0.5, 2.9, 1.1]
         assert s["render"]["width"] == 24 and s["render"]["jitter"] is False
         assert decode_png(render(v).body).shape == (16, 24, 3)
@@ -329,8 +479,46 @@ def test_state_survives_a_restart(scenes):
         f.write('{"version": 1, "state": {"render": {"width": -5}}}')
     with pytest.warns(UserWarning, match="ignoring the saved state"):
         with mitvol.viewer.serve(scene, defines={"res": str(RES)}, block=False, quiet=True) as v:
-            assert request(v.url + "api/state").json()["state"]["render"]["width"] == RES
+            assert api(v, "api/state").json()["state"]["render"]["width"] == RES
     os.unlink(state_file)
+
+
+def unwritable_state_paths(tmp_path):
+    """State paths that cannot be written, also by root: a folder in the file's place,
+    and a file in a folder's place; a read-only folder where that stops the user."""
+    folder = tmp_path / "a-folder.view.json"
+    folder.mkdir()
+    (tmp_path / "a-file").write_text("")
+    paths = [str(folder), str(tmp_path / "a-file" / "box.view.json")]
+    if os.geteuid() != 0:
+        locked = tmp_path / "locked"
+        locked.mkdir()
+        locked.chmod(0o500)
+        paths.append(str(locked / "box.view.json"))
+    return paths
+
+
+def test_a_state_file_that_cannot_be_written_fails_no_render_and_no_stop(scenes, tmp_path):
+    scene = os.path.join(scenes, "heterogeneous_box.xml")
+    for i, state_path in enumerate(unwritable_state_paths(tmp_path)):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            v = mitvol.viewer.serve(scene, defines={"res": str(RES)}, state_path=state_path,
+                                    block=False, quiet=True)
+            try:
+                for k in range(3):
+                    r = render(v, {"camera": {"origin": [2.2, 1.8 - 0.2 * k, 2.6]}})
+                    assert r.status == 200, (state_path, r.body)
+                assert api(v, "api/save", "POST", {"path": f"state-{i}.png"}).status == 200
+                info = api(v, "api/state").json()["state_file"]
+                assert info["path"] == state_path
+                assert info["error"].startswith(f"state file {state_path} is not written: ")
+            finally:
+                v.stop()                      # does not raise
+            v.stop()
+        written = [str(w.message) for w in caught if "is not written" in str(w.message)]
+        assert len(written) == 1, (state_path, written)           # reported once
+        assert "what you set is not kept once the viewer stops" in written[0]
 
 
 def test_stop_is_clean(scenes):
@@ -364,14 +552,56 @@ def test_command_line_view_prints_the_address_and_stops_on_interrupt(scenes):
         line = proc.stdout.readline()
         assert "http://127.0.0.1:" in line, (line, proc.stderr.read() if proc.poll() is not None else "")
         url = line[line.index("http://"):].split()[0]
-        assert request(url + "api/state").json()["scene"] == "heterogeneous_box.xml"
-        assert render(type("V", (), {"url": url}), {}).status == 200
+        parts = urllib.parse.urlsplit(url)
+        token = urllib.parse.parse_qs(parts.query)["token"][0]
+        v = types.SimpleNamespace(base_url=f"http://{parts.netloc}/", token=token)
+        assert request(url).status == 200 and b"mitvol view" in request(url).body      # the page, as printed
+        assert api(v, "api/state", token="").status == 403
+        assert api(v, "api/state").json()["scene"] == "heterogeneous_box.xml"
+        assert render(v, {}).status == 200
         proc.send_signal(signal.SIGINT)
         assert proc.wait(60) == 0
     finally:
         if proc.poll() is None:
             proc.kill()
     assert not os.path.exists(os.path.join(scenes, "heterogeneous_box.view.json"))
+
+
+def run_view(*args):
+    return subprocess.run([sys.executable, "-m", "mitvol.cli", "view", *args, "--no-state"],
+                          capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.parametrize("args,message", [
+    (["{readme}"], "mitvol: view: scene_path = '{readme}' is invalid: it is not XML (not well-formed (invalid "
+                   "token): line 1, column 1); expected a Mitsuba XML scene file"),
+    (["{scene}", "-D", "res=abc"], "with -D res=abc does not load: "),
+    (["{scene}", "-D", "nosuch=1"], "mitvol: view: -D nosuch=1 is invalid: scene heterogeneous_box.xml has no "
+                                    "parameter $nosuch; expected one of its parameters (integrator, res, spp)"),
+    (["{scene}", "-D", "res=0"], "its film is 0×0 pixels at 4 samples per pixel (check its -D values); "
+                                 "expected at least one pixel a side"),
+    (["{scene}", "--variant", "scalar_rgb"], "--variant 'scalar_rgb' is invalid: expected a JIT variant"),
+])
+def test_command_line_view_refuses_bad_input_in_one_line(scenes, args, message):
+    readme = os.path.join(os.path.dirname(scenes), "README.md")
+    with open(readme, "w") as f:
+        f.write("# not a scene\n")
+    scene = os.path.join(scenes, "heterogeneous_box.xml")
+    args = [a.format(readme=readme, scene=scene) for a in args]
+    result = run_view(*args)
+    assert result.returncode != 0
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in result.stderr, result.stderr
+    assert message.format(readme=readme) in lines[0]
+    assert result.stdout == ""                             # never started serving
+
+
+def test_serve_refuses_a_scene_that_does_not_load_with_a_value_error(scenes):
+    scene = os.path.join(scenes, "heterogeneous_box.xml")
+    with pytest.raises(ValueError, match=r"with -D res=abc does not load: .*could not parse integer value \"abc\""):
+        mitvol.viewer.serve(scene, defines={"res": "abc"}, block=False, quiet=True, state_path=False)
+    with pytest.raises(ValueError, match=r"^scene_path = .* is invalid: it is not XML"):
+        mitvol.viewer.serve(os.path.join(scenes, "data", "blobs_32.vol"), block=False, quiet=True)
 
 
 def test_schema_messages_name_parameter_value_and_expectation(viewer):
@@ -398,7 +628,7 @@ def classified(scenes):
 
 
 def test_transfer_state_comes_from_the_scene(classified):
-    info = request(classified.url + "api/state").json()
+    info = api(classified, "api/state").json()
     t = info["state"]["transfer"]
     expected = {"kind": "threecolour", "low": [0.1, 0.2, 0.9], "mid": [1.0, 0.75, 0.3], "high": [0.9, 0.15, 0.1],
                 "mid_position": 0.5, "opacity": [[0.0, 0.0], [0.45, 0.0], [0.5, 1.0], [0.55, 0.0], [1.0, 0.0]],
@@ -438,7 +668,7 @@ def test_transfer_saved_scene_renders_the_shown_image(classified, scenes):
                           "opacity": [[0.0, 0.0], [0.3, 0.0], [0.5, 1.5], [0.7, 0.2], [1.0, 0.0]]},
              "render": {"width": 40, "height": 40}}
     shown = decode_png(render(classified, state).body)
-    r = request(classified.url + "api/save", "POST", {"state": state, "path": "ml-viewed.xml"})
+    r = api(classified, "api/save", "POST", {"state": state, "path": "ml-viewed.xml"})
     assert r.status == 200
     text = open(os.path.join(scenes, "ml-viewed.xml")).read()
     assert '<float name="mid_position" value="0.42" />' in text
@@ -480,7 +710,7 @@ def test_bad_transfer_input_is_refused(classified, change, message):
 def test_classification_order_switch_reloads_and_renders_as_saved(classified, scenes):
     base = {"render": {"width": 40, "height": 40}, "transfer": {"scale": 40.0, "classification": "post"}}
     post = decode_png(render(classified, base).body)
-    start = request(classified.url + "api/state").json()["state"]
+    start = api(classified, "api/state").json()["state"]
     r = render(classified, {**base, "transfer": {"classification": "pre"}})
     assert r.status == 200
     pre = decode_png(r.body)
@@ -492,7 +722,7 @@ def test_classification_order_switch_reloads_and_renders_as_saved(classified, sc
         r = render(classified, change)
         assert r.status == 200 and r.headers["X-Kernels-Compiled"] == "0", change
     shown = decode_png(render(classified).body)
-    assert request(classified.url + "api/save", "POST", {"path": "ml-pre.xml"}).status == 200
+    assert api(classified, "api/save", "POST", {"path": "ml-pre.xml"}).status == 200
     text = open(os.path.join(scenes, "ml-pre.xml")).read()
     assert '<string name="classification" value="pre" />' in text
     np.testing.assert_array_equal(srgb8(mi.render(mi.load_file(os.path.join(scenes, "ml-pre.xml")))), shown)
@@ -510,7 +740,7 @@ def test_transfer_function_survives_a_restart(scenes):
     with mitvol.viewer.serve(scene, defines={"res": str(RES)}, block=False, quiet=True) as v:
         shown = decode_png(render(v, change).body)
     with mitvol.viewer.serve(scene, defines={"res": str(RES)}, block=False, quiet=True) as v:
-        t = request(v.url + "api/state").json()["state"]["transfer"]
+        t = api(v, "api/state").json()["state"]["transfer"]
         assert t["mid_position"] == 0.31 and t["high"] == [0.2, 0.9, 0.1]
         assert t["opacity"] == [[0.0, 0.0], [0.5, 2.5], [1.0, 0.0]]
         np.testing.assert_array_equal(decode_png(render(v).body), shown)
@@ -528,7 +758,7 @@ def test_shading_switch_edits_the_scene_and_reloads_it(scenes, monkeypatch):
         monkeypatch.setattr(transfer, "_SHADING", True)
     scene = os.path.join(scenes, "marschner_lobb.xml")
     with mitvol.viewer.serve(scene, defines={"res": "40"}, block=False, quiet=True, state_path=False) as v:
-        info = request(v.url + "api/state").json()
+        info = api(v, "api/state").json()
         assert info["transfer"]["shading"] is True and info["state"]["transfer"]["shading"] is False
         plain = decode_png(render(v).body)
         medium = v.service.transfer.medium
@@ -538,12 +768,12 @@ def test_shading_switch_edits_the_scene_and_reloads_it(scenes, monkeypatch):
         assert v.service.transfer.medium is not medium               # loaded anew
         assert values(v)["values"]["transfer"]["shading"] is True
         assert not np.array_equal(shaded, plain) if shades else np.array_equal(shaded, plain)
-        assert request(v.url + "api/save", "POST", {"path": "ml-shaded.xml"}).status == 200
+        assert api(v, "api/save", "POST", {"path": "ml-shaded.xml"}).status == 200
         saved = os.path.join(scenes, "ml-shaded.xml")
         assert f'<{transfer.shading_tag()} type="blinn_phong" name="shading" />' in open(saved).read()
         np.testing.assert_array_equal(srgb8(mi.render(mi.load_file(saved))), shaded)
         assert render(v, {"transfer": {"shading": "on"}}).status == 400
         r = render(v, {"transfer": {"shading": False}})
         np.testing.assert_array_equal(decode_png(r.body), plain)
-        assert request(v.url + "api/save", "POST", {"path": "ml-plain.xml"}).status == 200
+        assert api(v, "api/save", "POST", {"path": "ml-plain.xml"}).status == 200
         assert "blinn_phong" not in open(os.path.join(scenes, "ml-plain.xml")).read()

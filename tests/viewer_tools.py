@@ -1,4 +1,5 @@
-"""Helpers of the viewer tests: a copy of the shipped scenes, HTTP calls, PNG decoding."""
+"""Helpers of the viewer tests: a copy of the shipped scenes, HTTP calls (with the
+session's token, as the page sends it), PNG decoding."""
 
 from __future__ import annotations
 
@@ -43,6 +44,19 @@ def request(url: str, method: str = "GET", data=None, headers=None, raw: bytes |
             return Response(r.status, r.headers, r.read())
     except urllib.error.HTTPError as e:
         return Response(e.code, e.headers, e.read())
+
+
+def api(viewer, path: str, method: str = "GET", data=None, headers=None, raw: bytes | None = None,
+        token: str | None = None, timeout: float = 120.0) -> Response:
+    """A request to ``viewer`` (anything with ``base_url`` and ``token``) as its page
+    makes it: the token in the ``X-Mitvol-Token`` header (``token`` overrides it;
+    ``""`` sends none)."""
+    from mitvol.viewer.server import TOKEN_HEADER
+    hdrs = dict(headers or {})
+    token = viewer.token if token is None else token
+    if token:
+        hdrs[TOKEN_HEADER] = token
+    return request(viewer.base_url + path, method, data, hdrs, raw, timeout)
 
 
 def decode_png(data: bytes) -> np.ndarray:

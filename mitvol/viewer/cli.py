@@ -24,6 +24,8 @@ def add_view_parser(sub) -> None:
 
 
 def cmd_view(args) -> int:
+    """Errors are one line (``SystemExit`` with the message): the parameter, the
+    value and what was expected; no traceback."""
     from ..cli import parse_defines
     try:
         from .server import serve
@@ -31,19 +33,26 @@ def cmd_view(args) -> int:
         raise SystemExit(f"mitvol: the viewer needs its web server ({e.name}): "
                          "pip install 'mitvol[viewer]'")
     if not os.path.isfile(args.scene):
-        raise SystemExit(f"mitvol: scene {args.scene!r} does not exist")
+        raise SystemExit(f"mitvol view: scene {args.scene!r} is invalid: expected an existing Mitsuba XML file")
     if not 0 <= args.port <= 65535:
-        raise SystemExit(f"mitvol: --port {args.port} is invalid: expected 0 (a free port) to 65535")
+        raise SystemExit(f"mitvol view: --port {args.port} is invalid: expected 0 (a free port) to 65535")
+    defines = parse_defines(args.defines)
     import mitsuba as mi
+
+    import mitvol
     if args.variant:
+        if not mitvol.supports(args.variant):
+            raise SystemExit(f"mitvol view: --variant {args.variant!r} is invalid: expected a JIT variant "
+                             "with AD in RGB or mono, e.g. 'llvm_ad_rgb' or 'cuda_ad_rgb'")
         try:
             mi.set_variant(args.variant)
         except Exception as e:
-            raise SystemExit(f"mitvol: --variant {args.variant!r} is not available: {e}")
+            reason = " ".join(str(e).split())
+            raise SystemExit(f"mitvol view: --variant {args.variant!r} is not available: {reason}")
     state = False if args.no_state else (args.state or True)
     try:
-        serve(args.scene, host=args.host, port=args.port, defines=parse_defines(args.defines),
+        serve(args.scene, host=args.host, port=args.port, defines=defines,
               state_path=state, open_browser=args.open)
     except (ValueError, OSError) as e:
-        raise SystemExit(f"mitvol view: {e}")
+        raise SystemExit("mitvol view: " + " ".join(str(e).split()))
     return 0

@@ -21,6 +21,7 @@ a new image size compiles (once per size: Dr.Jit caches kernels by content).
 from __future__ import annotations
 
 import collections
+import math
 import os
 import tempfile
 import threading
@@ -80,8 +81,10 @@ class Frame:
 class Ticket:
     """One request to the worker; ``wait()`` returns its result or raises."""
 
-    def __init__(self, seq: int, kind: str, state: dict, preview: bool = False, path: str | None = None):
+    def __init__(self, seq: int, kind: str, state: dict, preview: bool = False, path: str | None = None,
+                 overwrite: bool = False):
         self.seq, self.kind, self.state, self.preview, self.path = seq, kind, state, preview, path
+        self.overwrite = overwrite
         self._done = threading.Event()
         self._result = None
         self._error = None
@@ -96,6 +99,14 @@ class Ticket:
         if self._error is not None:
             raise self._error
         return self._result
+
+
+def one_line(message: str) -> str:
+    """A (Mitsuba) error message on one line: its lines joined, Python traceback
+    frames that some plugin errors carry dropped."""
+    lines = [line.strip() for line in message.splitlines()]
+    kept = [line for line in lines if line and not line.startswith(("Traceback (most recent", "File \"", "^"))]
+    return " ".join(kept) or message.strip()
 
 
 def _volume_bbox(scene) -> tuple[np.ndarray, np.ndarray]:
@@ -118,8 +129,15 @@ class RenderService:
                  state_path: str | None = None, transfer_factory=None):
         self.scene_path = os.path.abspath(scene_path)
         self.folder = os.path.dirname(self.scene_path)
-        self.document = SceneDocument(self.scene_path, defines)
-        self._load(self.scene_path, defines)
+        self.document = SceneDocument(scene_path, defines)      # messages name the path as given
+        self._given_path = scene_path
+        try:
+            self._load(self.scene_path, defines)
+        except RuntimeError as e:
+            # Mitsuba's loader speaks in RuntimeErrors, some over several lines.
+            given = "".join(f" -D {k}={v}" for k, v in (defines or {}).items())
+            raise ValueError(f"scene_path = {scene_path!r}{' with' + given if given else ''} does not load: "
+                             f"{one_line(str(e))}") from None
         lo, hi = _volume_bbox(self.scene)
         self.extent = float(np.linalg.norm(hi - lo)) or 1.0
         self._transfer_factory = transfer_factory
@@ -173,7 +191,17 @@ class RenderService:
     # ------------------------------------------------------------------ the scene's own state
 
     def _scene_state(self, center) -> dict:
-        size = self.sensor.film().size()
+        size = [int(x) for x in self.sensor.film().size()]
+        spp = int(self.sensor.sampler().sample_count())
+        if min(size) < 1 or spp < 1:
+            raise ValueError(f"scene_path = {self._given_path!r} is invalid: its film is {size[0]}×{size[1]} "
+                             f"pixels at {spp} samples per pixel (check its -D values); expected at least "
+                             "one pixel a side and one sample")
+        # The viewer shows at most MAX_SIDE pixels a side and MAX_SPP samples: a
+        # larger scene is shown smaller (same aspect), not refused.
+        shrink = max(1.0, max(size) / Schema.MAX_SIDE, math.sqrt(size[0] * size[1] / Schema.MAX_PIXELS))
+        size = [min(Schema.MAX_SIDE, max(8, round(x / shrink))) for x in size]
+        spp = min(spp, Schema.MAX_SPP)
         if self.marches:
             step = float(dr.slice(self.integrator_params["step_size"]))
             jitter = bool(dr.slice(self.integrator_params["jitter"]))
@@ -182,8 +210,7 @@ class RenderService:
         step = min(max(step, self.schema.step_range[0]), self.schema.step_range[1])
         state = {
             "camera": camera_from_sensor(self.sensor, center),
-            "render": {"width": int(size[0]), "height": int(size[1]),
-                       "spp": int(self.sensor.sampler().sample_count()),
+            "render": {"width": size[0], "height": size[1], "spp": spp,
                        "step_size": step, "jitter": jitter},
         }
         if self.transfer is not None:
@@ -207,12 +234,13 @@ class RenderService:
             self._cond.notify()
         return ticket
 
-    def submit_save(self, state: dict, kind: str, path: str) -> Ticket:
-        """Queue a save (``kind``: "image" or "scene") of ``state`` to ``path``; never dropped."""
+    def submit_save(self, state: dict, kind: str, path: str, overwrite: bool = False) -> Ticket:
+        """Queue a save (``kind``: "image" or "scene") of ``state`` to ``path``; never
+        dropped. Unless ``overwrite``, an existing ``path`` fails it with FileExistsError."""
         with self._cond:
             self._check_running()
             self._seq += 1
-            ticket = Ticket(self._seq, kind, state, path=path)
+            ticket = Ticket(self._seq, kind, state, path=path, overwrite=overwrite)
             self._jobs.append(ticket)
             self.state = state
             self._cond.notify()
@@ -233,7 +261,7 @@ class RenderService:
         for t in waiting:
             t.finish(error=ServiceStopped("the viewer stopped before this request was rendered"))
         self._worker.join(timeout)
-        self.state_file.save(self.state)
+        self.state_file.save(self.state)      # never raises: a failure was reported once
 
     # ------------------------------------------------------------------ the worker
 
@@ -323,6 +351,10 @@ class RenderService:
     def _save(self, ticket: Ticket) -> dict:
         from ..cli import write_image_atomic
         state, path = ticket.state, ticket.path
+        # Checked again here, where saves run one at a time: two requests for one new
+        # name both passed the HTTP thread's check, and only the first may write.
+        if not ticket.overwrite and os.path.lexists(path):
+            raise FileExistsError(f"{path} exists")
         if ticket.kind == "image":
             frame = self.render(state, False, ticket.seq)
             write_image_atomic(self.sensor.film().bitmap(), path)

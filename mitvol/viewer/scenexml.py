@@ -37,14 +37,23 @@ class SceneDocument:
     def __init__(self, path: str, defines: dict[str, str] | None = None):
         self.path = os.path.abspath(path)
         self.folder = os.path.dirname(self.path)
-        self.tree = _parse(self.path)
+        try:
+            self.tree = _parse(self.path)
+        except ET.ParseError as e:
+            raise ValueError(f"scene_path = {path!r} is invalid: it is not XML ({e}); "
+                             "expected a Mitsuba XML scene file") from None
+        except UnicodeDecodeError as e:
+            raise ValueError(f"scene_path = {path!r} is invalid: it is not text ({e.reason}); "
+                             "expected a Mitsuba XML scene file") from None
         root = self.tree.getroot()
         if root.tag != "scene":
-            raise ValueError(f"scene file {path!r}: root element is <{root.tag}>: expected <scene>")
+            raise ValueError(f"scene_path = {path!r} is invalid: its root element is <{root.tag}>; "
+                             "expected a Mitsuba scene (<scene>)")
         values = {}
         for d in root.findall("default"):
             values[d.get("name")] = d.get("value")
             root.remove(d)
+        _check_defines(path, root, values, defines or {})
         values.update(defines or {})
         self.values = values
         # Longest names first, so that $resolution is not read as $res + "olution".
@@ -89,6 +98,26 @@ class SceneDocument:
         """Write :meth:`scene_xml` to ``path`` atomically (a temporary file, then a rename)."""
         folder = os.path.dirname(os.path.abspath(path))
         write_text_atomic(path, self.scene_xml(camera, render, folder, edit_extra))
+
+
+_REFERENCE = re.compile(r"\$([A-Za-z_][A-Za-z0-9_]*)")
+
+
+def _check_defines(path: str, root: ET.Element, defaults: dict, defines: dict) -> None:
+    """Refuse a ``-D`` name the scene neither declares nor uses, naming the ones it has
+    (Mitsuba refuses it too, later and without the list). Scenes with ``<include>``
+    may use names this file does not show: Mitsuba judges those."""
+    if not defines or root.find(".//include") is not None:
+        return
+    known = set(defaults)
+    for el in root.iter():
+        for value in el.attrib.values():
+            known.update(_REFERENCE.findall(value))
+    for key, value in defines.items():
+        if key not in known:
+            names = ", ".join(sorted(known)) or "none"
+            raise ValueError(f"-D {key}={value} is invalid: scene {os.path.basename(path)} has no parameter "
+                             f"${key}; expected one of its parameters ({names})")
 
 
 def set_property(parent: ET.Element, tag: str, name: str, value: str) -> ET.Element:

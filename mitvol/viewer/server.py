@@ -7,15 +7,21 @@ asset folder). It runs on Werkzeug's threaded WSGI server (Flask's own
 dependency), which binds a free port on request (port 0), and which a script, a
 notebook or a test can start in a thread and stop cleanly with ``shutdown()``.
 
-The API (all JSON unless noted; every POST needs ``Content-Type: application/json``,
-which a cross-site form cannot send without a CORS pre-flight that this server
-never grants)::
+Every ``/api/`` request needs the session's token (``X-Mitvol-Token`` header, or a
+``token`` query parameter), which the server makes at start and prints in its URL
+(``http://127.0.0.1:PORT/?token=...``), as Jupyter does: the loopback port is open
+to every local user and to every page's scripts. A state-changing request whose
+``Origin`` is present and not the server's own is refused. The API (all JSON
+unless noted; every POST needs ``Content-Type: application/json``, which a
+cross-site form cannot send without a CORS pre-flight that this server never
+grants)::
 
     GET  /                 the page
     GET  /static/<file>    its assets, and nothing else
     GET  /api/state        current and default state, limits, scene info
     POST /api/render       {"state": {...}, "preview": bool} -> image/png (409: superseded)
-    POST /api/save         {"state": {...}, "path": "out.png|.exr|.xml"} -> {"path": ...}
+    POST /api/save         {"state": {...}, "path": "out.png|.exr|.xml", "overwrite": bool}
+                           -> {"path": ...} (409: the file exists and overwrite is not true)
     GET  /api/values       what the scene's plugins hold now (read back from mi.traverse)
 """
 
@@ -23,16 +29,18 @@ from __future__ import annotations
 
 import ipaddress
 import os
+import re
+import secrets
 import socket
 import threading
 import urllib.parse
 
 from flask import Flask, jsonify, request, send_from_directory
-from werkzeug.exceptions import HTTPException
+from werkzeug.exceptions import HTTPException, RequestEntityTooLarge
 from werkzeug.serving import WSGIRequestHandler, make_server
 
 from .render import RenderService, ServiceStopped, Superseded
-from .state import StateError, default_state_path
+from .state import StateError, default_state_path, shown_value
 
 STATIC = os.path.join(os.path.dirname(__file__), "static")
 
@@ -42,13 +50,36 @@ RENDER_TIMEOUT_S = 300.0
 #: What a saved file may be, by extension.
 SAVE_KINDS = {".png": "image", ".exr": "image", ".xml": "scene"}
 
+#: Longest request body, in bytes: a state is a few kilobytes.
+MAX_BODY = 1 << 20
+#: Deepest nesting of a request's JSON. A state nests five levels (body, state,
+#: transfer, opacity, a point); deeper bodies are not states, and Python's json and
+#: copy would hit the interpreter's recursion limit on them.
+MAX_JSON_DEPTH = 16
+#: Longest name of each part of a saved path, in bytes: the file system allows 255,
+#: and the atomic writer's temporary name adds a prefix and a suffix to it.
+MAX_NAME_BYTES = 200
+
+#: The header that carries the session's token (the page sends it on every request).
+TOKEN_HEADER = "X-Mitvol-Token"
+#: Methods that change nothing: no Origin check.
+SAFE_METHODS = {"GET", "HEAD", "OPTIONS"}
+_CONTROL = re.compile(r"[\x00-\x1f\x7f]")
+
 
 class RequestError(Exception):
-    """A refused request: ``status`` and a message for the user."""
+    """A refused request: ``status``, a message for the user and, where one value is
+    at fault, the ``parameter`` that holds it."""
 
-    def __init__(self, message: str, status: int = 400):
+    def __init__(self, message: str, status: int = 400, parameter: str | None = None, **fields):
         super().__init__(message)
         self.status = status
+        self.parameter = parameter
+        self.fields = fields
+
+
+def _path_refused(value, problem: str, expected: str, status: int = 400, **fields) -> RequestError:
+    return RequestError(f"path = {shown_value(value)} is {problem}; expected {expected}", status, "path", **fields)
 
 
 def output_path(value, folder: str, scene_path: str) -> str:
@@ -56,21 +87,48 @@ def output_path(value, folder: str, scene_path: str) -> str:
 
     Refuses anything that would write outside that folder (``..``, absolute paths
     elsewhere, symbolic links out of it), a missing sub-folder, an unknown
-    extension, and the scene file itself."""
+    extension, names the file system cannot hold, a folder, and the scene file
+    itself. Whether an existing file may be replaced is the caller's decision."""
     expected = f"a file name inside the scene's folder {folder} ending in {', '.join(SAVE_KINDS)}"
-    if not isinstance(value, str) or not value.strip() or "\0" in value or len(value) > 1024:
-        raise RequestError(f"path = {value!r} is invalid: expected {expected}")
+    if not isinstance(value, str) or not value.strip() or len(value) > 1024:
+        raise _path_refused(value, "invalid", expected)
+    if _CONTROL.search(value):
+        raise _path_refused(value, "invalid: it holds a control character (a newline, a tab, NUL)", expected)
+    if any(len(part.encode("utf-8", "surrogateescape")) > MAX_NAME_BYTES for part in re.split(r"[/\\]", value)):
+        raise _path_refused(value, f"invalid: a name in it is longer than {MAX_NAME_BYTES} bytes", expected)
     folder = os.path.realpath(folder)
     full = os.path.realpath(os.path.join(folder, value))
     if os.path.commonpath([folder, full]) != folder or full == folder:
-        raise RequestError(f"path = {value!r} is invalid: it lies outside the scene's folder; expected {expected}")
+        raise _path_refused(value, "invalid: it lies outside the scene's folder", expected)
+    if os.path.isdir(full):
+        raise _path_refused(value, "invalid: it is a folder", expected)
     if os.path.splitext(full)[1].lower() not in SAVE_KINDS:
-        raise RequestError(f"path = {value!r} is invalid: unknown extension; expected {expected}")
+        raise _path_refused(value, "invalid: unknown extension", expected)
     if not os.path.isdir(os.path.dirname(full)):
-        raise RequestError(f"path = {value!r} is invalid: its folder does not exist; expected {expected}")
+        raise _path_refused(value, "invalid: its folder does not exist", expected)
     if full == os.path.realpath(scene_path):
-        raise RequestError(f"path = {value!r} is invalid: it is the scene being viewed; choose another name")
+        raise _path_refused(value, "invalid: it is the scene being viewed", "another name")
+    if os.path.lexists(full) and not os.path.isfile(full):
+        raise _path_refused(value, "invalid: it exists and is not a regular file", expected)
     return full
+
+
+def _exists_refused(value) -> RequestError:
+    return _path_refused(value, "refused: the file exists", 'another name, or "overwrite": true to replace it',
+                         409, exists=True)
+
+
+def _json_depth(value) -> int:
+    """How deeply ``value`` nests (a scalar: 0), without recursion."""
+    deepest, stack = 0, [(value, 1)]
+    while stack:
+        v, depth = stack.pop()
+        if isinstance(v, (dict, list)):
+            deepest = max(deepest, depth)
+            if deepest > MAX_JSON_DEPTH:
+                break
+            stack.extend((x, depth + 1) for x in (v.values() if isinstance(v, dict) else v))
+    return deepest
 
 
 def _is_loopback_host(host: str | None) -> bool:
@@ -82,19 +140,39 @@ def _is_loopback_host(host: str | None) -> bool:
         return False
 
 
-def create_app(service: RenderService) -> Flask:
-    """The Flask application serving ``service``."""
+def create_app(service: RenderService, token: str) -> Flask:
+    """The Flask application serving ``service`` to requests that carry ``token``."""
     app = Flask(__name__, static_folder=STATIC, static_url_path="/static")
-    # A state is a few kilobytes: anything much larger is not a state.
-    app.config["MAX_CONTENT_LENGTH"] = 1 << 20
+    # A state is a few kilobytes: anything much larger is not a state. Werkzeug
+    # answers a larger Content-Length with RequestEntityTooLarge (413).
+    app.config["MAX_CONTENT_LENGTH"] = MAX_BODY
     app.json.sort_keys = False
+    expected_token = token.encode()
+
+    def too_large() -> RequestEntityTooLarge:
+        return RequestEntityTooLarge(f"body is too large: expected at most {MAX_BODY} bytes")
 
     def body() -> dict:
         if not request.is_json:
             raise RequestError("expected a JSON body (Content-Type: application/json)", 415)
-        data = request.get_json(silent=True)
+        try:
+            raw = request.get_data()
+        except RequestEntityTooLarge:
+            raise too_large() from None
+        # A chunked body has no Content-Length: werkzeug then reads at most
+        # MAX_CONTENT_LENGTH bytes and stops there without a word, so a body that
+        # fills the limit is one that did not fit.
+        if request.content_length is None and len(raw) >= MAX_BODY:
+            raise too_large()
+        expected = f"a JSON object nested at most {MAX_JSON_DEPTH} levels deep"
+        try:
+            data = request.get_json(silent=True)
+        except RecursionError:      # the C decoder's own limit, far beyond any state
+            raise StateError("body", raw[:100].decode("utf-8", "replace"), expected) from None
         if not isinstance(data, dict):
-            raise RequestError("the body is not a JSON object", 400)
+            raise StateError("body", raw[:100].decode("utf-8", "replace"), "a JSON object")
+        if _json_depth(data) > MAX_JSON_DEPTH:
+            raise StateError("body", raw[:100].decode("utf-8", "replace"), expected)
         return data
 
     def merged_state(data: dict, allowed: set[str]) -> dict:
@@ -111,9 +189,45 @@ def create_app(service: RenderService) -> Flask:
         if not _is_loopback_host(hostname):
             raise RequestError(f"host {request.host!r} is refused: the viewer answers loopback addresses only", 403)
 
+    @app.before_request
+    def only_own_origin():
+        # A script on another page (any site, or another local server) may send
+        # requests here; the browser names its page in Origin, which it cannot
+        # forge. Requests without Origin (scripts, curl) still need the token.
+        origin = request.headers.get("Origin")
+        own = f"{request.scheme}://{request.host}"
+        if request.method not in SAFE_METHODS and origin is not None and origin.lower() != own.lower():
+            raise RequestError(f"Origin = {shown_value(origin)} is refused: expected this viewer's own "
+                               f"page ({own})", 403, "Origin")
+
+    @app.before_request
+    def only_with_the_token():
+        # The loopback port is open to every local user and every page's scripts:
+        # only someone given the URL (with the token) drives the viewer. The page
+        # itself and its assets hold nothing private; the API needs the token.
+        if not request.path.startswith("/api/"):
+            return
+        given = request.headers.get(TOKEN_HEADER) or request.args.get("token")
+        hint = (f"the token of this session, from the address mitvol view printed "
+                f"(http://{request.host}/?token=...), in the {TOKEN_HEADER} header or ?token=")
+        if not given:
+            raise RequestError(f"token is missing: expected {hint}", 403, "token")
+        if not secrets.compare_digest(given.encode("utf-8", "surrogateescape"), expected_token):
+            raise RequestError(f"token is wrong: expected {hint}", 403, "token")
+
+    @app.after_request
+    def no_referrer(response):
+        # The page's address holds the token: never send it on in a Referer.
+        response.headers["Referrer-Policy"] = "no-referrer"
+        response.headers["X-Content-Type-Options"] = "nosniff"
+        return response
+
     @app.errorhandler(RequestError)
     def refused(e: RequestError):
-        return jsonify(error=str(e)), e.status
+        extra = dict(e.fields)
+        if e.parameter is not None:
+            extra["parameter"] = e.parameter
+        return jsonify(error=str(e), **extra), e.status
 
     @app.errorhandler(StateError)
     def bad_state(e: StateError):
@@ -138,6 +252,7 @@ def create_app(service: RenderService) -> Flask:
                 "limits": service.schema.limits(),
                 "scene": os.path.basename(service.scene_path),
                 "folder": service.folder, "marches": service.marches, "extent": service.extent}
+        info["state_file"] = {"path": service.state_file.path, "error": service.state_file.error}
         if service.transfer is not None:
             info["transfer"] = service.transfer.info()
         return jsonify(info)
@@ -172,13 +287,27 @@ def create_app(service: RenderService) -> Flask:
     @app.post("/api/save")
     def save():
         data = body()
-        state = merged_state(data, {"state", "path"})
-        path = output_path(data.get("path"), service.folder, service.scene_path)
+        state = merged_state(data, {"state", "path", "overwrite"})
+        value = data.get("path")
+        path = output_path(value, service.folder, service.scene_path)
+        overwrite = data.get("overwrite", False)
+        if not isinstance(overwrite, bool):
+            raise StateError("overwrite", overwrite, "true or false")
+        # Another scene or image of the folder is the user's work: replaced only when
+        # asked (the page asks the user first). Checked here for a quick answer and
+        # again by the worker just before it writes, since saves queue.
+        if not overwrite and os.path.lexists(path):
+            raise _exists_refused(value)
         kind = SAVE_KINDS[os.path.splitext(path)[1].lower()]
         try:
-            result = service.submit_save(state, kind, path).wait(RENDER_TIMEOUT_S)
+            result = service.submit_save(state, kind, path, overwrite).wait(RENDER_TIMEOUT_S)
         except ServiceStopped as e:
             raise RequestError(str(e), 503)
+        except FileExistsError:
+            raise _exists_refused(value) from None
+        except OSError as e:
+            raise _path_refused(value, f"not written: {e.strerror or e}", "a folder the viewer may write to",
+                                500) from None
         result["relative"] = os.path.relpath(path, service.folder)
         return jsonify(result)
 
@@ -207,11 +336,16 @@ class Viewer:
     def __init__(self, service: RenderService, host: str = "127.0.0.1", port: int = 0):
         check_loopback(host)
         self.service = service
-        self.app = create_app(service)
+        #: This session's secret: every API request must carry it.
+        self.token = secrets.token_urlsafe(32)
+        self.app = create_app(service, self.token)
         self._server = make_server(host, port, self.app, threaded=True, request_handler=_QuietHandler)
         self.host, self.port = host, self._server.server_port
         shown = f"[{host}]" if ":" in host else host
-        self.url = f"http://{shown}:{self.port}/"
+        #: The server's root, without the token (API paths are relative to it).
+        self.base_url = f"http://{shown}:{self.port}/"
+        #: The page's address with the token: what to open in a browser.
+        self.url = f"{self.base_url}?token={self.token}"
         self._thread = None           # the thread that serves, once serving
         self._stopped = False
 
@@ -233,12 +367,15 @@ class Viewer:
         if self._stopped:
             return
         self._stopped = True
-        self.service.stop()
-        serving = self._thread
-        if serving is not None and serving is not threading.current_thread():
-            self._server.shutdown()      # returns once serve_forever has returned
-            serving.join(30)
-        self._server.server_close()
+        try:
+            self.service.stop()
+        finally:
+            # The port is released whatever happened to the worker.
+            serving = self._thread
+            if serving is not None and serving is not threading.current_thread():
+                self._server.shutdown()      # returns once serve_forever has returned
+                serving.join(30)
+            self._server.server_close()
 
     def __enter__(self):
         return self
@@ -249,14 +386,15 @@ class Viewer:
 
 def check_loopback(host: str) -> None:
     """Refuse to listen on anything but a loopback address: the viewer writes files
-    into the scene's folder and has no authentication."""
+    into the scene's folder, and a token in a URL is no protection on a network
+    (plain HTTP)."""
     try:
         addresses = {info[4][0] for info in socket.getaddrinfo(host, None)}
     except (socket.gaierror, UnicodeError):
         addresses = set()
     if not addresses or not all(ipaddress.ip_address(a.split("%")[0]).is_loopback for a in addresses):
         raise ValueError(f"host = {host!r} is invalid: expected a loopback address "
-                         "(127.0.0.1, ::1 or localhost); the viewer has no authentication")
+                         "(127.0.0.1, ::1 or localhost); the viewer speaks plain HTTP")
 
 
 def serve(scene_path: str, *, host: str = "127.0.0.1", port: int = 0,
@@ -267,7 +405,12 @@ def serve(scene_path: str, *, host: str = "127.0.0.1", port: int = 0,
     ``state_path``: where the viewer keeps what the user set (True: beside the scene,
     ``<scene>.view.json``; False/None: nowhere). ``block=False`` returns the running
     :class:`Viewer` at once (call ``.stop()`` when done); otherwise this serves until
-    interrupted (Ctrl-C) and returns the stopped viewer.
+    interrupted (Ctrl-C) and returns the stopped viewer. Its ``url`` is the page's
+    address with this session's token (``http://127.0.0.1:PORT/?token=...``); API
+    requests go to ``base_url`` with the token in the ``X-Mitvol-Token`` header.
+
+    A scene that cannot be loaded (not XML, a bad ``defines`` value) raises
+    ``ValueError`` with a one-line message.
     """
     import mitsuba as mi
 

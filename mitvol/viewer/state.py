@@ -18,6 +18,7 @@ import copy
 import json
 import math
 import os
+import reprlib
 import warnings
 
 from .scenexml import write_text_atomic
@@ -29,19 +30,20 @@ class StateError(ValueError):
     """A value that the viewer refuses: ``str(e)`` is meant for the user."""
 
     def __init__(self, name: str, value, expected: str):
-        shown = json.dumps(value) if _jsonable(value) else repr(value)
-        if len(shown) > 80:
-            shown = shown[:77] + "..."
-        super().__init__(f"{name} = {shown} is invalid: expected {expected}")
+        super().__init__(f"{name} = {shown_value(value)} is invalid: expected {expected}")
         self.name = name
 
 
-def _jsonable(value) -> bool:
+def shown_value(value, limit: int = 80) -> str:
+    """``value`` for a one-line message: as JSON where it is JSON, at most ``limit``
+    characters (a value may be a megabyte of nesting)."""
     try:
-        json.dumps(value)
-        return True
-    except (TypeError, ValueError):
-        return False
+        shown = json.dumps(value)
+    except (TypeError, ValueError, RecursionError):
+        shown = reprlib.repr(value)
+    if len(shown) > limit:
+        shown = shown[:limit - 3] + "..."
+    return shown
 
 
 # ---------------------------------------------------------------------- field checks
@@ -174,10 +176,16 @@ def default_state_path(scene_path: str) -> str:
 class StateFile:
     """The state kept beside the scene, so that a server restart resumes where the
     user left off. Written atomically; a file that no longer fits the scene (edited
-    by hand, or the scene changed) is ignored with a warning, never fatal."""
+    by hand, or the scene changed) is ignored with a warning, never fatal.
+
+    Keeping the state is a convenience: a file that cannot be written (a read-only
+    folder, a folder in its place) never fails a render or a stop. The first failure
+    is warned about, ``error`` says what failed until a write succeeds again."""
 
     def __init__(self, path: str | None):
         self.path = path
+        #: Why the last write failed, or None.
+        self.error: str | None = None
 
     def load(self, schema: Schema, default: dict) -> dict:
         if self.path is None or not os.path.exists(self.path):
@@ -192,7 +200,19 @@ class StateFile:
             warnings.warn(f"mitvol view: ignoring the saved state {self.path}: {e}")
             return copy.deepcopy(default)
 
-    def save(self, state: dict) -> None:
+    def save(self, state: dict) -> bool:
+        """Write ``state``; False (and a warning the first time) if it cannot be written."""
         if self.path is None:
-            return
-        write_text_atomic(self.path, json.dumps({"version": STATE_VERSION, "state": state}, indent=1) + "\n")
+            return True
+        try:
+            write_text_atomic(self.path, json.dumps({"version": STATE_VERSION, "state": state}, indent=1) + "\n")
+        except OSError as e:
+            first = self.error is None
+            self.error = f"state file {self.path} is not written: {e.strerror or e}"
+            if first:
+                # Once, not per render: the page renders on every change.
+                warnings.warn(f"mitvol view: {self.error}; what you set is not kept once the viewer stops",
+                              stacklevel=2)
+            return False
+        self.error = None
+        return True

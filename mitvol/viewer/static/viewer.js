@@ -21,13 +21,21 @@ const view = {
 
 // ------------------------------------------------------------------ requests
 
+// The session's token, from the address the server printed (…/?token=…). The
+// server answers API requests only with it; it travels in a header, never in a
+// cookie, so no other page (another port of this host included) is sent it.
+const TOKEN = new URLSearchParams(location.search).get("token") || "";
+
+function api(path, options = {}) {
+  return fetch(path, { ...options, headers: { ...(options.headers || {}), "X-Mitvol-Token": TOKEN } });
+}
+
 async function post(path, body) {
-  const r = await fetch(path, {
+  return api(path, {
     method: "POST",
     headers: { "Content-Type": "application/json" },
     body: JSON.stringify(body),
   });
-  return r;
 }
 
 async function errorOf(r) {
@@ -161,7 +169,17 @@ function bindInputs() {
 async function save(ext) {
   const name = $("save-name").value.trim().replace(/\.(png|exr|xml)$/i, "");
   $("save-result").textContent = "saving…";
-  const r = await post("/api/save", { state: view.state, path: name + ext });
+  const body = { state: view.state, path: name + ext };
+  let r = await post("/api/save", body);
+  if (r.status === 409) {
+    // The file exists: replaced only if the user says so.
+    const answer = await r.json();
+    if (!answer.exists || !confirm(`${body.path} exists beside the scene. Replace it?`)) {
+      $("save-result").textContent = `not saved: ${body.path} exists`;
+      return;
+    }
+    r = await post("/api/save", { ...body, overwrite: true });
+  }
   if (r.ok) {
     $("save-result").textContent = `saved ${(await r.json()).relative} (beside the scene)`;
     showError(null);
@@ -216,7 +234,12 @@ function bindMouse() {
 // ------------------------------------------------------------------ start
 
 async function start() {
-  const r = await fetch("/api/state");
+  const r = await api("/api/state");
+  if (!r.ok) {
+    $("status").textContent = "";
+    showError(await errorOf(r));      // e.g. opened without the token
+    return;
+  }
   view.info = await r.json();
   view.state = structuredClone(view.info.state);
   view.accepted = structuredClone(view.state);
