@@ -65,6 +65,8 @@ HEADER_CASES = {
                   ["no 'endian' field", "'ushort'", "expected little or big"]),
     "bad_endian": (nrrd_bytes(bytes(128), type="ushort", endian="middle"),
                    ["'endian' is 'middle'", "expected little or big"]),
+    "zero_spacing": (nrrd_bytes(VOXELS, spacings="0 1 1"),
+                     ["'spacings' is '0 1 1'", "expected finite numbers > 0"]),
     "directions_per_axis": (nrrd_bytes(VOXELS, space="RAS", space_directions="(1,0,0) (0,1,0)"),
                             ["'space directions' is '(1,0,0) (0,1,0)'", "expected one vector (or none) for each of the 3 axes"]),
     "duplicate_field": (nrrd_bytes(VOXELS) .replace(b"encoding: raw\n", b"encoding: raw\nsizes: 2 2 2\n"),

@@ -74,7 +74,8 @@ for _names, _code in ((("uchar", "unsigned char", "uint8", "uint8_t"), "u1"),
                       (("float",), "f4"), (("double",), "f8"), (("block",), None)):
     for _n in _names:
         _TYPES[_n] = _code
-_TYPES_EXPECTED = "expected uchar, signed char, ushort, short, uint, int, float or double"
+_TYPE_NAMES = "uchar, signed char, ushort, short, uint, int, float or double"
+_TYPES_EXPECTED = f"expected {_TYPE_NAMES}"
 
 #: A header line longer than this is not a header (a binary file named .nrrd).
 _MAX_LINE = 1 << 16
@@ -171,7 +172,7 @@ def _check_header(path: str, header: dict) -> np.dtype:
     data's dtype (in the file's byte order)."""
     for field, expected in (("dimension", _FIELD_EXPECTED["dimension"]),
                             ("sizes", _FIELD_EXPECTED["sizes"]),
-                            ("type", _TYPES_EXPECTED[len("expected "):]),
+                            ("type", _TYPE_NAMES),
                             ("encoding", _ENCODINGS_EXPECTED)):
         if field not in header:
             raise ValueError(f"{path}: NRRD header has no {field!r} field: expected {expected}")
@@ -258,7 +259,14 @@ def _placement(path: str, header: dict, spatial: tuple[int, ...]):
         spacing = tuple(float(v) for v in lengths)
         axes = frame @ (vectors / lengths[:, None]).T     # columns: the world directions of x, y, z
     elif header.get("spacings") is not None:
-        spacing = tuple(float(s) for s in np.asarray(header["spacings"], np.float64)[list(spatial)])
+        values = np.asarray(header["spacings"], np.float64).ravel()
+        shown = " ".join(f"{v:g}" for v in values)
+        if len(values) != int(header["dimension"]):
+            raise _fail(path, "spacings", shown, f"one number for each of the {header['dimension']} axes")
+        spacing = values[list(spatial)]
+        if not np.all(np.isfinite(spacing) & (spacing > 0)):
+            raise _fail(path, "spacings", shown, "finite numbers > 0 for the spatial axes")
+        spacing = tuple(float(v) for v in spacing)
         if named:
             axes = frame                # index axes along the named space's axes
     if header.get("space origin") is not None:
