@@ -121,7 +121,8 @@ def box_to_world(dims, spacing=(1.0, 1.0, 1.0), anchor="center", origin=None, ax
     if anchor == "file":
         if origin is None:
             raise ValueError("anchor = 'file' needs the file's origin, and this volume has none "
-                             "(a .raw or .npy file, or a NRRD without space origin): use anchor "
+                             "(a .raw or .npy file, a NRRD without space origin, a NIfTI with neither "
+                             "sform nor qform code set): use anchor "
                              "'center' or 'corner'")
         rot = np.eye(3) if axes is None else np.asarray(axes, np.float64)
         first = np.asarray(origin, np.float64)
