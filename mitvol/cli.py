@@ -335,6 +335,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     warnings.showwarning = _show_warning
     try:
+        if hasattr(args, "defines"):
+            parse_defines(args.defines)     # a bad -D is refused before any subcommand's work
         return args.func(args)
     except KeyboardInterrupt as e:
         error, status, message = e, 130, "mitvol: interrupted"
