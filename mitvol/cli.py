@@ -40,10 +40,11 @@ MAX_SAMPLES = 2 ** 32
 SEED_LIMIT = 2 ** 32
 
 
-class CommandError(Exception):
+class CommandError(ValueError):
     """A refusal that ``main`` reports as one line, ``mitvol: <message>``, with exit
     status ``status``: 2 when the command line itself is wrong, 1 when what it names
-    fails (a scene, a file, a render)."""
+    fails (a scene, a file, a render). A ValueError, so that callers outside the
+    command line (the viewer saving an image) take it as the bad value it reports."""
 
     def __init__(self, message: str, status: int = 1):
         super().__init__(message)
@@ -94,6 +95,8 @@ def _python_error(text: str) -> str:
     start = next((i for i, line in enumerate(lines) if line.strip() and not line[0].isspace()),
                  len(lines))
     error = "\n".join(lines[start:]).strip()
+    if error.startswith(("KeyError:", "IndexError:")):
+        return error            # their text is only the key: the name says what it means
     stripped = _EXCEPTION_NAME.sub("", error, count=1)
     return stripped if stripped.strip() else error
 
@@ -333,11 +336,12 @@ def _one_line(message: str) -> str:
 def main(argv: list[str] | None = None) -> int:
     select_libllvm()   # before anything imports drjit
     args = build_parser().parse_args(argv)
-    warnings.showwarning = _show_warning
     try:
-        if hasattr(args, "defines"):
-            parse_defines(args.defines)     # a bad -D is refused before any subcommand's work
-        return args.func(args)
+        with warnings.catch_warnings():     # restores the caller's showwarning (main in tests)
+            warnings.showwarning = _show_warning
+            if hasattr(args, "defines"):
+                parse_defines(args.defines)     # a bad -D is refused before any subcommand's work
+            return args.func(args)
     except KeyboardInterrupt as e:
         error, status, message = e, 130, "mitvol: interrupted"
     except CommandError as e:

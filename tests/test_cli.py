@@ -2,6 +2,7 @@
 
 import os
 import subprocess
+import warnings
 import sys
 
 import mitsuba as mi
@@ -63,3 +64,24 @@ def test_failed_render_leaves_no_output(tmp_path):
     assert "no volume" in run.stderr
     assert "Traceback" not in run.stderr          # a message, not a crash
     assert not out.exists()
+
+
+def test_errors_and_warnings_are_one_line_each(monkeypatch, capsys):
+    # what any subcommand raises or warns, through main: 'mitvol: ...', one line each
+    from mitvol import cli
+
+    def noisy(args):
+        warnings.warn("first line\nsecond line")
+        raise KeyError("k")
+    monkeypatch.setattr(cli, "cmd_render", noisy)
+    assert cli.main(["render", SCENE, "-o", "x.exr"]) == 1
+    err = capsys.readouterr().err
+    assert err == "mitvol: warning: first line second line\nmitvol: KeyError: 'k'\n"
+
+
+def test_help_says_which_formats_keep_the_aovs():
+    run = _mitvol("render", "--help")
+    assert run.returncode == 0
+    text = " ".join(run.stdout.split())
+    assert ".exr keeps every channel of the film (its AOVs included)" in text
+    assert "leave out the AOVs" in text
