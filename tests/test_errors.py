@@ -302,3 +302,15 @@ def test_colour_map_samples_are_capped():
     with pytest.raises(RuntimeError, match=r"samples = 100000 is invalid: expected an integer from 2 to 65536"):
         mi.load_dict({"type": "colourmap", "samples": 100000})
     mi.load_dict({"type": "colourmap", "samples": 65536})
+
+
+def test_a_fractional_offset_in_a_scene_is_refused(tmp_path):
+    # the plugins' int() read 36.5 as 36 without a word
+    raw = tmp_path / "v_2x2x2_uint8.raw"
+    raw.write_bytes(bytes(44))
+    mi.set_variant("llvm_ad_rgb")
+    import mitvol
+    mitvol.register()
+    with pytest.raises(RuntimeError, match=r"v_2x2x2_uint8\.raw: offset = 36\.5 is invalid: expected an integer"):
+        mi.load_dict({"type": "datavolume", "filename": str(raw), "offset": 36.5})
+    assert mi.load_dict({"type": "datavolume", "filename": str(raw), "offset": 36}) is not None

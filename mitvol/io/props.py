@@ -80,7 +80,8 @@ def read_request(props: mi.Properties, plugin: str):
             options[key] = str(props[key])
     for key in _INT_OPTIONS:
         if key in props:
-            options[key] = int(props[key])
+            # as given: the reader refuses 8.5 (int() would silently read at byte 8)
+            options[key] = props[key]
     return path, fmt, options
 
 
