@@ -314,3 +314,11 @@ def test_a_fractional_offset_in_a_scene_is_refused(tmp_path):
     with pytest.raises(RuntimeError, match=r"v_2x2x2_uint8\.raw: offset = 36\.5 is invalid: expected an integer"):
         mi.load_dict({"type": "datavolume", "filename": str(raw), "offset": 36.5})
     assert mi.load_dict({"type": "datavolume", "filename": str(raw), "offset": 36}) is not None
+
+
+def test_a_file_name_too_long_is_refused_before_writing(tmp_path):
+    # the temporary file was written in full, then could not take the name
+    path = tmp_path / ("v" * 300 + ".npy")
+    with pytest.raises(OSError, match=r"the file name is 304 bytes long, expected at most 255"):
+        io.save(path, io.VolumeData(np.zeros((2, 2, 2), np.uint8)))
+    assert not list(tmp_path.iterdir())

@@ -51,9 +51,22 @@ def check_writable(path) -> str:
         raise FileNotFoundError(f"{path}: cannot be written: the folder {folder} does not exist")
     if not os.path.isdir(folder):
         raise NotADirectoryError(f"{path}: cannot be written: {folder} is not a folder")
+    name_bytes = len(os.fsencode(os.path.basename(path)))
+    if name_bytes > _name_max(folder):
+        # said now: the temporary file would be written, then fail to take this name
+        raise OSError(f"{path}: cannot be written: the file name is {name_bytes} bytes long, "
+                      f"expected at most {_name_max(folder)}")
     if not os.access(folder, os.W_OK | os.X_OK):
         raise PermissionError(f"{path}: cannot be written: no permission to create files in {folder}")
     return path
+
+
+def _name_max(folder: str) -> int:
+    """The longest file name, in bytes, the file system of ``folder`` allows."""
+    try:
+        return os.pathconf(folder, "PC_NAME_MAX")
+    except (OSError, ValueError, AttributeError):     # not POSIX, or not said
+        return 255
 
 
 @contextlib.contextmanager
