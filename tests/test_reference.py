@@ -570,3 +570,34 @@ def test_raymarch_emission_converges_to_the_reference_on_a_classified_medium():
     slope = np.polyfit(np.log(steps), np.log(rmse), 1)[0]
     assert 1.8 < slope < 2.2, (steps, rmse)
     assert rmse[-1] < 3e-5, rmse
+
+
+def test_reference_imports_numpy_and_the_standard_library_only():
+    """The reference shares no code with the renderer: loaded on its own in a fresh
+    interpreter (as a top-level package, so ``mitvol/__init__``, which imports Mitsuba,
+    does not run), it pulls in numpy and the standard library only — neither Dr.Jit nor
+    Mitsuba nor any other part of mitvol — and integrates."""
+    import subprocess
+    import sys
+    import textwrap
+    from pathlib import Path
+
+    package = Path(R.__file__).parent
+    code = textwrap.dedent(f"""
+        import importlib.util, sys
+        before = set(sys.modules)
+        spec = importlib.util.spec_from_file_location(
+            "standalone_reference", {str(package / "__init__.py")!r},
+            submodule_search_locations=[{str(package)!r}])
+        ref = importlib.util.module_from_spec(spec)
+        sys.modules[spec.name] = ref
+        spec.loader.exec_module(ref)
+        r = ref.integrate(ref.HomogeneousMedium(ref.scale(1.0), 2.0, 0.5), [[0.0, 0.0, -3.0]], [[0.0, 0.0, 1.0]])
+        assert abs(r.T[0, 0] - 2.718281828459045 ** -4.0) < 1e-15, r.T
+        new = {{name.split(".")[0] for name in set(sys.modules) - before}}
+        print(sorted(new - set(sys.stdlib_module_names) - {{"numpy", "standalone_reference"}}))
+        print(sorted(name for name in sys.modules if name.split(".")[0] in ("drjit", "mitsuba", "mitvol")))
+    """)
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.splitlines() == ["[]", "[]"], run.stdout
