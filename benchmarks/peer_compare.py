@@ -181,7 +181,7 @@ def cold_start(data) -> dict:
 def sparse_scene(data, res, threshold, skip=True):
     """The CT-like volume, opacity zero below ``threshold``: most voxels transparent."""
     import mitvol.transfer as tf
-    from mitvol.media.classified import classified_volume
+    from mitvol.io.scene_dict import classified_volume
 
     transfer = tf.ThreeColour(low=(0.2, 0.5, 0.1), mid=(0.6, 0.4, 0.2), high=(0.9, 0.9, 0.85), mid_position=0.5,
                               opacity=[(0.0, 0.0), (threshold, 0.0), (min(threshold + 0.1, 1.0), 60.0), (1.0, 120.0)])

@@ -14,7 +14,7 @@ def peer_scene(data: np.ndarray | None = None, skip_empty: bool = True, res: int
     """The peer scene; ``shading`` nests a shading plugin in the medium, ``headlight``
     adds a directional light along the view (VTK's default light)."""
     import mitvol.transfer as tf
-    from mitvol.media.classified import classified_volume
+    from mitvol.io.scene_dict import classified_volume
 
     data = marschner_lobb() if data is None else data
     colours = dict(zip(("low", "mid", "high"), (c for _, c in COLOURS)))

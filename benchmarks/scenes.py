@@ -31,7 +31,7 @@ import mitsuba as mi
 import numpy as np
 
 from mitvol import reference as R
-from mitvol.media.classified import classified_volume
+from mitvol.io.scene_dict import classified_volume
 from mitvol.transfer import Piecewise, ThreeColour
 from mitvol.volumes import procedural
 

@@ -11,7 +11,7 @@ Typical use::
     import mitsuba as mi
     mi.set_variant("llvm_ad_rgb")
     import mitvol
-    scene = mi.load_file("scenes/homogeneous_box.xml")
+    scene = mi.load_file("scenes/heterogeneous_box.xml")
     image = mi.render(scene)
 """
 
@@ -87,7 +87,7 @@ def __getattr__(name):
     # The Python API's builders, importable once a variant is set (their plugins'
     # classes derive from the active variant's Mitsuba types).
     if name == "classified_volume":
-        from .media.classified import classified_volume
+        from .io.scene_dict import classified_volume
         return classified_volume
     if name == "transfer":
         return importlib.import_module("mitvol.transfer")

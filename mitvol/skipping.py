@@ -44,6 +44,14 @@ def dilated_brick_reduce(data: np.ndarray, brick: int, reduce=np.maximum) -> np.
     return out
 
 
+def brick_slices(index, shape, brick: int = BRICK_SIZE, halo: int = 1) -> tuple:
+    """Array slices (z, y, x) of brick ``index = (bz, by, bx)`` of a grid of ``shape``
+    voxels, with ``halo`` voxels around it, clamped to the grid. ``halo = 1`` is the
+    brick's trilinear footprint (see :func:`dilated_brick_reduce`)."""
+    return tuple(slice(max(b * brick - halo, 0), min((b + 1) * brick + halo, n))
+                 for b, n in zip(index, shape))
+
+
 def empty_distance(occupied: np.ndarray) -> np.ndarray:
     """Per brick, the chessboard distance (in bricks) to the nearest occupied brick:
     0 for an occupied brick, ``d`` when every brick within ``d - 1`` bricks (along
@@ -125,3 +133,28 @@ class BrickGrid:
         bound = dr.select(inv_d_local > 0.0, hi, lo)
         t = (bound - p_local) * inv_d_local
         return dr.fmin(dr.fmin(t.x, t.y), t.z)
+
+
+@dr.syntax
+def leap(bricks: BrickGrid, o_local, d_local, inv_d_local, u_s, u_seg, k, Δt, inv_Δt, ξ, u_b, u_event,
+         active, in_any):
+    """The empty-space leap of a step sampled at ``u_s`` (the marcher's ``u``, along
+    the local ray ``o_local + u·d_local``): if that sample lies in an empty brick,
+    this step and every later one sampled inside the empty cube of bricks around it
+    see zero extinction, so the march jumps to the first step sampled beyond it.
+
+    Steps stay on the lattice ``u_seg + (k + ξ)·Δt`` of their segment, so the
+    samples after the leap are bit for bit the ones a march without it takes.
+    Returns ``(skip, u_b, k)``: whether this step is skipped, and the step's new end
+    and count. A symbolic branch: packets in occupied space pass the leap by.
+    """
+    p_local = o_local + u_s * d_local
+    brick = bricks.brick_of(p_local)
+    reach = bricks.empty_reach(brick, active)
+    skip = active & in_any & (reach > 0.0)
+    if skip:
+        u_exit = u_s + bricks.exit_distance(brick, reach, p_local, inv_d_local)
+        k_next = dr.maximum(dr.ceil((u_exit - u_seg) * inv_Δt - ξ), k + 1.0)
+        u_b = dr.minimum(u_seg + k_next * Δt, u_event)
+        k = k_next - 1.0
+    return skip, u_b, k

@@ -15,7 +15,7 @@ import pytest
 from scipy import integrate
 
 import mitvol.transfer as transfer
-from mitvol.media.classified import classified_volume
+from mitvol.io.scene_dict import classified_volume
 
 T = mi.ScalarTransform4f
 SCENES = os.path.join(os.path.dirname(__file__), "..", "scenes")

@@ -11,7 +11,7 @@ import pytest
 
 import mitvol  # noqa: F401  (registers the plugins)
 from mitvol.io.finite import finite_voxels
-from mitvol.media.classified import classified_volume
+from mitvol.io.scene_dict import classified_volume
 from raytools import T
 
 

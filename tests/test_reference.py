@@ -534,7 +534,7 @@ def test_raymarch_emission_converges_to_the_reference_on_a_classified_medium():
     (several colour and opacity points, all in [0, 1], where its clamping of the
     normalised intensity and ours agree) against the reference's classified medium
     with the same control points. Second order down to float32 round-off."""
-    from mitvol.media.classified import classified_volume
+    from mitvol.io.scene_dict import classified_volume
     from mitvol.transfer import Piecewise
 
     n = 24

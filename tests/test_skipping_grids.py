@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from mitvol.skipping import BRICK_SIZE, BrickGrid, dilated_brick_reduce
-from mitvol.media.classified import classified_volume
+from mitvol.io.scene_dict import classified_volume
 from raytools import T
 
 

@@ -1,20 +1,20 @@
 from __future__ import annotations  # Delayed parsing of type annotations
 
 import math
-import warnings
 
 import drjit as dr
 import mitsuba as mi
-import numpy as np
 
 from mitsuba.ad.integrators.common import ADIntegrator, RBIntegrator
 
-from .. import media as ea_media
 from ..compositing import step_terms
-from ..geometry import box_edge_lengths, cube_to_world, grid_follows_box, slab_intersect
+from ..geometry import cube_to_world
+from ..media import EAContext
 from ..properties import refuse_unread
 from ..shading.lights import SceneLights
-from ..skipping import BRICK_SIZE, BrickGrid, dilated_brick_reduce
+from ..skipping import leap
+from .aovs import aov_names, aov_values, parse_aovs
+from .segments import distance_to_hit, is_null, sample_media, scene_volumes, segments, step_end
 
 #: The most steps a ray may take along a volume's longest diagonal: a ``step_size``
 #: that needs more is refused (a 1024³ volume at half a voxel takes about 3,500; a
@@ -26,153 +26,6 @@ MAX_STEPS_PER_DIAGONAL = 100_000
 #: sets them for ``volpath`` and still runs under ``raymarch``.
 PROPERTIES = ("step_size", "opacity_threshold", "jitter", "skip_empty", "aovs", "hide_emitters",
               "max_depth", "rr_depth", "(a nested integrator)")
-
-#: AOV types: the channel suffixes each one writes, as Mitsuba's ``aov`` integrator names them.
-AOV_CHANNELS = {
-    "depth": ("T",),             # distance from the ray origin to the entry of the first volume
-    "opacity": ("A",),           # accumulated opacity 1 - T (mean over channels)
-    "entry": ("X", "Y", "Z"),    # world position where the ray enters the first volume
-    "exit": ("X", "Y", "Z"),     # world position where the march ends
-    "steps": ("N",),             # number of marching steps taken
-}
-
-
-def parse_aovs(spec: str) -> list[tuple[str, str]]:
-    """``"name:type,name:type"`` (the ``aov`` integrator's syntax) to ``[(name, type)]``."""
-    out = []
-    for item in filter(None, (s.strip() for s in spec.split(","))):
-        name, sep, kind = item.partition(":")
-        if not sep or not name or kind not in AOV_CHANNELS:
-            raise ValueError(
-                f'raymarch: aovs entry "{item}" is invalid: expected "name:type" with type '
-                f"one of {sorted(AOV_CHANNELS)}")
-        out.append((name, kind))
-    return out
-
-
-def distance_to_hit(ray: mi.Ray3f, si: mi.SurfaceInteraction3f):
-    """Distance along ``ray`` to the tangent plane at ``si`` (an intersection found by
-    another ray).
-
-    Mitsuba's hit positions can be off by 1e-5 *within* the surface (they are
-    rebuilt from surface parameters); the tangent plane is not, so the distance to
-    it is accurate. Grazing hits fall back to the projection onto the ray.
-    """
-    cos = dr.dot(ray.d, si.n)
-    along_normal = dr.dot(si.p - ray.o, si.n) / cos
-    return dr.select(dr.abs(cos) > 1e-3, along_normal, dr.dot(si.p - ray.o, ray.d))
-
-
-def step_end(u, u_seg, k, Δt, u_end, u0s, u1s):
-    """Where the step that starts at ``u`` ends: a full step ``u_seg + (k + 1)·Δt``,
-    cut at the next entry or exit of a volume (an *event*); across a gap between
-    volumes, the next entry. Returns ``(u_b, u_event, in_any)``."""
-    if len(u0s) == 1:
-        # One volume spans the whole march [0, u_end): no other event, never a gap.
-        u_event, in_any = u_end, mi.Bool(True)
-    else:
-        u_event = mi.Float(u_end)
-        in_any = mi.Bool(False)
-        for u0, u1 in zip(u0s, u1s):
-            u_event = dr.minimum(u_event, dr.select(u0 > u, u0, dr.select(u1 > u, u1, math.inf)))
-            in_any |= (u0 <= u) & (u < u1)
-    u_b = dr.select(in_any, dr.minimum(u_seg + (k + 1.0) * Δt, u_event), u_event)
-    u_b = dr.select(u_b > u, u_b, u_event)    # Δt below float32 resolution here
-    return u_b, u_event, in_any
-
-
-def sample_media(volumes, u0s, u1s, p, u, ctx, active, grey):
-    """Extinction and colour at ``p`` of the volumes whose segment holds ``u``: the
-    extinctions add, the colours mix weighted by extinction. With ``grey`` the
-    extinction is one ``Float`` for all channels."""
-    if len(volumes) == 1:
-        σ, c = ea_media.eval_ea(volumes[0].medium, p, ctx, active, grey)
-        return dr.select(active, σ, 0.0), c
-    σ = mi.Float(0.0) if grey else mi.Spectrum(0.0)
-    σc = mi.Spectrum(0.0)
-    for v, u0, u1 in zip(volumes, u0s, u1s):
-        inside = active & (u0 <= u) & (u < u1)
-        σ_v, c_v = ea_media.eval_ea(v.medium, p, ctx, inside, grey)
-        σ_v = dr.select(inside, σ_v, 0.0)
-        σ += σ_v
-        σc += σ_v * c_v
-    return σ, dr.select(σ > 0.0, σc / σ, 0.0)
-
-
-def _is_null(shape) -> bool:
-    bsdf = shape.bsdf()
-    return bsdf is not None and mi.has_flag(bsdf.flags(), mi.BSDFFlags.Null)
-
-
-class _Volume:
-    """One medium-filled shape of the scene, with what the marcher needs to enter it
-    and, where known, which parts of it are empty."""
-
-    def __init__(self, shape, medium, to_world: np.ndarray | None, boundary=None, skip_cache=None):
-        self.shape = shape
-        self.medium = medium
-        self.to_world = to_world
-        self.bricks = None
-        if to_world is not None:
-            # Opaque so that moving the box re-uses the compiled kernel.
-            self.to_local = mi.Transform4f(np.linalg.inv(to_world).astype(np.float32))
-            dr.make_opaque(self.to_local)
-            extent = box_edge_lengths(to_world)
-            # The longest of the box's four diagonals: the longest chord a ray can take
-            m = np.asarray(to_world, np.float64)[:3, :3]
-            self.diagonal = max(float(np.linalg.norm(m @ np.array([sx, sy, 1.0]) * 2.0))
-                                for sx in (-1.0, 1.0) for sy in (-1.0, 1.0))
-            if skip_cache is not None:
-                self.bricks = self._brick_grid(skip_cache)
-        else:
-            # Any other closed boundary: the shape's own intersection, in a scene of its own.
-            self.boundary = boundary
-            bb = shape.bbox()
-            extent = np.array(bb.max - bb.min, np.float64).ravel()
-            self.diagonal = 2.0 * float(np.linalg.norm(extent))
-        self.grey = ea_media.grey_extinction(medium)
-        res = ea_media.voxel_resolution(medium)
-        self.default_step = (math.inf if res is None else
-                             0.5 * float(np.min(extent / np.asarray(res, np.float64))))
-
-    def _brick_grid(self, cache: dict):
-        """Brick occupancy: the medium's own (mitvol media, which classify it), or,
-        for a Mitsuba grid medium that fills the box, from its extinction data."""
-        if hasattr(self.medium, "brick_grid"):
-            # The box's frame, so that the medium offers bricks only where its grid fills it
-            return self.medium.brick_grid(self.to_world)
-        volume = ea_media.extinction_volume(self.medium)
-        if volume is None:
-            return None
-        if ("fills", id(volume)) not in cache:
-            # A grid volume's transform is not a parameter: checked once.
-            cache["fills", id(volume)] = grid_follows_box(volume, self.to_world)
-        if not cache["fills", id(volume)]:
-            return None            # grid placed otherwise: march every step
-        data = mi.traverse(volume)["data"]
-        key = (id(volume), data.array.index)
-        if key not in cache:
-            values = np.array(data)
-            sigma_max = values[..., 0] if values.shape[3] == 1 else values.max(axis=3)
-            cache[key] = BrickGrid(dilated_brick_reduce(sigma_max, BRICK_SIZE) > 0.0, sigma_max.shape)
-        return cache[key]
-
-    def interval(self, ray: mi.Ray3f, active: mi.Bool):
-        """``(hit, t_enter, t_exit)`` of ``ray`` through the volume's boundary."""
-        if self.to_world is not None:
-            return slab_intersect(self.to_local @ ray.o, self.to_local @ ray.d)
-        si = self.boundary.ray_intersect(ray, active)
-        entering = dr.dot(si.n, ray.d) < 0.0
-        # The exit is found from beyond the shape, looking back: a ray spawned on the
-        # surface itself loses three digits (its origin sits on the root it must skip).
-        # For a non-convex shape this spans first entry to last exit.
-        far = si.t + self.diagonal
-        back = mi.Ray3f(ray(far), -ray.d)
-        si_back = self.boundary.ray_intersect(back, active & si.is_valid() & entering)
-        t_enter = dr.select(entering, si.t, -math.inf)
-        t_exit = dr.select(entering, distance_to_hit(ray, si_back), si.t)
-        hit = si.is_valid() & (~entering | si_back.is_valid())
-        return hit, t_enter, t_exit
 
 
 class RayMarchIntegrator(RBIntegrator):
@@ -290,10 +143,8 @@ class RayMarchIntegrator(RBIntegrator):
 
         self._volumes = None
         self._with_alpha = False   # sample() appends the alpha (see _render_with_alpha)
-        self._warned = set()
         self._boundaries = {}      # shape id -> one-shape scene for its own intersection
-        self._brick_cache = {}     # (medium id, data version) -> BrickGrid of a Mitsuba grid
-        self._finite_data = set()  # versions of Mitsuba grid data known to be finite
+        self._media = {}           # medium id -> Mitsuba medium behind the EA interface (with its caches)
         dr.make_opaque(self.step_size, self.opacity_threshold, self.jitter)
 
     # ------------------------------------------------------------------ parameters
@@ -337,30 +188,13 @@ class RayMarchIntegrator(RBIntegrator):
         dr.make_opaque(self.step_size, self.opacity_threshold, self.jitter)
 
     def aov_names(self):
-        return [f"{name}.{c}" for name, kind in self.aovs for c in AOV_CHANNELS[kind]]
+        return aov_names(self.aovs)
 
     # ------------------------------------------------------------------ scene set-up
 
     def prepare_scene(self, scene: mi.Scene):
         """Find the volumes of ``scene`` and resolve the default step (once per render)."""
-        volumes = []
-        for shape in scene.shapes():
-            medium = shape.interior_medium()
-            if medium is None:
-                continue
-            if ea_media.scatters(medium) and id(medium) not in self._warned:
-                self._warned.add(id(medium))
-                warnings.warn(f"raymarch: the medium of shape \"{shape.id()}\" has a non-zero albedo; "
-                              "scattering is not modelled, it is rendered as absorbing only.")
-            ea_media.replace_nonfinite(medium, self._finite_data)
-            to_world = cube_to_world(shape)
-            boundary = None
-            if to_world is None:
-                if id(shape) not in self._boundaries:
-                    self._boundaries[id(shape)] = mi.load_dict({"type": "scene", "boundary": shape})
-                boundary = self._boundaries[id(shape)]
-            volumes.append(_Volume(shape, medium, to_world, boundary,
-                                   self._brick_cache if self.skip_empty else None))
+        volumes = scene_volumes(scene, cube_to_world, self._boundaries, self._media, self.skip_empty)
         if not volumes:
             raise ValueError("raymarch: the scene has no volume: expected a shape with an "
                              "interior medium (e.g. a cube with a null BSDF and an <medium name=\"interior\">)")
@@ -376,7 +210,7 @@ class RayMarchIntegrator(RBIntegrator):
             self._check_step_count(float(dr.slice(self.step_size)))
 
         # Only a scene with visible surfaces pays for the search of what truncates the march.
-        self._has_surfaces = any(not _is_null(s) for s in scene.shapes())
+        self._has_surfaces = any(not is_null(s) for s in scene.shapes())
         self._volumes = volumes
         self._lights = SceneLights(scene)    # Python-side: traced only by a medium that shades
 
@@ -445,16 +279,12 @@ class RayMarchIntegrator(RBIntegrator):
         si.wavelengths = ray.wavelengths
         return env.eval(si, active), opaque
 
-    def aov_values(self, entered, t_begin, p_entry, p_exit, T, n_steps):
-        """The AOVs asked for, from the march's results (``T``: mean transmittance)."""
-        values = {
-            "depth": lambda: [dr.select(entered, t_begin, 0.0)],
-            "opacity": lambda: [1.0 - T],
-            "entry": lambda: list(dr.select(entered, p_entry, 0.0)),
-            "exit": lambda: list(dr.select(entered, p_exit, 0.0)),
-            "steps": lambda: [mi.Float(n_steps)],
-        }
-        return [x for _, kind in self.aovs for x in values[kind]()]
+    @staticmethod
+    def step_contribution(volumes, u0s, u1s, p, u, ctx, active, grey, T, Δ):
+        """What the step of length ``Δ`` sampled at ``p`` adds, ``T·α·c``, and its
+        transmittance ``1 - α`` (see :func:`mitvol.compositing.step_terms`)."""
+        σ, c = sample_media(volumes, u0s, u1s, p, u, ctx, active, grey)
+        return step_terms(T, σ, c, Δ)
 
     @dr.syntax
     def sample(self,
@@ -483,19 +313,7 @@ class RayMarchIntegrator(RBIntegrator):
 
         # -------- Segments: each volume's [t_enter, t_exit] clipped to [0, t_surface]
 
-        t0s, t1s = [], []
-        for v in volumes:
-            hit, t0, t1 = v.interval(ray, active)
-            t0 = dr.maximum(t0, 0.0)
-            t1 = dr.minimum(t1, t_surface)
-            hit &= active & (t0 < t1)
-            t0s.append(dr.select(hit, t0, math.inf))
-            t1s.append(dr.select(hit, t1, math.inf))
-        t_begin = t0s[0]
-        t_end = dr.select(t1s[0] < math.inf, t1s[0], -math.inf)
-        for t0, t1 in zip(t0s[1:], t1s[1:]):
-            t_begin = dr.minimum(t_begin, t0)
-            t_end = dr.maximum(t_end, dr.select(t1 < math.inf, t1, -math.inf))
+        t0s, t1s, t_begin, t_end = segments(volumes, ray, active, t_surface)
         march = active & (t_begin < t_end)
 
         # March in u = t - t_begin from an origin re-based at the first entry, so that
@@ -521,7 +339,7 @@ class RayMarchIntegrator(RBIntegrator):
         count_steps = self._count_steps
         n_steps = mi.UInt32(0)
         threshold = self.opacity_threshold
-        ctx = ea_media.EAContext(-ray.d, ray.wavelengths, scene, self._lights)
+        ctx = EAContext(-ray.d, ray.wavelengths, scene, self._lights)
 
         # Empty-space skipping, where the scene's one volume knows its empty bricks.
         # Not in the differential phase: zero density still has a gradient.
@@ -532,43 +350,37 @@ class RayMarchIntegrator(RBIntegrator):
         inv_Δt = 1.0 / Δt
 
         while dr.hint(march, label="raymarch"):
-            u_b, u_event, in_any = step_end(u, u_seg, k, Δt, u_end, u0s, u1s)
 
+            # ----------- Step end: a full step, cut at the next event -----------
+
+            u_b, u_event, in_any = step_end(u, u_seg, k, Δt, u_end, u0s, u1s)
             Δ = u_b - u
             u_s = u + ξ * Δ                           # where this step is sampled
 
-            # Sampled in empty space: this step and all that follow with their samples
-            # in the empty cube of bricks around it see σ = 0. Jump to the first
-            # sampled beyond it.
+            # ----------- Leap: over empty bricks, to the next step sampled beyond
+
             skip = mi.Bool(False)
             if dr.hint(bricks is not None, mode="scalar"):
-                p_local = o_local + u_s * d_local
-                brick = bricks.brick_of(p_local)
-                reach = bricks.empty_reach(brick, march)
-                skip = march & in_any & (reach > 0.0)
-                if skip:           # a symbolic branch: packets in occupied space pass it by
-                    u_exit = u_s + bricks.exit_distance(brick, reach, p_local, inv_d_local)
-                    k_next = dr.maximum(dr.ceil((u_exit - u_seg) * inv_Δt - ξ), k + 1.0)
-                    u_b = dr.minimum(u_seg + k_next * Δt, u_event)
-                    k = k_next - 1.0
+                skip, u_b, k = leap(bricks, o_local, d_local, inv_d_local, u_s, u_seg, k, Δt, inv_Δt, ξ,
+                                    u_b, u_event, march, in_any)
 
-            # Sample the media inside the step: its emission reaching the origin,
-            # and its transmittance
+            # ----------- Sample the media: the step's emission and transmittance
+
             p = o + u_s * ray.d
             sampled = march & ~skip
             T_step = mi.Float(1.0) if grey else mi.Spectrum(1.0)
             if dr.hint(primal, mode="scalar"):
                 if sampled:        # a symbolic branch: packets leaping through empty space pass it by
-                    σ, c = sample_media(volumes, u0s, u1s, p, u, ctx, sampled, grey)
-                    Le, T_step = step_terms(T, σ, c, Δ)
+                    Le, T_step = self.step_contribution(volumes, u0s, u1s, p, u, ctx, sampled, grey, T, Δ)
                     L += Le
+
+            # ----------- Differential phase (radiative backpropagation) ---------
+
             else:
-                # Replay (radiative backpropagation): L holds what the rest of the ray
-                # adds; the step's parameters act on its own emission and, through
-                # its transmittance, on everything behind it.
+                # L holds what the rest of the ray adds; the step's parameters act on
+                # its own emission and, through its transmittance, on all behind it.
                 with dr.resume_grad():
-                    σ, c = sample_media(volumes, u0s, u1s, p, u, ctx, sampled, grey)
-                    Le, T_step = step_terms(T, σ, c, Δ)
+                    Le, T_step = self.step_contribution(volumes, u0s, u1s, p, u, ctx, sampled, grey, T, Δ)
                     L -= dr.detach(Le)
                     Lo = Le + L * T_step / dr.detach(T_step)
                     Lo = dr.select(march & dr.isfinite(Lo), Lo, 0.0)
@@ -576,9 +388,10 @@ class RayMarchIntegrator(RBIntegrator):
                         dr.backward_from(δL * Lo)
                     else:
                         δL += dr.forward_to(Lo)
-            T *= dr.detach(T_step)
 
-            # Update loop variables
+            # ----------- Update loop variables ----------------------------------
+
+            T *= dr.detach(T_step)
             at_event = u_b >= u_event
             u_seg = dr.select(at_event, u_b, u_seg)
             k = dr.select(at_event, 0.0, k + 1.0)
@@ -586,11 +399,14 @@ class RayMarchIntegrator(RBIntegrator):
             if dr.hint(count_steps, mode="scalar"):
                 n_steps += 1
 
-            # Stopping criterion: end of the last segment, or early ray termination
+            # ----------- Stop: end of the last segment, or early ray termination
+
             march &= (u < u_end) & (1.0 - (T if grey else dr.max(T)) < threshold)
 
+        # --------------------- Background and outputs ----------------------
+
         T_mean = T if grey else dr.mean(T)
-        aovs = self.aov_values(u_end > 0.0, t_begin, o, o + u * ray.d, T_mean, n_steps)
+        aovs = aov_values(self.aovs, u_end > 0.0, t_begin, o, o + u * ray.d, T_mean, n_steps)
         if dr.hint(primal, mode="scalar"):
             L_bg, opaque = self.background(scene, sampler, ray, si_bg, active)
             L += T * L_bg

@@ -111,3 +111,55 @@ def shape_dict(volume, scale=1.0, albedo=0.0, normalize="none", anchor="center",
         "bsdf": {"type": "null"},
         "interior": interior,
     }
+
+
+def classified_volume(data, transfer_function=None, to_world=None, value_range=None, scale=1.0,
+                      classification="post") -> dict:
+    """A box of classified intensity, as a dictionary for ``mi.load_dict`` (a scene entry).
+
+    ``data``: numpy intensities indexed ``[z, y, x]`` (any real dtype; stored as
+    float32), filling the box. ``transfer_function``: from :mod:`mitvol.transfer`
+    (an object or its dictionary). ``to_world``: where the box goes, as for a Mitsuba
+    ``cube`` (it maps ``[-1, 1]³``; default identity), an ``mi.ScalarTransform4f`` or
+    a 4×4 array. ``value_range``: ``(min, max)``, ``"dtype"`` (the full range of an
+    integer dtype, e.g. 0..255 for uint8) or None (the data's own min and max).
+    Returns ``{"type": "cube", …, "interior": {"type": "classified", …}}``::
+
+        scene = mi.load_dict({"type": "scene", "integrator": {"type": "raymarch"},
+                              "sensor": ..., "volume": classified_volume(ct, tf)})
+    """
+    array = np.asarray(data)
+    if array.ndim == 4 and array.shape[3] == 1:
+        array = array[..., 0]
+    if array.ndim != 3:
+        raise ValueError(f"classified_volume: data has shape {array.shape}: expected (z, y, x)")
+    if not (np.issubdtype(array.dtype, np.integer) or np.issubdtype(array.dtype, np.floating)):
+        raise ValueError(f"classified_volume: data has dtype {array.dtype}: expected integers or floats")
+
+    if to_world is None:
+        box = np.eye(4)
+    else:
+        box = np.array(to_world.matrix if hasattr(to_world, "matrix") else to_world, np.float64)
+        if box.shape != (4, 4):
+            raise ValueError(f"classified_volume: to_world has shape {box.shape}: expected 4×4")
+    unit_to_cube = np.diag([2.0, 2.0, 2.0, 1.0])
+    unit_to_cube[:3, 3] = -1.0                              # [0, 1]³ of the grid onto [-1, 1]³
+
+    medium = {"type": "classified",
+              "volume": {"type": "gridvolume",
+                         "data": mi.TensorXf(np.ascontiguousarray(array[..., None], np.float32)),
+                         "to_world": mi.ScalarTransform4f(box @ unit_to_cube)},
+              "scale": float(scale),
+              "classification": classification}
+    if transfer_function is not None:
+        medium["transfer_function"] = transfer_function
+    if isinstance(value_range, str):
+        if value_range != "dtype" or not np.issubdtype(array.dtype, np.integer):
+            raise ValueError(f'classified_volume: value_range = "{value_range}" is invalid: expected '
+                             '(min, max), None, or "dtype" for integer data')
+        info = np.iinfo(array.dtype)
+        value_range = (info.min, info.max)
+    if value_range is not None:
+        medium["range_min"], medium["range_max"] = (float(x) for x in value_range)
+    return {"type": "cube", "to_world": mi.ScalarTransform4f(box), "bsdf": {"type": "null"},
+            "interior": medium}

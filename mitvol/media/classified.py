@@ -9,34 +9,18 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..skipping import BRICK_SIZE, BrickGrid, dilated_brick_reduce
-from ..geometry import grid_follows_box, grid_to_local
+from ..geometry import grid_follows_box
 from ..io.finite import finite_tensor
 from ..shading.gradient import gradient
-from ..transfer.base import clamp_unit
-
-CLASSIFICATIONS = ("post", "pre")
-
-#: The map from a box's [-1, 1]³ to a grid's [0, 1]³ when the grid fills the box.
+from ..skipping import BRICK_SIZE, BrickGrid, brick_slices, dilated_brick_reduce
+from .classification import CLASSIFICATIONS, normalise
 
 #: volpath needs a majorant that no sample exceeds; float32 rounding in the kernel can
 #: exceed the float64 bound by an ulp or two.
 MAJORANT_MARGIN = 1.0 + 1e-5
 
 
-# ---------------------------------------------------------------------- intensity normalisation
-
-
-def normalise(v, range_min, range_max):
-    """``u = (v - min)/(max - min)`` clamped to [0, 1], NaN intensities to 0.
-
-    No division per sample: the (uniform) range's reciprocal, as the square of
-    ``r = 1/√(½·(max - min))`` applied to ``½·(v - min)``. The halves keep data near
-    float32's largest value from overflowing the width, and the two factors keep a
-    width near it (``1/3e38`` is subnormal, flushed to zero) from giving u = 0.
-    """
-    r = dr.rsqrt(range_max * 0.5 - range_min * 0.5)
-    return clamp_unit((v * 0.5 - range_min * 0.5) * r * r)
+# ---------------------------------------------------------------------- the data's range
 
 
 def data_range(volume, plugin: str = "classified") -> tuple[float, float]:
@@ -57,28 +41,6 @@ def data_range(volume, plugin: str = "classified") -> tuple[float, float]:
         return float(volume.min()), float(volume.max())
     raise ValueError(f"{plugin}: cannot find the data range of {volume.class_name()}: it has no 'data' "
                      "parameter and no min() method; give range_min and range_max")
-
-
-# ---------------------------------------------------------------------- pre-classification
-
-
-def preclassify(data, tf, range_min, range_max):
-    """The classified voxels: a ``(z, y, x, 4)`` tensor of ``(σ·c, σ)`` per voxel.
-
-    The colour is stored premultiplied by the extinction (opacity-weighted, as in
-    Wittenbrink et al. 1998), so that interpolation between a dense voxel and a clear
-    one keeps the dense voxel's colour instead of blending towards the clear one's
-    (usually meaningless) colour.
-    """
-    u = normalise(data.array, range_min, range_max)
-    σ = tf.eval_extinction(u)
-    c = tf.eval_colour(u)
-    n = dr.width(u)
-    out = dr.zeros(mi.Float, 4 * n)
-    index = dr.arange(mi.UInt32, n) * 4
-    for k, value in enumerate((σ * c.x, σ * c.y, σ * c.z, σ)):
-        dr.scatter(out, value, index + k)
-    return mi.TensorXf(out, (*data.shape[:3], 4))
 
 
 # ---------------------------------------------------------------------- the plugin
@@ -207,7 +169,7 @@ class ClassifiedMedium(mi.Medium):
         self.classification = props.get("classification", "post")
         if self.classification not in CLASSIFICATIONS:
             raise ValueError(f'{self.plugin}: classification = "{self.classification}" is invalid: '
-                             f"expected one of {CLASSIFICATIONS}")
+                             f"expected one of {tuple(CLASSIFICATIONS)}")
 
         # None: follow the data's own min/max (also after the data changes)
         self._user_range = [props.get("range_min", None), props.get("range_max", None)]
@@ -216,16 +178,10 @@ class ClassifiedMedium(mi.Medium):
         self.range_max = mi.Float(1.0)
         self.majorant = mi.Float(0.0)
 
-        self._grid_to_local = None          # measured when first needed (see grid_to_local)
         self._bricks = {}                   # box to_world bytes -> BrickGrid or None, until an update
-        self._ranges = None                 # (data version, brick min, brick max, brick has NaN)
+        self._ranges = None                 # (data version, brick min, brick max)
         self._fills = {}                    # box to_world bytes -> whether the grid fills that box
-        if self.classification == "pre":
-            if "data" not in mi.traverse(self.volume).keys():
-                raise ValueError(f'{self.plugin}: classification = "pre" needs a grid volume (with '
-                                 f"voxel data): {self.volume.class_name()} has none")
-            self._to_local = mi.Transform4f(self._voxel_map().astype(np.float32))
-            self._texture = None
+        self.order = CLASSIFICATIONS[self.classification](self)
 
         self.m_is_homogeneous = False
         self.m_has_spectral_extinction = False
@@ -296,13 +252,6 @@ class ClassifiedMedium(mi.Medium):
             lo, hi = widened
         return lo, hi, data_min, data_max
 
-    def _voxel_map(self) -> np.ndarray:
-        """The grid's world → texture-coordinate map, measured once (to_world is not
-        a parameter, so it cannot change)."""
-        if self._grid_to_local is None:
-            self._grid_to_local = grid_to_local(self.volume, self.plugin)
-        return self._grid_to_local
-
     def _update(self):
         """Range, pre-classified voxels and majorant, from the current parameters."""
         self._bricks = {}
@@ -313,20 +262,7 @@ class ClassifiedMedium(mi.Medium):
         dr.make_opaque(self.range_min, self.range_max, self.scale)
         scale = float(dr.slice(self.scale))
 
-        if self.classification == "pre":
-            voxels = preclassify(mi.traverse(self.volume)["data"], self.transfer_function,
-                                 self.range_min, self.range_max)
-            if self._texture is None or tuple(self._texture.shape) != tuple(voxels.shape):
-                self._texture = mi.Texture3f(voxels, use_accel=True, migrate=False,
-                                             filter_mode=dr.FilterMode.Linear,
-                                             wrap_mode=dr.WrapMode.Clamp)
-            else:
-                self._texture.set_tensor(voxels)
-            σ_max = float(np.max(np.array(voxels)[..., 3]))   # interpolation stays below it
-        else:
-            u_lo = min(max((data_min - lo) / (hi - lo), 0.0), 1.0)
-            u_hi = min(max((data_max - lo) / (hi - lo), 0.0), 1.0)
-            σ_max = self.transfer_function.max_extinction(u_lo, u_hi)
+        σ_max = self.order.update(lo, hi, data_min, data_max)
         self.majorant = mi.Float(scale * σ_max * MAJORANT_MARGIN)
         dr.make_opaque(self.majorant)
 
@@ -334,47 +270,32 @@ class ClassifiedMedium(mi.Medium):
 
     def classify(self, p, active=True):
         """Extinction ``σ`` (``mi.Float``) and emitted colour ``c`` (``mi.Color3f``) at world points ``p``."""
-        if self.classification == "pre":
-            return self._classify_pre(p, active)
-        u = self.intensity(p, active)
-        σ = self.transfer_function.eval_extinction(u, active) * self.scale
-        return σ, self.transfer_function.eval_colour(u, active)
+        return self.order.classify(p, active)
+
+    def raw_intensity(self, p, active=True):
+        """The volume's intensity ``v(x)`` at world points ``p``."""
+        it = dr.zeros(mi.Interaction3f)
+        it.p = p
+        return self.volume.eval_1(it, active)
 
     def intensity(self, p, active=True):
         """Normalised intensity ``u(x)`` at world points ``p``."""
-        it = dr.zeros(mi.Interaction3f)
-        it.p = p
-        return normalise(self.volume.eval_1(it, active), self.range_min, self.range_max)
-
-    def _classify_pre(self, p, active):
-        # As a Point3f: a Transform4f drops the translation of a Vector3f (and the
-        # marcher's p = o + t·d may arrive as one)
-        σc_r, σc_g, σc_b, σ = self._texture.eval(self._to_local @ mi.Point3f(p), active)
-        c = mi.Color3f(σc_r, σc_g, σc_b) / dr.select(σ > 0.0, σ, 1.0)
-        return σ * self.scale, dr.select(σ > 0.0, c, 0.0)
+        return normalise(self.raw_intensity(p, active), self.range_min, self.range_max)
 
     def extinction(self, p, active=True):
         """Extinction ``σ`` only (what volpath needs)."""
-        if self.classification == "pre":
-            return self._classify_pre(p, active)[0]
-        return self.transfer_function.eval_extinction(self.intensity(p, active), active) * self.scale
+        return self.order.extinction(p, active)
 
     # ------------------------------------------------------------------ emission–absorption protocol
+
+    grey = True                            # one extinction for all channels
 
     def eval_ea(self, p, ctx, active):
         if self.shading is None:           # Python-side: without shading nothing more is traced
             return self.classify(p, active)
-        v = None
-        if self.classification == "post":
-            # The raw intensity, kept for forward-difference gradients
-            it = dr.zeros(mi.Interaction3f)
-            it.p = p
-            v = self.volume.eval_1(it, active)
-            u = normalise(v, self.range_min, self.range_max)
-            σ = self.transfer_function.eval_extinction(u, active) * self.scale
-            c = self.transfer_function.eval_colour(u, active)
-        else:
-            σ, c = self.classify(p, active)
+        # Post-classification keeps the raw intensity for forward-difference gradients
+        v = self.raw_intensity(p, active) if self.order.name == "post" else None
+        σ, c = self.order.classify(p, active, v)
         return σ, self._shade(σ, c, p, ctx, active, v)
 
     @dr.syntax
@@ -401,58 +322,74 @@ class ClassifiedMedium(mi.Medium):
         only offered when the grid fills that box exactly; otherwise (or for a volume
         without voxels) None, and every step is marched. A brick is empty when the
         extinction is 0 over its trilinear footprint (the voxels its points blend,
-        see :mod:`mitvol.skipping`): post-classification, when the transfer function's
-        extinction is 0 over the footprint's whole intensity interval, widened by a
-        few float32 ulps so that the kernel's rounding cannot reach a non-zero value;
-        pre-classification, when the classified voxels are 0. Skipping then changes
-        no sample that contributes. Recomputed after every parameter change.
+        see :mod:`mitvol.skipping`), as the classification order decides it
+        (:mod:`mitvol.media.classification`). Skipping then changes no sample that
+        contributes. Recomputed after every parameter change.
         """
-        if box_to_world is None or "data" not in mi.traverse(self.volume).keys():
+        if not self._fills_box(box_to_world):
             return None
-        box_to_world = np.asarray(box_to_world, np.float64)
-        key = box_to_world.tobytes()
-        if key not in self._fills:            # the grid's placement is fixed: checked once
-            self._fills[key] = grid_follows_box(self.volume, box_to_world)
+        key = np.asarray(box_to_world, np.float64).tobytes()
         if key not in self._bricks:
-            self._bricks[key] = (BrickGrid(self._occupancy(), mi.traverse(self.volume)["data"].shape)
-                                 if self._fills[key] else None)
+            shape = mi.traverse(self.volume)["data"].shape
+            if float(dr.slice(self.scale)) == 0.0:
+                occupied = np.zeros([-(-n // BRICK_SIZE) for n in shape[:3]], bool)
+            else:
+                occupied = self.order.occupancy()
+            self._bricks[key] = BrickGrid(occupied, shape)
         return self._bricks[key]
 
-    def _brick_ranges(self):
-        """Per brick: the intensity range over its trilinear footprint, and whether a
-        NaN voxel reaches it. Depends on the data only, so it is kept across
+    def _fills_box(self, box_to_world) -> bool:
+        """Whether the grid's voxels fill the box (its placement is fixed: checked once)."""
+        if box_to_world is None or "data" not in mi.traverse(self.volume).keys():
+            return False
+        key = np.asarray(box_to_world, np.float64).tobytes()
+        if key not in self._fills:
+            self._fills[key] = grid_follows_box(self.volume, box_to_world)
+        return self._fills[key]
+
+    def intensity_ranges(self):
+        """Per brick (z, y, x): the raw intensity's ``(min, max)`` over its trilinear
+        footprint (float64). Depends on the data only, so it is kept across
         transfer-function edits (re-classifying is then a few array operations)."""
         data = mi.traverse(self.volume)["data"]
         key = data.array.index
         if self._ranges is None or self._ranges[0] != key:
-            v = np.array(data)[..., 0]             # float32, as stored: min and max are exact
-            nan = np.isnan(v)
-            if nan.any():
-                low, high = np.where(nan, np.inf, v), np.where(nan, -np.inf, v)
-            else:
-                low = high = v                      # no full-size copies for clean data
+            v = np.array(data)[..., 0]             # float32, as stored (finite: see _replace_nonfinite)
             self._ranges = (key,
-                            dilated_brick_reduce(low, BRICK_SIZE, np.minimum).astype(np.float64),
-                            dilated_brick_reduce(high, BRICK_SIZE, np.maximum).astype(np.float64),
-                            dilated_brick_reduce(nan, BRICK_SIZE, np.maximum))
+                            dilated_brick_reduce(v, BRICK_SIZE, np.minimum).astype(np.float64),
+                            dilated_brick_reduce(v, BRICK_SIZE, np.maximum).astype(np.float64))
         return self._ranges[1:]
 
-    def _occupancy(self) -> np.ndarray:
-        """Per brick (z, y, x): whether any extinction reaches it (numpy, at the edges)."""
-        if float(dr.slice(self.scale)) == 0.0:
-            data = np.array(mi.traverse(self.volume)["data"])
-            return np.zeros(dilated_brick_reduce(data[..., 0], BRICK_SIZE).shape, bool)
-        if self.classification == "pre":
-            σ = np.array(self._texture.tensor())[..., 3]
-            return dilated_brick_reduce(σ, BRICK_SIZE) > 0.0
+    # ------------------------------------------------------------------ values (modes, iso-surfaces, pieces)
+
+    def eval_value(self, p, active=True):
+        """The normalised intensity ``u``."""
+        return self.intensity(p, active)
+
+    def eval_value_gradient(self, p, active=True):
+        """``(u, ∇u)``: the volume's gradient (analytic or central differences) over
+        the range's width; zero where ``u`` is clamped at 0 or 1 is *not* applied."""
+        g = gradient(self.volume, p, active)
+        return self.intensity(p, active), g / (self.range_max - self.range_min)
+
+    def value_ranges(self, box_to_world):
+        """Per brick, the bounds of ``u`` over its footprint (clamped to [0, 1])."""
+        if not self._fills_box(box_to_world):
+            return None
         lo, hi = float(dr.slice(self.range_min)), float(dr.slice(self.range_max))
-        v_lo, v_hi, has_nan = self._brick_ranges()
-        u_lo = (np.where(has_nan, np.fmin(v_lo, lo), v_lo) - lo) / (hi - lo)   # NaN classifies as u = 0
-        u_hi = (np.where(has_nan, np.fmax(v_hi, lo), v_hi) - lo) / (hi - lo)
-        margin = 1e-6 * (1.0 + np.abs(lo) / (hi - lo))            # float32 rounding of u, with room
-        u_lo = np.clip(u_lo - margin, 0.0, 1.0)
-        u_hi = np.clip(u_hi + margin, 0.0, 1.0)
-        return self.transfer_function.max_extinction(u_lo, u_hi) > 0.0
+        v_lo, v_hi = self.intensity_ranges()
+        return np.clip((v_lo - lo) / (hi - lo), 0, 1), np.clip((v_hi - lo) / (hi - lo), 0, 1)
+
+    def breakpoints(self):
+        """The transfer function's control points in ``u`` (sorted, unique)."""
+        return self.transfer_function.breakpoints()
+
+    def read_brick(self, index, halo: int = 1):
+        params = mi.traverse(self.volume)
+        if "data" not in params.keys():
+            return None
+        data = np.array(params["data"])
+        return data[brick_slices(index, data.shape[:3], BRICK_SIZE, halo)]
 
     # ------------------------------------------------------------------ Mitsuba medium interface
 
@@ -504,56 +441,5 @@ class ClassifiedMedium(mi.Medium):
 mi.register_medium("classified", lambda props: ClassifiedMedium(props))
 
 
-# ---------------------------------------------------------------------- Python API
-
-
-def classified_volume(data, transfer_function=None, to_world=None, value_range=None, scale=1.0,
-                      classification="post") -> dict:
-    """A box of classified intensity, as a dictionary for ``mi.load_dict`` (a scene entry).
-
-    ``data``: numpy intensities indexed ``[z, y, x]`` (any real dtype; stored as
-    float32), filling the box. ``transfer_function``: from :mod:`mitvol.transfer`
-    (an object or its dictionary). ``to_world``: where the box goes, as for a Mitsuba
-    ``cube`` (it maps ``[-1, 1]³``; default identity), an ``mi.ScalarTransform4f`` or
-    a 4×4 array. ``value_range``: ``(min, max)``, ``"dtype"`` (the full range of an
-    integer dtype, e.g. 0..255 for uint8) or None (the data's own min and max).
-    Returns ``{"type": "cube", …, "interior": {"type": "classified", …}}``::
-
-        scene = mi.load_dict({"type": "scene", "integrator": {"type": "raymarch"},
-                              "sensor": ..., "volume": classified_volume(ct, tf)})
-    """
-    array = np.asarray(data)
-    if array.ndim == 4 and array.shape[3] == 1:
-        array = array[..., 0]
-    if array.ndim != 3:
-        raise ValueError(f"classified_volume: data has shape {array.shape}: expected (z, y, x)")
-    if not (np.issubdtype(array.dtype, np.integer) or np.issubdtype(array.dtype, np.floating)):
-        raise ValueError(f"classified_volume: data has dtype {array.dtype}: expected integers or floats")
-
-    if to_world is None:
-        box = np.eye(4)
-    else:
-        box = np.array(to_world.matrix if hasattr(to_world, "matrix") else to_world, np.float64)
-        if box.shape != (4, 4):
-            raise ValueError(f"classified_volume: to_world has shape {box.shape}: expected 4×4")
-    unit_to_cube = np.diag([2.0, 2.0, 2.0, 1.0])
-    unit_to_cube[:3, 3] = -1.0                              # [0, 1]³ of the grid onto [-1, 1]³
-
-    medium = {"type": "classified",
-              "volume": {"type": "gridvolume",
-                         "data": mi.TensorXf(np.ascontiguousarray(array[..., None], np.float32)),
-                         "to_world": mi.ScalarTransform4f(box @ unit_to_cube)},
-              "scale": float(scale),
-              "classification": classification}
-    if transfer_function is not None:
-        medium["transfer_function"] = transfer_function
-    if isinstance(value_range, str):
-        if value_range != "dtype" or not np.issubdtype(array.dtype, np.integer):
-            raise ValueError(f'classified_volume: value_range = "{value_range}" is invalid: expected '
-                             '(min, max), None, or "dtype" for integer data')
-        info = np.iinfo(array.dtype)
-        value_range = (info.min, info.max)
-    if value_range is not None:
-        medium["range_min"], medium["range_max"] = (float(x) for x in value_range)
-    return {"type": "cube", "to_world": mi.ScalarTransform4f(box), "bsdf": {"type": "null"},
-            "interior": medium}
+# The scene builder moved to mitvol.io.scene_dict; kept importable from here until callers move.
+from ..io.scene_dict import classified_volume  # noqa: E402,F401

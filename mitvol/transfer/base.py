@@ -69,6 +69,17 @@ class TransferFunction(mi.Texture):
         arrays of intervals (one per brick, for empty-space skipping)."""
         return self.opacity.max_extinction(lo, hi)
 
+    def colour_breakpoints(self) -> np.ndarray:
+        """Where the colour's pieces meet, in ``u`` (subclasses with control points)."""
+        return np.zeros(0)
+
+    def breakpoints(self) -> np.ndarray:
+        """Where the pieces of ``σ(u)`` and ``c(u)`` meet, sorted and unique: between
+        two, both are polynomials of ``u`` (numpy, at the edges)."""
+        points = np.concatenate([np.array(self.opacity.positions, np.float64).ravel(),
+                                 np.asarray(self.colour_breakpoints(), np.float64).ravel(), [0.0, 1.0]])
+        return np.unique(np.clip(points, 0.0, 1.0))
+
     # ------------------------------------------------------------------ texture interface
 
     def eval(self, si, active=True):

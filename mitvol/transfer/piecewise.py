@@ -63,6 +63,9 @@ class PiecewiseTransfer(TransferFunction):
             check_colour(self.plugin, f"colour value {k}", c)
         return positions, values
 
+    def colour_breakpoints(self):
+        return np.array(self.colour_positions, np.float64)
+
     def eval_colour(self, u, active=True):
         return eval_piecewise(self.colour_positions, self.colour_values, u, channels=3)
 

@@ -95,6 +95,9 @@ class ThreeColourTransfer(TransferFunction):
         if not (isinstance(m, (int, float)) and 0.0 <= m <= 1.0):
             raise ValueError(f"{self.plugin}: mid_position = {m} is invalid: expected a value in [0, 1]")
 
+    def colour_breakpoints(self):
+        return np.array([float(dr.slice(self.mid_position))])
+
     def eval_colour(self, u, active=True):
         return eval_three_colour(self.low, self.mid, self.high, self.mid_position, u)
 

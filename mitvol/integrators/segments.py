@@ -1,0 +1,180 @@
+"""What the marcher needs of a scene's volumes: their boundaries, the segments a ray
+spends inside them, where each step ends, and the media sampled there.
+
+A *volume* is a shape with an ``interior`` medium: usually a ``cube`` (an oriented
+box, intersected by the slab test in its local frame), else any closed shape
+(intersected by Mitsuba). Along a ray each volume gives one segment
+``[t_enter, t_exit]``; the march runs over their union, in ``u = t - t_begin``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from ..geometry import box_edge_lengths, slab_intersect
+from ..media import as_ea_medium
+
+
+def distance_to_hit(ray: mi.Ray3f, si: mi.SurfaceInteraction3f):
+    """Distance along ``ray`` to the tangent plane at ``si`` (an intersection found by
+    another ray).
+
+    Mitsuba's hit positions can be off by 1e-5 *within* the surface (they are
+    rebuilt from surface parameters); the tangent plane is not, so the distance to
+    it is accurate. Grazing hits fall back to the projection onto the ray.
+    """
+    cos = dr.dot(ray.d, si.n)
+    along_normal = dr.dot(si.p - ray.o, si.n) / cos
+    return dr.select(dr.abs(cos) > 1e-3, along_normal, dr.dot(si.p - ray.o, ray.d))
+
+
+def is_null(shape) -> bool:
+    """Whether ``shape`` is an invisible boundary (a ``null`` BSDF)."""
+    bsdf = shape.bsdf()
+    return bsdf is not None and mi.has_flag(bsdf.flags(), mi.BSDFFlags.Null)
+
+
+def colour_to_spectrum(c):
+    """An RGB colour in the active variant's ``Spectrum``: itself in RGB variants,
+    its luminance in monochrome ones."""
+    if mi.is_rgb:
+        return mi.Spectrum(c)
+    return mi.Spectrum(mi.luminance(mi.Color3f(c)))
+
+
+class Volume:
+    """One medium-filled shape of the scene, with what the marcher needs to enter it
+    and, where known, which parts of it are empty.
+
+    ``medium`` is the shape's medium behind the emission–absorption interface
+    (:mod:`mitvol.media.protocol`); ``bricks`` its empty-space bricks in the box's
+    frame (None: every step is sampled); ``diagonal`` the longest chord a ray can
+    take through it; ``default_step`` half its smallest voxel (inf without a grid).
+    """
+
+    def __init__(self, shape, medium, to_world: np.ndarray | None, boundary=None, skip: bool = False):
+        self.shape = shape
+        self.medium = medium
+        self.to_world = to_world
+        if to_world is not None:
+            # Opaque so that moving the box re-uses the compiled kernel.
+            self.to_local = mi.Transform4f(np.linalg.inv(to_world).astype(np.float32))
+            dr.make_opaque(self.to_local)
+            extent = box_edge_lengths(to_world)
+            m = np.asarray(to_world, np.float64)[:3, :3]
+            self.diagonal = max(float(np.linalg.norm(m @ np.array([sx, sy, 1.0]) * 2.0))
+                                for sx in (-1.0, 1.0) for sy in (-1.0, 1.0))
+        else:
+            # Any other closed boundary: the shape's own intersection, in a scene of its own.
+            self.boundary = boundary
+            bb = shape.bbox()
+            extent = np.array(bb.max - bb.min, np.float64).ravel()
+            self.diagonal = float(np.linalg.norm(extent))
+        self.bricks = medium.brick_grid(to_world) if skip and to_world is not None else None
+        self.grey = medium.grey
+        res = medium.voxel_resolution()
+        self.default_step = (math.inf if res is None else
+                             0.5 * float(np.min(extent / np.asarray(res, np.float64))))
+
+    def interval(self, ray: mi.Ray3f, active: mi.Bool):
+        """``(hit, t_enter, t_exit)`` of ``ray`` through the volume's boundary."""
+        if self.to_world is not None:
+            return slab_intersect(self.to_local @ ray.o, self.to_local @ ray.d)
+        si = self.boundary.ray_intersect(ray, active)
+        entering = dr.dot(si.n, ray.d) < 0.0
+        # The exit is found from beyond the shape, looking back: a ray spawned on the
+        # surface itself loses three digits (its origin sits on the root it must skip).
+        # For a non-convex shape this spans first entry to last exit.
+        far = si.t + 2.0 * self.diagonal
+        back = mi.Ray3f(ray(far), -ray.d)
+        si_back = self.boundary.ray_intersect(back, active & si.is_valid() & entering)
+        t_enter = dr.select(entering, si.t, -math.inf)
+        t_exit = dr.select(entering, distance_to_hit(ray, si_back), si.t)
+        hit = si.is_valid() & (~entering | si_back.is_valid())
+        return hit, t_enter, t_exit
+
+
+def scene_volumes(scene, cube_to_world, boundaries: dict, wrappers: dict, skip: bool) -> list[Volume]:
+    """The volumes of ``scene``: its shapes with an interior medium. ``boundaries``
+    keeps a one-shape scene per non-box shape, ``wrappers`` the interface of each
+    Mitsuba medium (with their caches), across renders."""
+    volumes = []
+    for shape in scene.shapes():
+        medium = shape.interior_medium()
+        if medium is None:
+            continue
+        ea = as_ea_medium(medium, wrappers, shape.id())
+        if hasattr(ea, "prepare"):
+            ea.prepare()
+        to_world = cube_to_world(shape)
+        boundary = None
+        if to_world is None:
+            if id(shape) not in boundaries:
+                boundaries[id(shape)] = mi.load_dict({"type": "scene", "boundary": shape})
+            boundary = boundaries[id(shape)]
+        volumes.append(Volume(shape, ea, to_world, boundary, skip))
+    return volumes
+
+
+def segments(volumes, ray: mi.Ray3f, active: mi.Bool, t_surface):
+    """Each volume's ``[t_enter, t_exit]`` along ``ray`` clipped to ``[0, t_surface]``
+    (``inf, inf`` where it is missed), and the union's ``t_begin``, ``t_end``."""
+    t0s, t1s = [], []
+    for v in volumes:
+        hit, t0, t1 = v.interval(ray, active)
+        t0 = dr.maximum(t0, 0.0)
+        t1 = dr.minimum(t1, t_surface)
+        hit &= active & (t0 < t1)
+        t0s.append(dr.select(hit, t0, math.inf))
+        t1s.append(dr.select(hit, t1, math.inf))
+    t_begin = t0s[0]
+    t_end = dr.select(t1s[0] < math.inf, t1s[0], -math.inf)
+    for t0, t1 in zip(t0s[1:], t1s[1:]):
+        t_begin = dr.minimum(t_begin, t0)
+        t_end = dr.maximum(t_end, dr.select(t1 < math.inf, t1, -math.inf))
+    return t0s, t1s, t_begin, t_end
+
+
+def step_end(u, u_seg, k, Δt, u_end, u0s, u1s):
+    """Where the step that starts at ``u`` ends: a full step ``u_seg + (k + 1)·Δt``,
+    cut at the next entry or exit of a volume (an *event*); across a gap between
+    volumes, the next entry. Returns ``(u_b, u_event, in_any)``."""
+    if len(u0s) == 1:
+        # One volume spans the whole march [0, u_end): no other event, never a gap.
+        u_event, in_any = u_end, mi.Bool(True)
+    else:
+        u_event = mi.Float(u_end)
+        in_any = mi.Bool(False)
+        for u0, u1 in zip(u0s, u1s):
+            u_event = dr.minimum(u_event, dr.select(u0 > u, u0, dr.select(u1 > u, u1, math.inf)))
+            in_any |= (u0 <= u) & (u < u1)
+    u_b = dr.select(in_any, dr.minimum(u_seg + (k + 1.0) * Δt, u_event), u_event)
+    u_b = dr.select(u_b > u, u_b, u_event)    # Δt below float32 resolution here
+    return u_b, u_event, in_any
+
+
+def _sample(medium, p, ctx, active, grey):
+    σ, c = medium.eval_ea(p, ctx, active)
+    return (mi.Float(σ) if grey else mi.Spectrum(σ)), colour_to_spectrum(c)
+
+
+def sample_media(volumes, u0s, u1s, p, u, ctx, active, grey):
+    """Extinction and colour at ``p`` of the volumes whose segment holds ``u``: the
+    extinctions add, the colours mix weighted by extinction. With ``grey`` the
+    extinction is one ``Float`` for all channels."""
+    if len(volumes) == 1:
+        σ, c = _sample(volumes[0].medium, p, ctx, active, grey)
+        return dr.select(active, σ, 0.0), c
+    σ = mi.Float(0.0) if grey else mi.Spectrum(0.0)
+    σc = mi.Spectrum(0.0)
+    for v, u0, u1 in zip(volumes, u0s, u1s):
+        inside = active & (u0 <= u) & (u < u1)
+        σ_v, c_v = _sample(v.medium, p, ctx, inside, grey)
+        σ_v = dr.select(inside, σ_v, 0.0)
+        σ += σ_v
+        σc += σ_v * c_v
+    return σ, dr.select(σ > 0.0, σc / σ, 0.0)

@@ -1,0 +1,99 @@
+"""The emission–absorption interface: everything the marcher asks of a medium.
+
+The ``raymarch`` integrator talks to media through this interface alone. mitvol's
+own media (``classified``) implement it themselves; Mitsuba's media
+(``homogeneous``, ``heterogeneous``) are wrapped by
+:class:`~mitvol.media.mitsuba_media.MitsubaMedium`. :func:`as_ea_medium` gives
+either. A new medium implements :class:`EAMedium` and is a ``mi.Medium`` too
+(absorbing, albedo 0), so that ``volpath`` renders its transmittance.
+
+==============================  ===============================================================
+member                          what
+==============================  ===============================================================
+``grey``                        the extinction is the same in every channel: the marcher
+                                composites one transmittance (a third of the work)
+``eval_ea(p, ctx, active)``     ``(σ, c)``: extinction (``Float`` if grey, else a spectrum)
+                                and emitted colour (``Color3f``) at world points ``p``
+``voxel_resolution()``          ``(nx, ny, nz)`` of the grid behind the medium, or None: the
+                                default step is half the smallest voxel
+``brick_grid(box_to_world)``    a :class:`~mitvol.skipping.BrickGrid` of the bricks whose
+                                extinction is zero, in the frame of the box
+                                ``box_to_world·[-1, 1]³``; None where the grid does not fill
+                                that box or has no voxels (every step is then sampled)
+``eval_value(p, active)``       the scalar field the medium is built on (normalised intensity
+                                ``u`` of ``classified``; the extinction of Mitsuba's media):
+                                what projection modes (MIP, average) and iso-surfaces see
+``eval_value_gradient(p, …)``   ``(value, ∇value)`` in world units (shading, iso normals)
+``value_ranges(box_to_world)``  per brick (z, y, x), ``(low, high)`` numpy bounds of
+                                ``eval_value`` over the brick's trilinear footprint (skipping
+                                in any mode), or None as for ``brick_grid``
+``breakpoints()``               the values of ``eval_value`` where the classification's
+                                pieces meet (a transfer function's control points), sorted:
+                                between two, ``σ`` and ``c`` are polynomials of the value
+                                (exact segment integration); empty for a linear medium
+``read_brick(index, halo)``     numpy voxels of brick ``index = (bz, by, bx)`` of
+                                ``BRICK_SIZE³`` with ``halo`` voxels around it (clamped to
+                                the grid), the raw data: a piece for distributed rendering
+==============================  ===============================================================
+
+``ctx`` is an :class:`EAContext`: what a medium may need beyond the point.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+from .mitsuba_media import MitsubaMedium
+
+
+class EAContext:
+    """What the marcher knows at a sample besides its position.
+
+    ``wo``: unit direction from the sample towards the ray origin (the viewer);
+    ``wavelengths``: the ray's wavelengths; ``scene``: the scene being rendered;
+    ``lights``: the scene's lights as prepared once per render by the integrator.
+    Built at trace time: a medium that ignores it compiles to the same kernel.
+    """
+
+    def __init__(self, wo, wavelengths, scene=None, lights=None):
+        self.wo = wo
+        self.wavelengths = wavelengths
+        self.scene = scene
+        self.lights = lights
+
+
+@runtime_checkable
+class EAMedium(Protocol):
+    """The emission–absorption interface (see the module's table)."""
+
+    @property
+    def grey(self) -> bool: ...
+
+    def eval_ea(self, p, ctx: EAContext, active): ...
+
+    def voxel_resolution(self): ...
+
+    def brick_grid(self, box_to_world): ...
+
+    def eval_value(self, p, active=True): ...
+
+    def eval_value_gradient(self, p, active=True): ...
+
+    def value_ranges(self, box_to_world): ...
+
+    def breakpoints(self): ...
+
+    def read_brick(self, index, halo: int = 1): ...
+
+
+def as_ea_medium(medium, wrappers: dict | None = None, name: str = "") -> EAMedium:
+    """``medium`` as the marcher sees it: mitvol's media as they are, Mitsuba's
+    wrapped (one wrapper per medium in ``wrappers``, which keeps their caches;
+    ``name`` names the shape in the wrapper's warnings)."""
+    if isinstance(medium, EAMedium):
+        return medium
+    if wrappers is None:
+        return MitsubaMedium(medium, name)
+    if id(medium) not in wrappers:
+        wrappers[id(medium)] = MitsubaMedium(medium, name)
+    return wrappers[id(medium)]
