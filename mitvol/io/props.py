@@ -31,7 +31,7 @@ import re
 import mitsuba as mi
 import numpy as np
 
-from . import format_of
+from . import format_of, shipped
 
 #: The read options a plugin may forward, and how each is parsed.
 _STRING_OPTIONS = ("dtype", "byte_order")
@@ -62,8 +62,7 @@ def read_request(props: mi.Properties, plugin: str):
         raise ValueError(f'{plugin}: exactly one of "filename" (a .raw, .nrrd, .nhdr, .vol, .npy, '
                          '.nii or .nii.gz file) and "dataset" (see mitvol.datasets) is required')
     if "dataset" in props:
-        from .. import datasets
-        path = datasets.path(str(props["dataset"]))
+        path = shipped.path(str(props["dataset"]))
     else:
         name = str(props["filename"])
         path = str(mi.file_resolver().resolve(name))
