@@ -5,7 +5,7 @@
     <default name="spp" value="1"/>
     <default name="res" value="256"/>
 
-    <integrator type="raymarch">
+    <integrator type="raymarch" id="integrator">
         <boolean name="jitter" value="false"/>
     </integrator>
 

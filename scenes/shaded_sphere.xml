@@ -7,7 +7,7 @@
     <default name="spp" value="4"/>
     <default name="res" value="256"/>
 
-    <integrator type="raymarch">
+    <integrator type="raymarch" id="integrator">
         <float name="step_size" value="0.005"/>
         <boolean name="jitter" value="false"/>
     </integrator>

@@ -7,7 +7,7 @@
     <default name="res" value="256"/>
     <default name="integrator" value="raymarch"/>
 
-    <integrator type="$integrator">
+    <integrator type="$integrator" id="integrator">
         <boolean name="jitter" value="false"/>
     </integrator>
 

@@ -7,7 +7,7 @@
     <default name="spp" value="4"/>
     <default name="res" value="256"/>
 
-    <integrator type="$integrator">
+    <integrator type="$integrator" id="integrator">
         <integer name="max_depth" value="1000"/>
     </integrator>
 
