@@ -16,6 +16,12 @@ import math
 
 import drjit as dr
 
+#: The largest per-sample opacity an alpha-unit transfer function may reach: ``α = 1``
+#: would be an infinite extinction (``-ln(1 - α)``). This bound gives
+#: ``σ·Δt₀ ≈ 16``, a transmittance of 1e-7 per sample: opaque to every pixel (two
+#: float32 ulps below 1).
+MAX_SAMPLE_OPACITY = 1.0 - 1e-7
+
 
 def step_opacity(tau):
     """``α = 1 - exp(-τ)`` without the cancellation of float32 at small ``τ``.
@@ -62,5 +68,5 @@ def opacity_correction(alpha, dt, dt0):
 
 def alpha_to_extinction(alpha, dt0):
     """The extinction ``σ = -ln(1 - α)/Δt₀`` of a per-sample opacity ``α`` at step ``Δt₀``
-    (``α = 1`` is clamped to ``1 - 1e-7`` so that ``σ`` stays finite)."""
-    return -dr.log(1.0 - dr.minimum(alpha, 1.0 - 1e-7)) * (1.0 / dt0)
+    (``α`` is clamped to :data:`MAX_SAMPLE_OPACITY` so that ``σ`` stays finite)."""
+    return -dr.log(1.0 - dr.minimum(alpha, MAX_SAMPLE_OPACITY)) * (1.0 / dt0)

@@ -381,7 +381,7 @@ def test_classified_agrees_with_an_adaptive_ode_solve():
         def rhs(t, y):
             s = R.grid_interpolate(medium.data, medium.grid_to_world, (o[i] + t * d[i])[None])[0, 0]
             sig = medium.scale * medium.tf.opacity(s)
-            return np.concatenate([[sig], np.exp(-y[0]) * sig * medium.tf.color(s)])
+            return np.concatenate([[sig], np.exp(-y[0]) * sig * medium.tf.colour(s)])
         sol = solve_ivp(rhs, (t0[i], t1[i]), np.zeros(4), method="DOP853", rtol=1e-13, atol=1e-15)
         tau, emitted = sol.y[0, -1], sol.y[1:, -1]
         assert abs(res.tau[i, 0] - tau) < 1e-9
@@ -410,7 +410,7 @@ def test_implicit_medium_reproduces_a_smooth_grid_field():
     tf = R.TransferFunction([0.0, 1.0], [0.0, 3.0], [0.0, 1.0], [[1, 0, 0], [0, 0, 1]])
     grid = R.ClassifiedMedium(data, box, tf, (0.0, 1.0), 1.0, gw)
     field = lambda p: R.grid_interpolate(data, gw, p)                         # noqa: E731
-    implicit = R.ImplicitMedium(box, lambda p: 3.0 * field(p), lambda p: tf.color(field(p)), panels=3)
+    implicit = R.ImplicitMedium(box, lambda p: 3.0 * field(p), lambda p: tf.colour(field(p)), panels=3)
     o, d = rays_at_box(box, 400, rng)
     a, b = R.integrate(grid, o, d, BG), R.integrate(implicit, o, d, BG)
     assert np.abs(a.L - b.L).max() < 1e-13
@@ -427,7 +427,7 @@ def test_bad_input_is_refused_with_the_parameter_named():
         R.integrate(medium, o, d[:1])
     with pytest.raises(ValueError, match="opacity_x .*non-decreasing"):
         R.TransferFunction([0.5, 0.2], [0, 1], [0.0], [[0, 0, 0]])
-    with pytest.raises(ValueError, match="color_y.shape"):
+    with pytest.raises(ValueError, match="colour_y.shape"):
         R.TransferFunction([0.0], [1.0], [0.0, 1.0], [[0, 0, 0]])
     with pytest.raises(ValueError, match="opacity_y .*>= 0"):
         R.TransferFunction([0.0], [-1.0], [0.0], [[0, 0, 0]])

@@ -31,7 +31,7 @@ class TransferFunction:
     """A piecewise-linear transfer function on normalised intensity ``s``.
 
     ``opacity_x``/``opacity_y``: control points of the opacity (``K`` positions,
-    non-decreasing, and values ≥ 0); ``color_x``/``color_y``: of the colour (``M``
+    non-decreasing, and values ≥ 0); ``colour_x``/``colour_y``: of the colour (``M``
     positions, ``(M, 3)`` RGB values). Linear between control points and clamped to
     the end values outside them, as ``np.interp``. Two control points at the same
     position make a step.
@@ -39,15 +39,15 @@ class TransferFunction:
 
     opacity_x: np.ndarray
     opacity_y: np.ndarray
-    color_x: np.ndarray
-    color_y: np.ndarray
+    colour_x: np.ndarray
+    colour_y: np.ndarray
 
     def __post_init__(self):
         ox, oy = self._points("opacity", self.opacity_x, self.opacity_y, 1)
-        cx, cy = self._points("color", self.color_x, self.color_y, 3)
+        cx, cy = self._points("colour", self.colour_x, self.colour_y, 3)
         if np.any(oy < 0.0):
             _fail("opacity_y", oy.tolist(), "values >= 0")
-        for name, value in (("opacity_x", ox), ("opacity_y", oy), ("color_x", cx), ("color_y", cy)):
+        for name, value in (("opacity_x", ox), ("opacity_y", oy), ("colour_x", cx), ("colour_y", cy)):
             value.setflags(write=False)
             object.__setattr__(self, name, value)
 
@@ -71,13 +71,13 @@ class TransferFunction:
     def opacity(self, s) -> np.ndarray:
         return np.interp(s, self.opacity_x, self.opacity_y)
 
-    def color(self, s) -> np.ndarray:
+    def colour(self, s) -> np.ndarray:
         s = np.asarray(s, np.float64)
-        return np.stack([np.interp(s, self.color_x, self.color_y[:, k]) for k in range(3)], axis=-1)
+        return np.stack([np.interp(s, self.colour_x, self.colour_y[:, k]) for k in range(3)], axis=-1)
 
     def levels(self) -> np.ndarray:
         """All control-point positions, sorted and unique: where the TF may kink."""
-        return np.unique(np.concatenate([self.opacity_x, self.color_x]))
+        return np.unique(np.concatenate([self.opacity_x, self.colour_x]))
 
     def segments(self):
         """Affine pieces between consecutive :meth:`levels` (and the two clamped ends):
@@ -92,11 +92,11 @@ class TransferFunction:
         p = lo + (hi - lo) / 3.0
         q = lo + 2.0 * (hi - lo) / 3.0
         b_op = (self.opacity(q) - self.opacity(p)) / (q - p)
-        b_c = (self.color(q) - self.color(p)) / (q - p)[:, None]
+        b_c = (self.colour(q) - self.colour(p)) / (q - p)[:, None]
         b_op[[0, -1]] = 0.0
         b_c[[0, -1]] = 0.0
         a_op = self.opacity(p) - b_op * p
-        a_c = self.color(p) - b_c * p[:, None]
+        a_c = self.colour(p) - b_c * p[:, None]
         return a_op, b_op, a_c, b_c
 
 

@@ -85,7 +85,7 @@ def integrate(medium, origins, directions, background=0.0, t_max=None, *,
 
     if isinstance(medium, HomogeneousMedium):
         tau = medium.sigma[None, :] * (t1 - t0)[:, None]
-        emitted = -np.expm1(-tau) * medium.color
+        emitted = -np.expm1(-tau) * medium.colour
     else:
         tau = np.zeros((n, 3))
         emitted = np.zeros((n, 3))
@@ -111,7 +111,7 @@ def _chunk_grid(medium, o, d, t0, t1, order, tau_max):
     tau_piece = np.maximum(h[:, None] * _polyint(sigma).sum(-1), 0.0)            # (P, K)
     tau = _per_ray_sum(ray, np.broadcast_to(tau_piece, (len(h), 3)), len(o))
     # Constant colour: ∫ T σ c = c (1 - T) exactly, per channel.
-    return tau, -np.expm1(-tau) * medium.color
+    return tau, -np.expm1(-tau) * medium.colour
 
 
 def _chunk_classified(medium, o, d, t0, t1, order, tau_max):
@@ -129,9 +129,9 @@ def _chunk_classified(medium, o, d, t0, t1, order, tau_max):
     a_op, b_op, a_c, b_c = medium.tf.segments()
     sigma = medium.scale * (b_op[seg, None] * s_sub)
     sigma[:, 0] += medium.scale * a_op[seg]
-    color = b_c[seg][:, :, None] * s_sub[:, None, :]                             # (S, 3, 4)
-    color[:, :, 0] += a_c[seg]
-    return _emission(ray[piece], h, sigma[:, None, :], color, len(o), order, tau_max)
+    colour = b_c[seg][:, :, None] * s_sub[:, None, :]                             # (S, 3, 4)
+    colour[:, :, 0] += a_c[seg]
+    return _emission(ray[piece], h, sigma[:, None, :], colour, len(o), order, tau_max)
 
 
 def _chunk_implicit(medium, o, d, t0, t1, order, tau_max):
@@ -149,9 +149,9 @@ def _chunk_implicit(medium, o, d, t0, t1, order, tau_max):
     tau_before = np.cumsum(tau_panel, axis=1) - tau_panel                       # exclusive
     tau_node = tau_before[:, :, None, :] + h[:, None, None, None] * np.einsum("iq,rmqk->rmik", S, sig)
     tau = np.broadcast_to(tau_panel.sum(axis=1), (n, 3))
-    if medium.color is None:
+    if medium.colour is None:
         return tau, np.zeros((n, 3))
-    col = _channels(medium.color(p.reshape(-1, 3)), p.shape[0] * m * order, "color(p)", want=3)
+    col = _channels(medium.colour(p.reshape(-1, 3)), p.shape[0] * m * order, "colour(p)", want=3)
     col = col.reshape(n, m, order, 3)
     integrand = np.exp(-tau_node) * sig * col
     return tau, h[:, None] * np.einsum("q,rmqk->rk", w, integrand)

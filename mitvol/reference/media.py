@@ -33,11 +33,11 @@ from .geometry import default_grid_to_world
 
 @dataclass(frozen=True)
 class HomogeneousMedium:
-    """Constant extinction ``sigma`` (scalar or RGB) and colour ``color`` in a box."""
+    """Constant extinction ``sigma`` (scalar or RGB) and colour ``colour`` in a box."""
 
     to_world: np.ndarray
     sigma: float | np.ndarray
-    color: float | np.ndarray = 0.0
+    colour: float | np.ndarray = 0.0
 
     def __post_init__(self):
         object.__setattr__(self, "to_world", _affine(self.to_world, "to_world"))
@@ -45,7 +45,7 @@ class HomogeneousMedium:
         if sigma.shape not in ((), (1,), (3,)) or not np.all(np.isfinite(sigma)) or np.any(sigma < 0):
             _fail("sigma", self.sigma, "a finite scalar or RGB triple >= 0")
         object.__setattr__(self, "sigma", np.broadcast_to(sigma.reshape(-1), (3,)).copy())
-        object.__setattr__(self, "color", _rgb(self.color, "color"))
+        object.__setattr__(self, "colour", _rgb(self.colour, "colour"))
 
 
 @dataclass(frozen=True)
@@ -54,13 +54,13 @@ class GridMedium:
 
     ``data``: ``(Z, Y, X)`` or ``(Z, Y, X, C)`` with ``C`` in {1, 3} (per-channel σ),
     values ≥ 0. ``to_world``: the box; ``grid_to_world``: the grid's own (default: it
-    fills the box). ``color`` is the emitted colour (0: absorbing only, as Mitsuba's).
+    fills the box). ``colour`` is the emitted colour (0: absorbing only, as Mitsuba's).
     """
 
     data: np.ndarray
     to_world: np.ndarray
     scale: float = 1.0
-    color: float | np.ndarray = 0.0
+    colour: float | np.ndarray = 0.0
     grid_to_world: np.ndarray | None = None
 
     def __post_init__(self):
@@ -71,7 +71,7 @@ class GridMedium:
             _fail("min(data)", float(data.min()), "values >= 0 (σ is an extinction)")
         _init_grid_frames(self)
         object.__setattr__(self, "data", data)
-        object.__setattr__(self, "color", _rgb(self.color, "color"))
+        object.__setattr__(self, "colour", _rgb(self.colour, "colour"))
 
 
 @dataclass(frozen=True)
@@ -79,7 +79,7 @@ class ClassifiedMedium:
     """An intensity grid classified by a transfer function.
 
     ``s = (gridvolume(p) - data_range[0]) / (data_range[1] - data_range[0])``,
-    ``σ = scale · tf.opacity(s)``, ``c = tf.color(s)``. ``data`` is ``(Z, Y, X)`` (or with
+    ``σ = scale · tf.opacity(s)``, ``c = tf.colour(s)``. ``data`` is ``(Z, Y, X)`` (or with
     one channel), ``to_world`` the box, ``grid_to_world`` the grid's (default: fills the box).
     """
 
@@ -107,7 +107,7 @@ class ClassifiedMedium:
 @dataclass(frozen=True)
 class ImplicitMedium:
     """Analytic fields in a box: ``sigma(p)`` → ``(M,)`` (or ``(M, 3)`` per channel) and
-    optionally ``color(p)`` → ``(M, 3)``, for world points ``p`` of shape ``(M, 3)``.
+    optionally ``colour(p)`` → ``(M, 3)``, for world points ``p`` of shape ``(M, 3)``.
 
     The chord is cut into ``panels`` equal pieces integrated spectrally (see the module
     docstring); raise ``panels`` until the result stops changing.
@@ -115,15 +115,15 @@ class ImplicitMedium:
 
     to_world: np.ndarray
     sigma: Callable[[np.ndarray], np.ndarray]
-    color: Callable[[np.ndarray], np.ndarray] | None = None
+    colour: Callable[[np.ndarray], np.ndarray] | None = None
     panels: int = 64
 
     def __post_init__(self):
         object.__setattr__(self, "to_world", _affine(self.to_world, "to_world"))
         if not callable(self.sigma):
             _fail("sigma", type(self.sigma).__name__, "a callable sigma(p)")
-        if self.color is not None and not callable(self.color):
-            _fail("color", type(self.color).__name__, "a callable color(p) or None")
+        if self.colour is not None and not callable(self.colour):
+            _fail("colour", type(self.colour).__name__, "a callable colour(p) or None")
         if not (isinstance(self.panels, (int, np.integer)) and self.panels >= 1):
             _fail("panels", self.panels, "an integer >= 1")
 

@@ -62,7 +62,7 @@ def _spectral_integration(order: int) -> np.ndarray:
     return 0.5 * integ @ coeff                                    # the 1/2 maps [-1, 1] to [0, 1]
 
 
-def _emission(ray, h, sigma, color, n, order, tau_max):
+def _emission(ray, h, sigma, colour, n, order, tau_max):
     """``τ`` and ``∫ T σ c`` per ray from ordered sub-intervals with cubic ``σ``
     (``(S, K, 4)``) and colour (``(S, 3, 4)``) in ``y ∈ [0, 1]``, lengths ``h``."""
     Q = _polyint(sigma)                                                        # (S, K, 5)
@@ -83,7 +83,7 @@ def _emission(ray, h, sigma, color, n, order, tau_max):
     yy = y[:, None, :]
     T = np.exp(-(tau_before[sub_id][:, :, None] + h[sub_id, None, None] * _polyval(Q[sub_id][:, :, None, :], yy)))
     sig = _polyval(sigma[sub_id][:, :, None, :], yy)                            # (P, K, q)
-    col = _polyval(color[sub_id][:, :, None, :], yy)                            # (P, 3, q)
+    col = _polyval(colour[sub_id][:, :, None, :], yy)                            # (P, 3, q)
     integrand = T * sig * col
     part_sum = (h[sub_id] * y_end[sub] / parts[sub])[:, None] * (integrand @ w)  # (P, 3)
     return tau, _per_ray_sum(ray[sub_id], part_sum, n)

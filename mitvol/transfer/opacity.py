@@ -16,7 +16,8 @@ depending on ``opacity_unit``:
     the extinction ``σ = -ln(1 - α)/Δt₀``, so that a step ``Δt`` gets the corrected
     opacity ``α' = 1 - (1 - α)^(Δt/Δt₀)`` (opacity correction): the image no longer
     changes with the step size, and at ``Δt = Δt₀`` each sample has opacity ``α``.
-    ``α = 1`` (opaque) is clamped to ``1 - 1e-7`` so that ``σ`` stays finite.
+    ``α = 1`` (opaque) is clamped to ``MAX_SAMPLE_OPACITY`` (``1 - 1e-7``,
+    :mod:`mitvol.compositing`) so that ``σ`` stays finite.
 
 The medium multiplies the result by its ``scale``.
 """
@@ -29,7 +30,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..compositing import alpha_to_extinction
+from ..compositing import MAX_SAMPLE_OPACITY, alpha_to_extinction
 from .points import check_points, eval_piecewise, max_piecewise, parse_points
 
 UNITS = ("extinction", "alpha")
@@ -107,7 +108,7 @@ class OpacityFunction:
         if self.unit == "alpha":
             # as alpha_to_extinction, in float64 (σ grows with α: the bound carries over)
             dt0 = float(dr.slice(self.unit_distance))
-            value = -np.log1p(-np.minimum(value, 1.0 - 1e-7)) / dt0
+            value = -np.log1p(-np.minimum(value, MAX_SAMPLE_OPACITY)) / dt0
         return float(value) if np.ndim(value) == 0 else value
 
     # ------------------------------------------------------------------ parameters
