@@ -110,6 +110,13 @@ class BrickGrid:
         self.fraction = float(occupied.mean())
         dr.make_opaque(self.distance)
 
+    @staticmethod
+    def local_ray(to_local, o, d):
+        """The march's ray in the box's frame: ``(o_local, d_local, 1/d_local)`` (the
+        reciprocal once per ray, not per step)."""
+        d_local = to_local @ d
+        return to_local @ o, d_local, 1.0 / d_local
+
     def brick_of(self, p_local):
         """Integer brick coordinates of local points ``p_local`` ∈ [-1, 1]³ (clamped)."""
         res = mi.Vector3f(*self.res)
@@ -136,8 +143,7 @@ class BrickGrid:
 
 
 @dr.syntax
-def leap(bricks: BrickGrid, o_local, d_local, inv_d_local, u_s, u_seg, k, Δt, inv_Δt, ξ, u_b, u_event,
-         active, in_any):
+def leap(bricks: BrickGrid, ray_local, u_s, u_seg, k, Δt, inv_Δt, ξ, u_b, u_event, active, in_any):
     """The empty-space leap of a step sampled at ``u_s`` (the marcher's ``u``, along
     the local ray ``o_local + u·d_local``): if that sample lies in an empty brick,
     this step and every later one sampled inside the empty cube of bricks around it
@@ -145,9 +151,11 @@ def leap(bricks: BrickGrid, o_local, d_local, inv_d_local, u_s, u_seg, k, Δt, i
 
     Steps stay on the lattice ``u_seg + (k + ξ)·Δt`` of their segment, so the
     samples after the leap are bit for bit the ones a march without it takes.
-    Returns ``(skip, u_b, k)``: whether this step is skipped, and the step's new end
-    and count. A symbolic branch: packets in occupied space pass the leap by.
+    ``ray_local`` is :meth:`BrickGrid.local_ray`. Returns ``(skip, u_b, k)``: whether
+    this step is skipped, and the step's new end and count. A symbolic branch:
+    packets in occupied space pass the leap by.
     """
+    o_local, d_local, inv_d_local = ray_local
     p_local = o_local + u_s * d_local
     brick = bricks.brick_of(p_local)
     reach = bricks.empty_reach(brick, active)

@@ -69,7 +69,9 @@ class RayMarchIntegrator(RBIntegrator):
      * - max_depth, rr_depth
        - |int|
        - Accepted and ignored (there are no bounces to count), so that a scene file
-         written for ``volpath`` runs unchanged.
+         written for ``volpath`` runs unchanged. ``samples_per_pass``, ``timeout``
+         and ``block_size`` are read by Mitsuba's integrator base class and ignored,
+         as by Mitsuba's own Python integrators (``prb``, ``prbvolpath``).
      * - (nested)
        - |integrator|
        - Renders what the ray reaches behind the volumes, attenuated by their
@@ -286,6 +288,20 @@ class RayMarchIntegrator(RBIntegrator):
         σ, c = sample_media(volumes, u0s, u1s, p, u, ctx, active, grey)
         return step_terms(T, σ, c, Δ)
 
+    @staticmethod
+    def replay_step(mode, Le, T_step, L, δL, march):
+        """Radiative backpropagation of one step: ``L`` holds what the rest of the ray
+        adds; the step's parameters act on its own emission ``Le`` and, through its
+        transmittance ``T_step``, on all behind it. Returns the updated ``(L, δL)``."""
+        L = L - dr.detach(Le)
+        Lo = Le + L * T_step / dr.detach(T_step)
+        Lo = dr.select(march & dr.isfinite(Lo), Lo, 0.0)
+        if mode == dr.ADMode.Backward:
+            dr.backward_from(δL * Lo)
+        else:
+            δL = δL + dr.forward_to(Lo)
+        return L, δL
+
     @dr.syntax
     def sample(self,
                mode: dr.ADMode,
@@ -313,16 +329,8 @@ class RayMarchIntegrator(RBIntegrator):
 
         # -------- Segments: each volume's [t_enter, t_exit] clipped to [0, t_surface]
 
-        t0s, t1s, t_begin, t_end = segments(volumes, ray, active, t_surface)
-        march = active & (t_begin < t_end)
-
-        # March in u = t - t_begin from an origin re-based at the first entry, so that
-        # float32 keeps its precision for volumes far from the ray origin.
-        t_begin = dr.select(march, t_begin, 0.0)
-        o = ray(t_begin)
-        u0s = [t0 - t_begin for t0 in t0s]
-        u1s = [t1 - t_begin for t1 in t1s]
-        u_end = dr.select(march, t_end - t_begin, 0.0)
+        # Marched in u = t - t_begin from the origin o re-based at the first entry
+        march, t_begin, o, u0s, u1s, u_end = segments(volumes, ray, active, t_surface)
 
         # --------------------- Configure loop state ----------------------
 
@@ -344,9 +352,7 @@ class RayMarchIntegrator(RBIntegrator):
         # Empty-space skipping, where the scene's one volume knows its empty bricks.
         # Not in the differential phase: zero density still has a gradient.
         bricks = volumes[0].bricks if len(volumes) == 1 and primal else None
-        o_local = volumes[0].to_local @ o if bricks is not None else None
-        d_local = volumes[0].to_local @ ray.d if bricks is not None else None
-        inv_d_local = 1.0 / d_local if bricks is not None else None
+        ray_local = bricks.local_ray(volumes[0].to_local, o, ray.d) if bricks is not None else None
         inv_Δt = 1.0 / Δt
 
         while dr.hint(march, label="raymarch"):
@@ -361,8 +367,8 @@ class RayMarchIntegrator(RBIntegrator):
 
             skip = mi.Bool(False)
             if dr.hint(bricks is not None, mode="scalar"):
-                skip, u_b, k = leap(bricks, o_local, d_local, inv_d_local, u_s, u_seg, k, Δt, inv_Δt, ξ,
-                                    u_b, u_event, march, in_any)
+                skip, u_b, k = leap(bricks, ray_local, u_s, u_seg, k, Δt, inv_Δt, ξ, u_b, u_event,
+                                    march, in_any)
 
             # ----------- Sample the media: the step's emission and transmittance
 
@@ -377,17 +383,9 @@ class RayMarchIntegrator(RBIntegrator):
             # ----------- Differential phase (radiative backpropagation) ---------
 
             else:
-                # L holds what the rest of the ray adds; the step's parameters act on
-                # its own emission and, through its transmittance, on all behind it.
                 with dr.resume_grad():
                     Le, T_step = self.step_contribution(volumes, u0s, u1s, p, u, ctx, sampled, grey, T, Δ)
-                    L -= dr.detach(Le)
-                    Lo = Le + L * T_step / dr.detach(T_step)
-                    Lo = dr.select(march & dr.isfinite(Lo), Lo, 0.0)
-                    if dr.hint(mode == dr.ADMode.Backward, mode="scalar"):
-                        dr.backward_from(δL * Lo)
-                    else:
-                        δL += dr.forward_to(Lo)
+                    L, δL = self.replay_step(mode, Le, T_step, L, δL, march)
 
             # ----------- Update loop variables ----------------------------------
 

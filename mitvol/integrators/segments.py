@@ -122,7 +122,12 @@ def scene_volumes(scene, cube_to_world, boundaries: dict, wrappers: dict, skip: 
 
 def segments(volumes, ray: mi.Ray3f, active: mi.Bool, t_surface):
     """Each volume's ``[t_enter, t_exit]`` along ``ray`` clipped to ``[0, t_surface]``
-    (``inf, inf`` where it is missed), and the union's ``t_begin``, ``t_end``."""
+    (``inf, inf`` where it is missed), in the frame of the march.
+
+    Returns ``(march, t_begin, o, u0s, u1s, u_end)``: which rays enter a volume, the
+    distance ``t_begin`` to the first entry, the point ``o`` there, each segment as
+    ``[u0, u1)`` in ``u = t - t_begin``, and the end ``u_end`` of the last one.
+    """
     t0s, t1s = [], []
     for v in volumes:
         hit, t0, t1 = v.interval(ray, active)
@@ -136,7 +141,15 @@ def segments(volumes, ray: mi.Ray3f, active: mi.Bool, t_surface):
     for t0, t1 in zip(t0s[1:], t1s[1:]):
         t_begin = dr.minimum(t_begin, t0)
         t_end = dr.maximum(t_end, dr.select(t1 < math.inf, t1, -math.inf))
-    return t0s, t1s, t_begin, t_end
+    march = active & (t_begin < t_end)
+
+    # The march runs in u = t - t_begin from an origin re-based at the first entry, so
+    # that float32 keeps its precision for volumes far from the ray origin.
+    t_begin = dr.select(march, t_begin, 0.0)
+    u0s = [t0 - t_begin for t0 in t0s]
+    u1s = [t1 - t_begin for t1 in t1s]
+    u_end = dr.select(march, t_end - t_begin, 0.0)
+    return march, t_begin, ray(t_begin), u0s, u1s, u_end
 
 
 def step_end(u, u_seg, k, Δt, u_end, u0s, u1s):
