@@ -25,4 +25,5 @@ def refuse_unread(props: mi.Properties, plugin: str, known) -> None:
     if unread:
         found = ", ".join(f'"{k}" ({_describe(props, k)})' for k in unread)
         raise ValueError(f"{plugin}: unknown propert{'y' if len(unread) == 1 else 'ies'} {found}: "
-                         f"expected one of {', '.join(sorted(known))}")
+                         f"expected one of {', '.join(sorted(k for k in known if not k.startswith('(')))}"
+                         + "".join(f", or {k.strip('()')}" for k in known if k.startswith("(")))

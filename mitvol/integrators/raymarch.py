@@ -163,7 +163,7 @@ class RayMarchIntegrator(RBIntegrator):
             if diagonal / step > MAX_STEPS_PER_DIAGONAL:
                 raise ValueError(
                     f"raymarch: step_size = {step:.6g} is invalid: it takes {diagonal / step:.3g} steps "
-                    f'along the diagonal ({diagonal:.6g}) of volume "{name}": expected at most '
+                    f'along the diagonal ({diagonal:.6g}) of volume {name!r}: expected at most '
                     f"{MAX_STEPS_PER_DIAGONAL} (step_size >= {diagonal / MAX_STEPS_PER_DIAGONAL:.3g})")
 
     @staticmethod
@@ -200,7 +200,7 @@ class RayMarchIntegrator(RBIntegrator):
         if not volumes:
             raise ValueError("raymarch: the scene has no volume: expected a shape with an "
                              "interior medium (e.g. a cube with a null BSDF and an <medium name=\"interior\">)")
-        self._diagonals = [(v.shape.id(), v.diagonal) for v in volumes]
+        self._diagonals = [(v.shape.id() or f"the {v.shape.class_name().lower()}", v.diagonal) for v in volumes]
         if self.auto_step:
             # Re-derived at every render (the grid may have been replaced by one of
             # another resolution), in place: mi.traverse() handed out this object
