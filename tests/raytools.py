@@ -1,12 +1,13 @@
-"""Rays in, radiance out: driving the ``raymarch`` integrator with chosen rays, and
-float64 geometry to check it against."""
+"""Rays in, radiance out: driving the ``raymarch`` integrator with chosen rays (through
+the package's :func:`mitvol.integrators.rays.march_rays`), and float64 geometry to
+check it against."""
 
 from __future__ import annotations
 
-import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from mitvol.integrators.rays import march_rays
 from mitvol.reference import box_chord
 
 T = mi.ScalarTransform4f
@@ -27,18 +28,10 @@ def box_scene(medium: dict, to_world=None, integrator=None, extra=None, backgrou
 
 
 def march(scene: mi.Scene, o: np.ndarray, d: np.ndarray, seed: int = 0):
-    """Radiance and AOVs of the scene's integrator along rays ``o + t·d`` (n×3 arrays)."""
-    integrator = scene.integrator()
-    integrator.prepare_scene(scene)
-    n = len(o)
-    sampler = mi.load_dict({"type": "independent"})
-    sampler.seed(seed, n)
-    o, d = float32_rays(o, d)
-    ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, i].astype(np.float32)) for i in range(3)]),
-                   mi.Vector3f(*[mi.Float(d[:, i].astype(np.float32)) for i in range(3)]))
-    L, valid, aovs, _ = integrator.sample(dr.ADMode.Primal, scene, sampler, ray, None, None, mi.Bool(True))
-    dr.eval(L, aovs)
-    return np.array(L).T.reshape(n, -1), [np.array(a) for a in aovs]
+    """Radiance and AOVs of the scene's integrator along rays ``o + t·d`` (n×3 arrays),
+    the directions normalised and both rounded to float32 first (:func:`float32_rays`):
+    :func:`mitvol.integrators.rays.march_rays` on exactly the rays a float64 reference sees."""
+    return march_rays(scene, *float32_rays(o, d), seed)
 
 
 def float32_rays(o, d):

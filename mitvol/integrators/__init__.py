@@ -1,1 +1,2 @@
-"""mitvol's integrator plugins (one per module)."""
+"""mitvol's integrator plugins (one per module), their helpers, and ``rays.march_rays``:
+chosen rays through an integrator's ``sample()``, for tests and benchmarks."""
