@@ -79,17 +79,35 @@ def marschner_lobb_function(x, y, z, f_m: float = 6.0, alpha: float = 0.25):
 
     The "1 −" matters: without it (as in some copies) the field is mirrored in z.
     """
+    z_part, r_part = _marschner_lobb_parts(x, y, z, f_m, alpha)
+    return (z_part + r_part) / (2.0 * (1.0 + alpha))
+
+
+def _marschner_lobb_parts(x, y, z, f_m: float, alpha: float):
+    """The two terms of the signal's numerator: ``1 − sin(πz/2)`` (a function of z)
+    and ``α·(1 + cos(2π f_M cos(πr/2)))`` (of x and y)."""
     x, y, z = (np.asarray(v, np.float64) for v in (x, y, z))
     r = np.sqrt(x * x + y * y)
     rho_r = np.cos(2.0 * np.pi * f_m * np.cos(0.5 * np.pi * r))
-    return (1.0 - np.sin(0.5 * np.pi * z) + alpha * (1.0 + rho_r)) / (2.0 * (1.0 + alpha))
+    return 1.0 - np.sin(0.5 * np.pi * z), alpha * (1.0 + rho_r)
 
 
 def marschner_lobb(n: int = 41, f_m: float = 6.0, alpha: float = 0.25) -> np.ndarray:
-    """The Marschner–Lobb signal sampled at the texel centres of an ``n³`` grid."""
+    """The Marschner–Lobb signal sampled at the texel centres of an ``n³`` grid.
+
+    The one generator of the signal (tests, scenes and benchmarks all take it from
+    here). It is filled one z-slice at a time straight into float32 from the z- and
+    the (x, y)-term, each computed once, so that its peak memory is the result and a
+    slice (the grid benchmark's peak is the renderer's, not float64 temporaries),
+    with the same float32 values as evaluating :func:`marschner_lobb_function` on
+    the whole grid."""
     x, y, z = grid(n)
-    rho = marschner_lobb_function(x, y, z, f_m, alpha)
-    return np.broadcast_to(rho, (n, n, n)).astype(np.float32)
+    z_part, r_part = _marschner_lobb_parts(x, y, z, f_m, alpha)
+    denominator = 2.0 * (1.0 + alpha)
+    out = np.empty((n, n, n), np.float32)
+    for k in range(n):
+        out[k] = (z_part[k] + r_part[0]) / denominator
+    return out
 
 
 # ------------------------------------------------------------------ spheres and sheets
