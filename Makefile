@@ -31,19 +31,21 @@ render: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
-# The benchmark suite (docs/performance.md): the full run measures and rewrites
-# docs/benchmarks/ and docs/performance.md; the quick one (CI smoke) writes out/bench-quick.
-# `bench` also runs the comparison with VTK, which it installs (with OSMesa) first.
+# The benchmarks (benchmarks/README.md), one folder per suite: `bench` runs the accuracy
+# suite (speed against error, scaling), the peer suite (VTK, which it installs with OSMesa
+# first; sparse volumes) and the viewer's frame time, rewriting docs/benchmarks/ and
+# docs/performance.md; `bench-quick` (CI smoke) runs the accuracy suite into out/bench-quick.
 bench: $(STAMP)
 	@ls /usr/lib/*-linux-gnu/libOSMesa.so* >/dev/null 2>&1 || \
 	  ( $(SUDO) apt-get update && $(SUDO) apt-get install -y libosmesa6 )
 	$(BIN)/pip install --quiet -e '.[test,bench]'
-	$(BIN)/python benchmarks/run.py
-	$(BIN)/python benchmarks/peer_compare.py
-	$(BIN)/python benchmarks/report.py
+	$(BIN)/python benchmarks/accuracy/run.py
+	$(BIN)/python benchmarks/peer/peer_compare.py
+	$(BIN)/python benchmarks/viewer/viewer_frame_time.py
+	$(BIN)/python benchmarks/common/report.py
 
 bench-quick: $(STAMP)
-	$(BIN)/python benchmarks/run.py --quick
+	$(BIN)/python benchmarks/accuracy/run.py --quick
 
 clean:
 	rm -rf $(VENV) out

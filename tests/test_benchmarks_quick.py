@@ -1,7 +1,7 @@
-"""The benchmark suite cannot rot: ``benchmarks/run.py --quick`` runs (in a process of
-its own, as ``make bench-quick`` does), writes its result files, plots, fragments and
-report, and its measured errors meet the documented bounds of
-``benchmarks/checks.py``. Nothing about time is asserted.
+"""The benchmark suite cannot rot: ``benchmarks/accuracy/run.py --quick`` runs (in a
+process of its own, as ``make bench-quick`` does), writes its result files, plots,
+fragments and report, and its measured errors meet the documented bounds of
+``benchmarks/accuracy/checks.py``. Nothing about time is asserted.
 
 Also, quickly and without rendering: refusals of bad input by name, the report's
 fragment assembly, and the equal-error arithmetic on synthetic curves.
@@ -23,7 +23,7 @@ BENCH = ROOT / "benchmarks"
 
 
 def run_bench(*args, timeout=300):
-    return subprocess.run([sys.executable, str(BENCH / "run.py"), *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, str(BENCH / "accuracy" / "run.py"), *args], capture_output=True, text=True,
                           timeout=timeout, cwd=ROOT)
 
 
@@ -106,9 +106,9 @@ def test_unknown_scene_is_refused_by_name(tmp_path):
 
 @pytest.fixture
 def bench_modules(monkeypatch):
-    monkeypatch.syspath_prepend(str(BENCH))
-    import analysis
-    import report
+    monkeypatch.syspath_prepend(str(ROOT))
+    from benchmarks.accuracy import analysis
+    from benchmarks.common import report
     return analysis, report
 
 

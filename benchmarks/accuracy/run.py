@@ -1,14 +1,14 @@
 """The benchmark suite of issue 6: speed against error, ``raymarch`` vs ``volpath``.
 
-    python benchmarks/run.py            # full run: results, plots and docs/performance.md
-    python benchmarks/run.py --quick    # CI smoke run (< 2 minutes) into out/bench-quick
-    make bench / make bench-quick       # the same, in the project's virtual environment
+    python benchmarks/accuracy/run.py            # full run: results, plots and docs/performance.md
+    python benchmarks/accuracy/run.py --quick    # CI smoke run (< 2 minutes) into out/bench-quick
+    make bench / make bench-quick                # the same, in the project's virtual environment
 
 For every scene of :mod:`scenes` it renders the sweeps of :mod:`sweeps` (``raymarch``
 over step sizes with jitter off and on, over the early-termination threshold;
 ``volpath`` over samples per pixel on the transmittance scenes), compares each image
 with the float64 reference of :mod:`mitvol.reference` (:mod:`references`), times it
-(:mod:`timing`: median of several runs after a warm-up, JIT compile time apart) and
+(:mod:`benchmarks.common.timing`: median of several runs after a warm-up, JIT compile time apart) and
 measures how the time grows with image size, step count and grid resolution, and
 the memory with grid resolution (:mod:`scaling`). Then it
 
@@ -17,7 +17,7 @@ the memory with grid resolution (:mod:`scaling`). Then it
 * checks the measured errors against the documented bounds of :mod:`checks` (never
   the times) and exits with status 1 if one fails;
 * runs the report step: :mod:`speed_report` draws the plots and writes this suite's
-  fragments of the report from the result file, and :mod:`report` assembles
+  fragments of the report from the result file, and :mod:`benchmarks.common.report` assembles
   ``performance.md`` from all fragments.
 
 Options: ``--scenes a,b`` (a subset; unknown names are refused), ``--parts`` (any of
@@ -41,16 +41,18 @@ from dataclasses import asdict
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-ROOT = HERE.parent
+ROOT = HERE.parents[1]
+if __package__ in (None, ""):               # run as a script: import the suite as the package it is
+    sys.path.insert(0, str(ROOT))
 PARTS = ("errors", "scaling", "compile")
 #: The sections of results.json each part writes.
 SECTIONS = {"errors": ("scenes", "sweeps", "per_ray"), "scaling": ("scaling",), "compile": ("compile",)}
 
 
 def parse_args(argv=None):
-    import scenes
+    from benchmarks.accuracy import scenes
 
-    p = argparse.ArgumentParser(prog="benchmarks/run.py", description=__doc__.split("\n\n")[0],
+    p = argparse.ArgumentParser(prog="benchmarks/accuracy/run.py", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true", help="the CI smoke run: small images, few points (< 2 min)")
     p.add_argument("--out", type=Path, help="directory for results and plots "
@@ -106,9 +108,7 @@ def sweep_count(plan, scenes_):
 
 
 def measure_errors(plan, names, ref_cache, results, tqdm):
-    import references
-    import scenes
-    import sweeps
+    from benchmarks.accuracy import references, scenes, sweeps
 
     made = [scenes.make(n, plan.grid_override.get(n)) for n in names]
     refs = {}
@@ -138,8 +138,7 @@ def measure_errors(plan, names, ref_cache, results, tqdm):
 
 
 def measure_scaling(plan, results, tqdm):
-    import scaling
-    import scenes
+    from benchmarks.accuracy import scaling, scenes
 
     ml = scenes.make(scaling.SCENE)
     steps = [ml.default_step * f for f in plan.step_count_factors]
@@ -186,9 +185,8 @@ def carry_over(path: Path, results: dict, parts) -> None:
 
 def sentinel(plan, results, label):
     """The same small render timed between the parts: how much the machine's load moved."""
-    import scenes
-    import sweeps
-    from timing import time_render
+    from benchmarks.accuracy import scenes, sweeps
+    from benchmarks.common.timing import time_render
 
     s = scenes.make("marschner_lobb")
     scene = s.load({"type": "raymarch", "jitter": False, "step_size": s.default_step}, sweeps.CENTRE_SAMPLER,
@@ -220,8 +218,7 @@ def flatten(row: dict, prefix="") -> dict:
 
 
 def write_results(out: Path, results: dict) -> list[Path]:
-    import summary
-    import sweeps
+    from benchmarks.accuracy import summary, sweeps
 
     out.mkdir(parents=True, exist_ok=True)
     written = [out / "results.json"]
@@ -256,17 +253,14 @@ def main(argv=None) -> int:
 
     args = parse_args(argv)
 
-    import checks
-    import machine
-    import plan as plans
-    import report
-    import speed_report
-    import summary
+    from benchmarks.accuracy import checks, speed_report, summary
+    from benchmarks.accuracy import plan as plans
+    from benchmarks.common import machine, report
 
     plan = plans.QUICK if args.quick else plans.FULL
     started = time.perf_counter()
     results = {"suite": "issue 6: speed against error", "plan": asdict(plan), "machine": machine.describe(),
-               "command": " ".join(["python", "benchmarks/run.py", *(argv if argv is not None else sys.argv[1:])]),
+               "command": " ".join(["python", "benchmarks/accuracy/run.py", *(argv if argv is not None else sys.argv[1:])]),
                "scene_names": args.scenes, "parts": args.parts}
     results["provenance"] = {part: {"machine": results["machine"], "command": results["command"],
                                     "plan": asdict(plan)} for part in args.parts}

@@ -3,12 +3,11 @@
 A 256³ Marschner–Lobb volume filling the unit cube, 512×512, eye (2.2, 1.8, 2.6)
 looking at the cube's centre, up +z, 35° field of view, trilinear, step 1/512 of the
 side, colour blue → white → red, opacity 0 up to intensity 0.3 then linear to 0.8
-at 1.0 with unit distance one voxel, early termination at opacity 0.99.
+at 1.0 with unit distance one voxel, early termination at opacity 0.99. The volume is
+``mitvol.volumes.procedural.marschner_lobb(N)``.
 """
 
 from __future__ import annotations
-
-import numpy as np
 
 RES = 512
 N = 256
@@ -23,13 +22,3 @@ OPACITY = ((0.0, 0.0), (0.3, 0.0), (1.0, 0.8))  # (intensity, opacity per unit d
 ERT = 0.99
 # Blinn–Phong for the shaded variant: a headlight, VTK's default light.
 AMBIENT, DIFFUSE, SPECULAR, SHININESS = 0.1, 0.7, 0.2, 10.0
-
-
-def marschner_lobb(n: int = N) -> np.ndarray:
-    """The Marschner–Lobb signal (f_M = 6, α = 0.25) at the texel centres of an n³
-    grid over [-1, 1]³, in (z, y, x) order, float32 in [0, 1]."""
-    x = (np.arange(n) + 0.5) / n * 2.0 - 1.0
-    z, y, x = np.meshgrid(x, x, x, indexing="ij")
-    r = np.sqrt(x**2 + y**2)
-    rho_r = np.cos(2.0 * np.pi * 6.0 * np.cos(np.pi * r / 2.0))
-    return ((1.0 - np.sin(np.pi * z / 2.0) + 0.25 * (1.0 + rho_r)) / (2.0 * 1.25)).astype(np.float32)

@@ -13,7 +13,10 @@ in turn) and waits for the PNG. Reported, as medians over the runs:
 
 and the kernels compiled during the runs (must be 0), from the server's Dr.Jit
 kernel history. A camera orbit and a preview are measured the same way, for
-comparison. Run: ``python benchmarks/viewer_frame_time.py [--runs 15]``.
+comparison. (These frames are timed across HTTP, by the client and by the server's
+header, not in this process by :mod:`benchmarks.common.timing`.)
+
+    python benchmarks/viewer/viewer_frame_time.py [--runs 15]     # make bench runs it
 """
 
 from __future__ import annotations
@@ -63,10 +66,13 @@ SCENE = """<scene version="3.0.0">
 """
 
 
-def post(url: str, body: dict) -> tuple[float, float, int]:
-    """(server ms, round-trip ms, kernels compiled) of one render request."""
-    req = urllib.request.Request(url + "api/render", data=json.dumps(body).encode(),
-                                 headers={"Content-Type": "application/json"})
+def post(viewer, body: dict) -> tuple[float, float, int]:
+    """(server ms, round-trip ms, kernels compiled) of one render request, sent as the
+    page sends it: to the server's root, with the session's token in its header."""
+    from mitvol.viewer.server import TOKEN_HEADER
+
+    req = urllib.request.Request(viewer.base_url + "api/render", data=json.dumps(body).encode(),
+                                 headers={"Content-Type": "application/json", TOKEN_HEADER: viewer.token})
     t0 = time.perf_counter()
     with urllib.request.urlopen(req, timeout=300) as r:
         r.read()
@@ -74,10 +80,10 @@ def post(url: str, body: dict) -> tuple[float, float, int]:
         return float(r.headers["X-Render-Ms"]), rtt, int(r.headers["X-Kernels-Compiled"])
 
 
-def measure(url: str, bodies, runs: int) -> dict:
+def measure(viewer, bodies, runs: int) -> dict:
     server, rtt, compiled = [], [], 0
     for i in range(runs):
-        s, r, c = post(url, bodies(i))
+        s, r, c = post(viewer, bodies(i))
         server.append(s)
         rtt.append(r)
         compiled += c
@@ -105,11 +111,10 @@ def main(argv=None) -> int:
 
     viewer = mitvol.viewer.serve(scene, block=False, state_path=False, quiet=True)
     try:
-        url = viewer.url
-        post(url, {"state": {}})                                  # compiles the 512² kernel
-        post(url, {"state": {}, "preview": True})                 # and the preview's
+        post(viewer, {"state": {}})                               # compiles the 512² kernel
+        post(viewer, {"state": {}, "preview": True})              # and the preview's
         for k in range(3):                                        # warm the caches
-            post(url, {"state": {"transfer": {"mid_position": 0.4 + 0.05 * k}}})
+            post(viewer, {"state": {"transfer": {"mid_position": 0.4 + 0.05 * k}}})
         tf_changes = [
             lambda i: {"mid_position": 0.3 + 0.02 * (i % 10)},
             lambda i: {"low": [0.3, 0.1 + 0.01 * (i % 10), 0.05]},
@@ -118,12 +123,12 @@ def main(argv=None) -> int:
         ]
         results = {
             "transfer function, 512x512": measure(
-                url, lambda i: {"state": {"transfer": tf_changes[i % 4](i)}}, args.runs),
+                viewer, lambda i: {"state": {"transfer": tf_changes[i % 4](i)}}, args.runs),
             "camera orbit, 512x512": measure(
-                url, lambda i: {"state": {"camera": {"origin": [3.2 * np.cos(0.05 * i), -2.0 - 0.05 * i, 1.2]}}},
+                viewer, lambda i: {"state": {"camera": {"origin": [3.2 * np.cos(0.05 * i), -2.0 - 0.05 * i, 1.2]}}},
                 args.runs),
             "transfer function, preview 160x160": measure(
-                url, lambda i: {"state": {"transfer": tf_changes[i % 4](i)}, "preview": True}, args.runs),
+                viewer, lambda i: {"state": {"transfer": tf_changes[i % 4](i)}, "preview": True}, args.runs),
         }
     finally:
         viewer.stop()

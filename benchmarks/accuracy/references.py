@@ -81,7 +81,7 @@ def _cached(cache: Path | None, key: str, compute):
 
 def _key(scene, width, what) -> str:
     """A cache key from everything the reference depends on (data, TF, camera, size)."""
-    import scenes as S
+    from benchmarks.accuracy import scenes as S
     h = hashlib.sha1()
     m = scene.medium
     h.update(repr((scene.name, type(m).__name__, getattr(m, "sigma", None), getattr(m, "scale", None),

@@ -10,7 +10,7 @@ kinds of ``raymarch``, each against its own reference.
 
 from __future__ import annotations
 
-import analysis
+from benchmarks.accuracy import analysis
 
 TARGETS = (1e-2, 1e-3, 1e-4)
 

@@ -13,7 +13,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from analysis import FLOAT32_FLOOR  # noqa: E402
+from benchmarks.accuracy.analysis import FLOAT32_FLOOR  # noqa: E402
 
 TARGETS = (1e-2, 1e-3, 1e-4)
 DPI = 110

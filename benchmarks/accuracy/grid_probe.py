@@ -1,18 +1,19 @@
 """One grid resolution, in a process of its own: time and peak memory of ``raymarch``
 on the Marschner–Lobb scene at ``n³`` voxels.
 
-Run by :mod:`scaling` as ``python benchmarks/grid_probe.py N WIDTH FIXED_STEP`` and
-prints one JSON line. A fresh process per resolution makes the peak resident size
+Run by :mod:`scaling` as ``python benchmarks/accuracy/grid_probe.py N WIDTH FIXED_STEP``
+and prints one JSON line. A fresh process per resolution makes the peak resident size
 this resolution's alone: after the imports (whose transient peak, LLVM's start-up
 among it, is not the volume's) the kernel's high-water mark is reset (``5`` written
 to ``/proc/self/clear_refs``), and ``VmHWM`` then measures from the resident size at
 that moment (``baseline_mib``). ``ru_maxrss`` would not do: Linux carries it over
 from the parent across ``fork``, so a child of a big benchmark process starts with
-the parent's peak. It is the fallback where ``/proc`` is missing (not Linux). The volume is generated slice by slice
-straight into float32, so that the peak is the renderer's, not the generator's
-float64 temporaries. The process also times the 64³ scene (after the memory is read,
-so it does not count): time ratios against it are free of the load that other
-processes put on the machine at the moment this one runs.
+the parent's peak. It is the fallback where ``/proc`` is missing (not Linux). The
+volume comes from :func:`mitvol.volumes.procedural.marschner_lobb`, which generates
+it slice by slice straight into float32, so that the peak is the renderer's, not the
+generator's float64 temporaries. The process also times the 64³ scene (after the
+memory is read, so it does not count): time ratios against it are free of the load
+that other processes put on the machine at the moment this one runs.
 """
 
 from __future__ import annotations
@@ -22,6 +23,10 @@ import resource
 import sys
 import time
 from dataclasses import replace
+from pathlib import Path
+
+if __package__ in (None, ""):               # run as a script: import the suite as the package it is
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 
 def _status_mib(field: str) -> float | None:
@@ -55,17 +60,6 @@ def rss_mib() -> float | None:
     return _status_mib("VmRSS")
 
 
-def marschner_lobb_float32(n: int):
-    import numpy as np
-
-    from mitvol.volumes import procedural
-    x, y, z = procedural.grid(n)
-    out = np.empty((n, n, n), np.float32)
-    for k in range(n):           # one float64 slice at a time
-        out[k] = procedural.marschner_lobb_function(x[0], y[0], z[k])
-    return out
-
-
 def main(n: int, width: int, fixed_step: float) -> dict:
     from mitvol.llvm import select_libllvm
     select_libllvm()
@@ -73,16 +67,18 @@ def main(n: int, width: int, fixed_step: float) -> dict:
     mi.set_variant("llvm_ad_rgb")
     import mitvol  # noqa: F401  (registers the plugins)
 
-    import scenes
-    from sweeps import CENTRE_SAMPLER
-    from timing import time_render
+    from mitvol.volumes import procedural
+
+    from benchmarks.accuracy import scenes
+    from benchmarks.accuracy.sweeps import CENTRE_SAMPLER
+    from benchmarks.common.timing import time_render
 
     import gc
     gc.collect()
     out = {"n": n, "width": width, "fixed_step": fixed_step, "import_peak_mib": peak_mib(),
            "peak_reset": reset_peak(), "baseline_mib": rss_mib() or peak_mib()}
     t0 = time.perf_counter()
-    data = marschner_lobb_float32(n)
+    data = procedural.marschner_lobb(n)
     out["generate_s"] = time.perf_counter() - t0
     out["data_mib"] = data.nbytes / 2**20
     out["after_data_mib"] = peak_mib()

@@ -1,13 +1,14 @@
 """Issue 7's benchmarks: mitvol against VTK's fixed-point ray caster, sparse volumes,
 empty-space skipping, early termination, transfer-function edits, cold start.
 
-    python benchmarks/peer_compare.py [--quick] [--out docs/benchmarks]
+    python benchmarks/peer/peer_compare.py [--quick] [--out docs/benchmarks]
 
 Writes ``peer.json``, images, and the report fragments ``30-peer.md`` (the peer
 scene, VTK side by side, shaded and unshaded, the profile, cold start) and
 ``40-sparse.md`` (the CT-like volume, skipping, empty-fraction scaling). VTK comes
 from the ``bench`` extra (``make bench`` installs it; the test suite does not).
-Every time is a median over several runs after a warm-up; mitvol and VTK frames
+Every time is a median over several runs after a warm-up; mitvol's frames are timed
+by the common timer (:mod:`benchmarks.common.timing`), mitvol and VTK frames
 alternate so that both see the same machine load, and ratios are taken run by run.
 """
 
@@ -20,12 +21,11 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parent
-ROOT = HERE.parent
-sys.path.insert(0, str(HERE))
+ROOT = Path(__file__).resolve().parents[2]
+if __package__ in (None, ""):               # run as a script: import the suite as the package it is
+    sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 from tqdm import tqdm  # noqa: E402
@@ -40,17 +40,12 @@ import mitsuba as mi  # noqa: E402
 mi.set_variant("llvm_ad_rgb")
 
 import mitvol  # noqa: E402,F401
-import machine  # noqa: E402
-from peer import AMBIENT, CENTRE, DIFFUSE, EYE, SHININESS, SPECULAR, marschner_lobb  # noqa: E402
-from peer_mitvol import peer_scene  # noqa: E402
+from mitvol.volumes.procedural import ct_like, marschner_lobb  # noqa: E402
 
-
-def frame(scene, seed=0, integrator=None) -> float:
-    t0 = time.perf_counter()
-    image = mi.render(scene, seed=seed, integrator=integrator)
-    dr.eval(image)
-    dr.sync_thread()
-    return time.perf_counter() - t0
+from benchmarks.common import machine  # noqa: E402
+from benchmarks.common.timing import time_frame, time_render  # noqa: E402
+from benchmarks.peer.peer import AMBIENT, DIFFUSE, N, SHININESS, SPECULAR  # noqa: E402
+from benchmarks.peer.peer_mitvol import peer_scene  # noqa: E402
 
 
 def shaded_peer_scene(data, res, gradient="central"):
@@ -65,16 +60,16 @@ def shaded_peer_scene(data, res, gradient="central"):
 
 
 def compare_with_vtk(data, shaded: bool, runs: int, res: int, gradient: str = "central") -> dict:
-    from vtk_peer import VtkPeer
+    from benchmarks.peer.vtk_peer import VtkPeer
 
     scene = shaded_peer_scene(data, res, gradient) if shaded else peer_scene(data, res=res)
     vtk = VtkPeer(data, shaded, res)
-    t_first = frame(scene)                      # compiles (or loads from the kernel cache)
-    frame(scene)
+    _, first = time_frame(scene)                # compiles (or loads from the kernel cache)
+    time_frame(scene)
     vtk.frame()
     ours, theirs, ratios = [], [], []
     for i in range(runs):
-        a = frame(scene, seed=i)
+        a = time_frame(scene, seed=i)[1]["wall_s"]
         b = vtk.frame()
         ours.append(a)
         theirs.append(b)
@@ -84,28 +79,20 @@ def compare_with_vtk(data, shaded: bool, runs: int, res: int, gradient: str = "c
     diff = np.abs(image - ref)
     return {"shaded": shaded, "gradient": gradient if shaded else None, "mitvol_s": statistics.median(ours), "vtk_s": statistics.median(theirs),
             "speedup": statistics.median(ratios), "mitvol_runs_s": ours, "vtk_runs_s": theirs,
-            "first_frame_s": t_first, "mean_abs_diff": float(diff.mean()),
+            "first_frame_s": first["wall_s"], "mean_abs_diff": float(diff.mean()),
             "rmse": float(np.sqrt((diff**2).mean())), "p99_abs_diff": float(np.quantile(diff, 0.99)),
             "image": image, "vtk_image": ref}
 
 
 def profile(scene) -> dict:
     """Where one steady frame's time goes: kernels (the march, film) and the rest."""
-    frame(scene)
-    dr.kernel_history()
-    with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
-        t0 = time.perf_counter()
-        image = mi.render(scene, seed=7)
-        t_traced = time.perf_counter()          # tracing ends where evaluation starts
-        dr.eval(image)
-        dr.sync_thread()
-        t1 = time.perf_counter()
-        history = dr.kernel_history()
-    jit = [k for k in history if k["type"] == dr.KernelType.JIT]
+    time_frame(scene)
+    _, t = time_frame(scene, seed=7)            # tracing ends where evaluation starts: trace_s
+    jit = [k for k in t["history"] if k["type"] == dr.KernelType.JIT]
     march = max(jit, key=lambda k: k.get("execution_time", 0.0))
-    other = sum(k.get("execution_time", 0.0) for k in history) - march["execution_time"]
-    return {"wall_s": t1 - t0, "march_s": march["execution_time"] * 1e-3, "film_and_rest_s": other * 1e-3,
-            "tracing_s": t_traced - t0, "kernels": len(jit), "march_ops": march.get("operation_count")}
+    other = sum(k.get("execution_time", 0.0) for k in t["history"]) - march["execution_time"]
+    return {"wall_s": t["wall_s"], "march_s": march["execution_time"] * 1e-3, "film_and_rest_s": other * 1e-3,
+            "tracing_s": t["trace_s"], "kernels": t["kernels"], "march_ops": march.get("operation_count")}
 
 
 def early_termination(data, res, runs) -> dict:
@@ -117,9 +104,8 @@ def early_termination(data, res, runs) -> dict:
         img = np.array(mi.render(scene, integrator=it))
         steps = img[..., 3].ravel()
         packets = steps[: len(steps) // 16 * 16].reshape(-1, 16)
-        frame(scene, integrator=it)
         out[thr] = {"mean_steps": float(steps.mean()), "simd_efficiency": float(steps.mean() / packets.max(1).mean()),
-                    "time_s": statistics.median(frame(scene, i, it) for i in range(runs)), "image": img[..., :3]}
+                    "time_s": time_render(scene, runs=runs, integrator=it)[1]["wall_s"], "image": img[..., :3]}
     out["saving"] = 1.0 - out[0.99]["time_s"] / out[1.0]["time_s"]
     out["max_error"] = float(np.abs(out[0.99]["image"] - out[1.0]["image"]).max())
     for thr in (0.99, 1.0):
@@ -131,30 +117,27 @@ def tf_edit_cost(data, res, runs) -> dict:
     scene = peer_scene(data, res=res)
     params = mi.traverse(scene)
     key = next(k for k in params.keys() if k.endswith("mid_position"))
-    frame(scene)
-    base = statistics.median(frame(scene, i) for i in range(runs))
+    base = time_render(scene, runs=runs)[1]["wall_s"]
     edits, compiled = [], 0
     for i in range(runs):
-        dr.kernel_history()
-        with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
-            t0 = time.perf_counter()
-            params[key] = 0.4 + 0.03 * i
+        def edit(value=0.4 + 0.03 * i):
+            params[key] = value
             params.update()
-            frame(scene, i)
-            edits.append(time.perf_counter() - t0)
-            compiled += sum(1 for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT and not k["cache_hit"])
+        _, t = time_frame(scene, i, update=edit)    # the edit and its frame, timed together
+        edits.append(t["wall_s"])
+        compiled += t["kernels_compiled"]
     return {"frame_s": base, "edit_and_frame_s": statistics.median(edits), "kernels_compiled": compiled}
 
 
 COLD = """
 import time; t0 = time.perf_counter()
-import sys; sys.path.insert(0, {here!r})
+import sys; sys.path.insert(0, {root!r})
 import mitsuba as mi, drjit as dr; mi.set_variant('llvm_ad_rgb')
 import mitvol, mitvol.io
-from peer_mitvol import peer_scene
+from benchmarks.peer.peer_mitvol import peer_scene
+from benchmarks.common.timing import time_frame
 t1 = time.perf_counter(); scene = peer_scene(mitvol.io.load({path!r}).data); t2 = time.perf_counter()
-img = mi.render(scene); dr.eval(img); dr.sync_thread(); t3 = time.perf_counter()
-print(t1 - t0, t2 - t1, t3 - t2)
+print(t1 - t0, t2 - t1, time_frame(scene)[1]["wall_s"])
 """
 
 
@@ -168,7 +151,7 @@ def cold_start(data) -> dict:
         np.save(path, data)
         env = dict(os.environ, DRJIT_CACHE_DIR=os.path.join(tmp, "kernels"))
         for label in ("empty_cache", "warm_cache"):
-            run = subprocess.run([sys.executable, "-c", COLD.format(here=str(HERE), path=path)], env=env,
+            run = subprocess.run([sys.executable, "-c", COLD.format(root=str(ROOT), path=path)], env=env,
                                  capture_output=True, text=True, check=True)
             imp, load, first = map(float, run.stdout.split())
             out[label] = {"import_s": imp, "load_s": load, "first_frame_s": first, "total_s": imp + load + first}
@@ -200,9 +183,8 @@ def sparse(data, res, runs, thresholds) -> dict:
     rows = []
     for threshold in tqdm(thresholds, desc="sparse sweep", leave=False):
         on, off = sparse_scene(data, res, threshold), sparse_scene(data, res, threshold, skip=False)
-        frame(on), frame(off)
-        t_on = statistics.median(frame(on, i) for i in range(runs))
-        t_off = statistics.median(frame(off, i) for i in range(runs))
+        t_on = time_render(on, runs=runs)[1]["wall_s"]
+        t_off = time_render(off, runs=runs)[1]["wall_s"]
         bricks = on.integrator()._volumes[0].bricks
         same = float(np.abs(np.array(mi.render(on)) - np.array(mi.render(off))).max())
         rows.append({"threshold": threshold, "occupied_fraction": bricks.fraction if bricks else 1.0,
@@ -339,8 +321,7 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     res_px, runs = (128, 3) if args.quick else (512, 9)
 
-    data = marschner_lobb()
-    from mitvol.volumes.procedural import ct_like
+    data = marschner_lobb(N)
     ct = ct_like(256)
     results = {"machine": machine.describe(), "res": res_px, "runs": runs,
                "empty_voxels": float((ct == 0).mean())}

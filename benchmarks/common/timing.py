@@ -5,11 +5,15 @@ Dr.Jit's kernel history, which tells apart the kernels compiled for this render
 (``cache_hit`` false: codegen + LLVM backend time) from those re-used. Kernels that
 Dr.Jit found in its on-disk cache (``~/.drjit``, ``cache_disk``) cost only their
 codegen and a load; a cold compile (empty cache) is measured by running in a process
-whose ``HOME`` points at an empty directory (see :mod:`compile_probe`).
+whose ``HOME`` points at an empty directory (see :mod:`benchmarks.accuracy.compile_probe`).
 
 On a shared machine single timings are noisy: :func:`time_render` takes the median
 of several steady-state runs after a warm-up (the first render, which also
-compiles), and chooses how many from a time budget when asked to.
+compiles), and chooses how many from a time budget when asked to. :func:`time_frame`
+is one such render, for callers that interleave frames with something else (the
+peer suite alternates them with VTK's) or time an edit with its frame.
+
+Every suite times its renders here, so that all benchmarks measure the same thing.
 """
 
 from __future__ import annotations
@@ -21,11 +25,26 @@ import drjit as dr
 import mitsuba as mi
 
 
-def _timed_render(scene, seed: int, spp: int = 0, integrator=None):
+def time_frame(scene, seed: int = 0, spp: int = 0, integrator=None, update=None):
+    """One render, timed: the benchmarks' only timer of a frame (:func:`time_render`
+    builds its medians from it).
+
+    ``update``: a callable run first, inside the timed window and the kernel history
+    (e.g. a parameter edit and its ``params.update()``, timed together with the frame
+    it causes). Returns the image and a dict: ``wall_s`` (until the image is evaluated
+    and the thread synchronised), ``trace_s`` (until ``mi.render`` returns: the update
+    and Python's tracing of the kernels, before they run), ``exec_s`` (the kernels'
+    execution), ``compile_s`` (codegen + backend of the kernels compiled for this
+    render), ``kernels``, ``kernels_compiled``, ``kernels_from_disk`` and ``history``
+    (Dr.Jit's kernel history of the render).
+    """
     dr.kernel_history()  # clear
     with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
         t0 = time.perf_counter()
+        if update is not None:
+            update()
         image = mi.render(scene, seed=seed, spp=spp, integrator=integrator)
+        traced = time.perf_counter()
         dr.eval(image)
         dr.sync_thread()
         wall = time.perf_counter() - t0
@@ -34,11 +53,13 @@ def _timed_render(scene, seed: int, spp: int = 0, integrator=None):
     compiled = [k for k in jit if not k.get("cache_hit", True)]
     return image, {
         "wall_s": wall,
+        "trace_s": traced - t0,
         "exec_s": sum(k.get("execution_time", 0.0) for k in history) * 1e-3,
         "compile_s": sum(k.get("codegen_time", 0.0) + k.get("backend_time", 0.0) for k in compiled) * 1e-3,
         "kernels": len(jit),
         "kernels_compiled": len(compiled),
         "kernels_from_disk": sum(1 for k in compiled if k.get("cache_disk", False)),
+        "history": history,
     }
 
 
@@ -64,12 +85,12 @@ def time_render(scene, runs: int | None = 5, spp: int = 0, integrator=None, seed
     ``samples`` and ``samples_per_s`` (camera samples per second of steady-state wall
     time), and ``kernels_compiled_steady`` (must be 0: a steady render compiles nothing).
     """
-    _, first = _timed_render(scene, seed0, spp, integrator)
+    _, first = time_frame(scene, seed0, spp, integrator)
     walls, execs, compiled = [], [], 0
     image = None
     i = 0
     while True:
-        image, r = _timed_render(scene, seed0 + 1 + i, spp, integrator)
+        image, r = time_frame(scene, seed0 + 1 + i, spp, integrator)
         walls.append(r["wall_s"])
         execs.append(r["exec_s"])
         compiled += r["kernels_compiled"]

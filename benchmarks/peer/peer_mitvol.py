@@ -5,8 +5,9 @@ from __future__ import annotations
 import mitsuba as mi
 import numpy as np
 
-from peer import (CENTRE, COLOURS, ERT, EYE, FOV, OPACITY, RES, STEP, UNIT_DISTANCE, UP,
-                  marschner_lobb)
+from mitvol.volumes.procedural import marschner_lobb
+
+from benchmarks.peer.peer import CENTRE, COLOURS, ERT, EYE, FOV, N, OPACITY, RES, STEP, UNIT_DISTANCE, UP
 
 
 def peer_scene(data: np.ndarray | None = None, skip_empty: bool = True, res: int = RES,
@@ -16,7 +17,7 @@ def peer_scene(data: np.ndarray | None = None, skip_empty: bool = True, res: int
     import mitvol.transfer as tf
     from mitvol.io.scene_dict import classified_volume
 
-    data = marschner_lobb() if data is None else data
+    data = marschner_lobb(N) if data is None else data
     colours = dict(zip(("low", "mid", "high"), (c for _, c in COLOURS)))
     transfer = tf.ThreeColour(**colours, mid_position=COLOURS[1][0],
                               opacity=list(OPACITY), opacity_unit="alpha", unit_distance=UNIT_DISTANCE)

@@ -1,10 +1,10 @@
 """The report step of this suite: from ``results.json`` to its plots and its two
 fragments of ``docs/performance.md``.
 
-    python benchmarks/speed_report.py [RESULTS.json] [--report-dir docs]
+    python benchmarks/accuracy/speed_report.py [RESULTS.json] [--report-dir docs]
 
 writes next to the results file the figures and ``10-speed-vs-error.md`` and
-``20-scaling.md`` (see :mod:`report` for fragments), computing every number it
+``20-scaling.md`` (see :mod:`benchmarks.common.report` for fragments), computing every number it
 states from the result file alone (:func:`summary.derive`), so the report can be
 rebuilt, or restyled, without measuring again. Image links are relative to the
 directory of the assembled report (``--report-dir``).
@@ -16,13 +16,16 @@ import argparse
 import json
 import math
 import os
+import sys
 from pathlib import Path
 
-import machine
-import plots
-import summary
+ROOT = Path(__file__).resolve().parents[2]
+if __package__ in (None, ""):               # run as a script: import the suite as the package it is
+    sys.path.insert(0, str(ROOT))
 
-HERE = Path(__file__).resolve().parent
+from benchmarks.accuracy import plots, summary  # noqa: E402
+from benchmarks.common import machine  # noqa: E402
+
 FRAGMENTS = ("10-speed-vs-error.md", "20-scaling.md")
 
 
@@ -246,7 +249,7 @@ def speed_fragment(res: dict, derived: dict, figures: dict, report_dir: Path, ou
     for c in checks:
         counts.setdefault(c["check"], [0, 0])[0 if c["ok"] else 1] += 1
     md += ["### Checks", "",
-           "The run checks its errors against the bounds documented in `benchmarks/checks.py` (never its "
+           "The run checks its errors against the bounds documented in `benchmarks/accuracy/checks.py` (never its "
            "times); the quick run does the same in CI. "
            + ("All passed: " if not failed else f"**{len(failed)} failed**: ")
            + ", ".join(f"{k} ({v[0]}/{sum(v)})" for k, v in counts.items()) + ".", ""]
@@ -440,13 +443,13 @@ def build(results_path: Path, out: Path, report_dir: Path) -> list[Path]:
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(description="Plots and report fragments from a results.json of benchmarks/run.py")
-    p.add_argument("results", nargs="?", type=Path, default=HERE.parent / "docs/benchmarks/results.json")
-    p.add_argument("--report-dir", type=Path, default=HERE.parent / "docs",
+    p = argparse.ArgumentParser(description="Plots and report fragments from a results.json of benchmarks/accuracy/run.py")
+    p.add_argument("results", nargs="?", type=Path, default=ROOT / "docs/benchmarks/results.json")
+    p.add_argument("--report-dir", type=Path, default=ROOT / "docs",
                    help="directory of the assembled report (image links are relative to it)")
     args = p.parse_args(argv)
     if not args.results.is_file():
-        p.error(f"{args.results}: no such results file (run benchmarks/run.py first)")
+        p.error(f"{args.results}: no such results file (run benchmarks/accuracy/run.py first)")
     for path in build(args.results, args.results.parent, args.report_dir):
         print(path)
 

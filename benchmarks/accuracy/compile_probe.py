@@ -3,7 +3,7 @@ Dr.Jit kernel cache, in a process of its own.
 
 Dr.Jit keeps compiled kernels in ``$HOME/.drjit``; a process started with ``HOME``
 pointing at an empty directory compiles everything from scratch, as on a fresh
-machine. Run by :mod:`run` as ``python benchmarks/compile_probe.py SCENE WIDTH`` with
+machine. Run by :mod:`run` as ``python benchmarks/accuracy/compile_probe.py SCENE WIDTH`` with
 that environment; prints one JSON line: per configuration the compile time, the
 kernels compiled and the first render's wall time, then the same configuration's
 second first render in a new scene object (same process: kernels come from memory).
@@ -13,6 +13,10 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
+
+if __package__ in (None, ""):               # run as a script: import the suite as the package it is
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 
 def main(name: str, width: int) -> dict:
@@ -22,9 +26,9 @@ def main(name: str, width: int) -> dict:
     mi.set_variant("llvm_ad_rgb")
     import mitvol  # noqa: F401  (registers the plugins)
 
-    import scenes
-    from sweeps import CENTRE_SAMPLER, VOLPATH
-    from timing import _timed_render
+    from benchmarks.accuracy import scenes
+    from benchmarks.accuracy.sweeps import CENTRE_SAMPLER, VOLPATH
+    from benchmarks.common.timing import time_frame
 
     scene = scenes.make(name)
     configs = {
@@ -36,8 +40,8 @@ def main(name: str, width: int) -> dict:
         configs["volpath"] = (VOLPATH, {"type": "stratified", "sample_count": 4})
     out = {"scene": name, "width": width}
     for label, (integrator, sampler) in configs.items():
-        _, cold = _timed_render(scene.load(integrator, sampler, width), 0)
-        _, again = _timed_render(scene.load(integrator, sampler, width), 1)
+        _, cold = time_frame(scene.load(integrator, sampler, width), 0)
+        _, again = time_frame(scene.load(integrator, sampler, width), 1)
         out[label] = {"cold_compile_s": cold["compile_s"], "cold_first_wall_s": cold["wall_s"],
                       "kernels_compiled": cold["kernels_compiled"], "kernels_from_disk": cold["kernels_from_disk"],
                       "reload_compile_s": again["compile_s"], "reload_wall_s": again["wall_s"]}

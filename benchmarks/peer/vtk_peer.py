@@ -10,14 +10,18 @@ from __future__ import annotations
 
 import os
 import statistics
+import sys
 import time
+from pathlib import Path
 
 os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkOSOpenGLRenderWindow")
+if __package__ in (None, ""):               # run as a script: import the suite as the package it is
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 import numpy as np  # noqa: E402
 
-from peer import (AMBIENT, CENTRE, COLOURS, DIFFUSE, ERT, EYE, FOV, N, OPACITY, RES,  # noqa: E402
-                  SHININESS, SPECULAR, STEP, UNIT_DISTANCE, UP, marschner_lobb)
+from benchmarks.peer.peer import (AMBIENT, CENTRE, COLOURS, DIFFUSE, EYE, FOV, N, OPACITY, RES,  # noqa: E402
+                                  SHININESS, SPECULAR, STEP, UNIT_DISTANCE, UP)
 
 
 class VtkPeer:
@@ -105,7 +109,8 @@ def render_vtk(data: np.ndarray, shaded: bool, runs: int = 7):
 
 
 if __name__ == "__main__":
-    data = marschner_lobb()
+    from mitvol.volumes.procedural import marschner_lobb
+    data = marschner_lobb(N)
     for shaded in (False, True):
         t, img, times = render_vtk(data, shaded)
         print(f"VTK fixed-point, shaded={shaded}: median {t * 1e3:.1f} ms  runs {[round(x * 1e3) for x in times]}")

@@ -19,9 +19,9 @@ from pathlib import Path
 import mitsuba as mi
 import numpy as np
 
-import scenes
-from sweeps import CENTRE_SAMPLER, mean_steps
-from timing import time_render
+from benchmarks.accuracy import scenes
+from benchmarks.accuracy.sweeps import CENTRE_SAMPLER, mean_steps
+from benchmarks.common.timing import time_render
 
 SCENE = "marschner_lobb"
 HERE = Path(__file__).resolve().parent

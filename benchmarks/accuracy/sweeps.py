@@ -8,7 +8,8 @@ with the float64 reference.
 * :func:`volpath_spp`: ``volpath`` over samples per pixel (``stratified``), against
   the pixel average; transmittance scenes only (Mitsuba 3.9's media do not emit);
 * :func:`jitter_per_ray`: the error of single jittered rays through the pixel centres
-  (no sub-pixel error), whose RMS is the first-order error of jittered marching.
+  (no sub-pixel error, marched by :func:`mitvol.integrators.rays.march_rays`), whose
+  RMS is the first-order error of jittered marching.
 
 Every timed point is a row (a dict) of the same columns, see :data:`COLUMNS`. Step
 sizes and thresholds change through ``mi.traverse`` (opaque values: no new kernel), so
@@ -17,11 +18,12 @@ only the first point of a sweep compiles; its ``compile_s`` is the JIT's share.
 
 from __future__ import annotations
 
-import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from timing import time_render
+from mitvol.integrators.rays import march_rays
+
+from benchmarks.common.timing import time_render
 
 #: Columns of a sweep row, in CSV order.
 COLUMNS = ("scene", "kind", "method", "sweep", "jitter", "spp", "step_size", "opacity_threshold", "reference",
@@ -127,21 +129,6 @@ def volpath_spp(scene, ref, width: int, spps, progress=None) -> list[dict]:
     return rows
 
 
-def march(scene: mi.Scene, o: np.ndarray, d: np.ndarray, seed: int = 0) -> np.ndarray:
-    """Radiance of the scene's ``raymarch`` along rays ``o + t·d`` (``(n, 3)`` float64,
-    rounded to float32), one independent jitter offset per ray: ``(n, 3)``."""
-    integrator = scene.integrator()
-    integrator.prepare_scene(scene)
-    n = len(o)
-    sampler = mi.load_dict({"type": "independent"})
-    sampler.seed(seed, n)
-    ray = mi.Ray3f(mi.Point3f(*[mi.Float(np.ascontiguousarray(o[:, i], np.float32)) for i in range(3)]),
-                   mi.Vector3f(*[mi.Float(np.ascontiguousarray(d[:, i], np.float32)) for i in range(3)]))
-    L, _, _, _ = integrator.sample(dr.ADMode.Primal, scene, sampler, ray, None, None, mi.Bool(True))
-    dr.eval(L)
-    return np.array(L, np.float64).T.reshape(n, 3)
-
-
 def jitter_per_ray(scene, ref, width: int, steps, seeds: int = 4) -> list[dict]:
     """RMS error of single jittered rays through the pixel centres, over the covered
     pixels and ``seeds`` independent offsets, at each step size (untimed)."""
@@ -153,7 +140,7 @@ def jitter_per_ray(scene, ref, width: int, steps, seeds: int = 4) -> list[dict]:
     rows = []
     for h in steps:
         _set(params, step_size=float(h))
-        e = np.concatenate([march(s, o, d, seed) - L for seed in range(seeds)])
+        e = np.concatenate([march_rays(s, o, d, seed)[0].astype(np.float64) - L for seed in range(seeds)])
         rows.append({"scene": scene.name, "step_size": float(h), "rms_per_ray": float(np.sqrt(np.mean(e * e))),
                      "rays": int(len(e))})
     return rows

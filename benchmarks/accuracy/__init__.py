@@ -1,0 +1,1 @@
+"""The accuracy suite (issue 6): speed against error of raymarch and volpath, scaling. Entry: run.py."""
