@@ -596,6 +596,19 @@ def test_command_line_view_refuses_bad_input_in_one_line(scenes, args, message):
     assert result.stdout == ""                             # never started serving
 
 
+@pytest.mark.parametrize("res,spp,shown", [("5000", "1000", (2048, 256)), ("4", "1", (8, 1))])
+def test_a_scene_beyond_the_limits_is_shown_within_them(scenes, res, spp, shown):
+    # The viewer's own limits (2048 pixels a side, 256 samples, 8 pixels at least)
+    # apply to the scene's film too: shown smaller or larger, not refused.
+    service = RenderService(os.path.join(scenes, "heterogeneous_box.xml"), {"res": res, "spp": spp})
+    try:
+        r = service.state["render"]
+        assert (r["width"], r["spp"]) == shown and r["height"] == r["width"]
+        assert service.schema.validate(service.state, service.default_state) == service.state
+    finally:
+        service.stop()
+
+
 def test_serve_refuses_a_scene_that_does_not_load_with_a_value_error(scenes):
     scene = os.path.join(scenes, "heterogeneous_box.xml")
     with pytest.raises(ValueError, match=r"with -D res=abc does not load: .*could not parse integer value \"abc\""):

@@ -9,9 +9,13 @@ From a script or a notebook::
 
     import mitvol.viewer
     viewer = mitvol.viewer.serve("scenes/heterogeneous_box.xml", block=False)
-    print(viewer.url)        # open it in a browser
+    print(viewer.url)        # open it in a browser: http://127.0.0.1:PORT/?token=...
     ...
     viewer.stop()
+
+The server answers API requests only with this session's token (in the URL it
+prints; scripts send it as the ``X-Mitvol-Token`` header) and refuses
+state-changing requests from another page's ``Origin``.
 
 Modules: :mod:`.server` (the Flask application and :class:`Viewer`), :mod:`.render`
 (the render worker: newest request wins), :mod:`.state` (validation and the state
