@@ -25,7 +25,8 @@ import traceback
 import warnings
 
 from .io.convert import add_convert_parser
-from .io.files import atomic_write, check_writable
+from .io.files import check_writable
+from .io.images import IMAGE_ONLY, check_image_path, write_image_atomic
 from .llvm import select_libllvm
 from .viewer.cli import add_view_parser
 
@@ -148,48 +149,6 @@ def _show_warning(message, category, filename, lineno, file=None, line=None):
 
 # ----------------------------------------------------------------- render
 
-IMAGE_EXTENSIONS = (".exr", ".png", ".jpg", ".jpeg", ".hdr", ".pfm")
-
-#: Formats that hold one image, not the film's AOV channels: what is written to them.
-IMAGE_ONLY = {".png": "8-bit sRGB", ".jpg": "8-bit sRGB", ".jpeg": "8-bit sRGB",
-              ".hdr": "linear RGBE", ".pfm": "linear RGB"}
-
-
-def check_image_path(path: str) -> str:
-    """The lower-case extension of an output image path; refuses unknown formats."""
-    ext = os.path.splitext(path)[1].lower()
-    if ext not in IMAGE_EXTENSIONS:
-        raise usage_error(f"output {path!r} has an unsupported extension: "
-                          f"expected one of {', '.join(IMAGE_EXTENSIONS)}")
-    return ext
-
-
-def image_bitmap(bitmap, ext: str):
-    """The bitmap to write as ``ext``: all of the film's channels for ``.exr``, its image
-    alone (no AOVs) for the others, converted to what each format holds."""
-    import mitsuba as mi
-
-    if ext == ".exr":
-        return bitmap
-    image = dict(bitmap.split()).get("<root>", bitmap)
-    Pixel = mi.Bitmap.PixelFormat
-    if ext == ".png" and image.has_alpha():
-        # PNG's alpha is straight; the film holds premultiplied colour
-        return image.convert(Pixel.RGBA, mi.Struct.Type.UInt8, srgb_gamma=True,
-                             alpha_transform=mi.Bitmap.AlphaTransform.Unpremultiply)
-    if ext in (".png", ".jpg", ".jpeg"):
-        return image.convert(Pixel.RGB, mi.Struct.Type.UInt8, srgb_gamma=True)
-    return image.convert(Pixel.RGB, mi.Struct.Type.Float32, srgb_gamma=False)
-
-
-def write_image_atomic(bitmap, path: str) -> None:
-    """Write ``bitmap`` to ``path`` (format from the extension) via a temporary file,
-    so that a failed write never leaves a half-written image behind."""
-    bitmap = image_bitmap(bitmap, check_image_path(path))
-    with atomic_write(path) as tmp:
-        bitmap.write(tmp)
-
-
 def add_render_parser(sub) -> None:
     p = sub.add_parser("render", help="render a Mitsuba scene file that may use mitvol's plugins")
     p.add_argument("scene", help="Mitsuba XML scene file")
@@ -214,7 +173,10 @@ def check_render_arguments(args) -> None:
         raise usage_error(f"scene {args.scene!r} does not exist")
     if not os.path.isfile(args.scene):
         raise usage_error(f"scene {args.scene!r} is not a file: expected a Mitsuba XML scene file")
-    check_image_path(args.output)
+    try:
+        check_image_path(args.output)
+    except ValueError as e:
+        raise usage_error(str(e)) from e
     try:
         check_writable(args.output)
     except (OSError, ValueError) as e:
@@ -283,10 +245,9 @@ def cmd_render(args) -> int:
     import mitsuba as mi
 
     set_variant(args.variant)
-    defines = parse_defines(args.defines)
     t0 = time.perf_counter()
     try:
-        scene = mi.load_file(args.scene, **defines)
+        scene = mi.load_file(args.scene, **args.defines)
     except Exception as e:
         message = describe(e)
         raise CommandError(message if args.scene in message else f"{args.scene}: {message}") from e
@@ -340,7 +301,9 @@ def main(argv: list[str] | None = None) -> int:
         with warnings.catch_warnings():     # restores the caller's showwarning (main in tests)
             warnings.showwarning = _show_warning
             if hasattr(args, "defines"):
-                parse_defines(args.defines)     # a bad -D is refused before any subcommand's work
+                # Parsed once, here: a bad -D is refused before any subcommand's work,
+                # and every subcommand gets the dictionary
+                args.defines = parse_defines(args.defines)
             return args.func(args)
     except KeyboardInterrupt as e:
         error, status, message = e, 130, "mitvol: interrupted"

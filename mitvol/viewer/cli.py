@@ -26,7 +26,6 @@ def add_view_parser(sub) -> None:
 def cmd_view(args) -> int:
     """Errors are one line (``SystemExit`` with the message): the parameter, the
     value and what was expected; no traceback."""
-    from ..cli import parse_defines
     try:
         from .server import serve
     except ImportError as e:
@@ -36,7 +35,7 @@ def cmd_view(args) -> int:
         raise SystemExit(f"mitvol view: scene {args.scene!r} is invalid: expected an existing Mitsuba XML file")
     if not 0 <= args.port <= 65535:
         raise SystemExit(f"mitvol view: --port {args.port} is invalid: expected 0 (a free port) to 65535")
-    defines = parse_defines(args.defines)
+    defines = args.defines                  # a dict: parsed once by mitvol.cli.main
     import mitsuba as mi
 
     import mitvol

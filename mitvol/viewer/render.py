@@ -31,6 +31,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..io.images import write_image_atomic
 from .camera import camera_from_sensor, look_at_transform
 from .scenexml import SceneDocument
 from .state import Schema, StateFile
@@ -170,8 +171,8 @@ class RenderService:
             raise ValueError(f"scene {self.scene_path!r}: its sensor has no to_world: the viewer cannot move it")
         integrator = self.scene.integrator()
         if hasattr(integrator, "prepare_scene"):
-            # Resolves raymarch's default step size; it replaces the step's Dr.Jit
-            # variable, so the parameters are traversed after it.
+            # Resolves raymarch's default step size (in place) now, not at the first
+            # render: the viewer shows it and writes it into its state before rendering.
             integrator.prepare_scene(self.scene)
         self.integrator_params = mi.traverse(integrator)
         self.marches = "step_size" in self.integrator_params
@@ -349,7 +350,6 @@ class RenderService:
             self.transfer.apply(state["transfer"])
 
     def _save(self, ticket: Ticket) -> dict:
-        from ..cli import write_image_atomic
         state, path = ticket.state, ticket.path
         # Checked again here, where saves run one at a time: two requests for one new
         # name both passed the HTTP thread's check, and only the first may write.
