@@ -447,10 +447,6 @@ def test_classification_order_switch(cpage, classified):
 
 
 def test_shading_checkbox(cpage, classified):
-    from mitvol.viewer.transfer import shading_available
-    if not shading_available():                # a medium that does not shade: no switch to show
-        assert cpage.locator("#tf-shading").count() == 0
-        return
     before = shown_image(cpage)
     n = shown_request(cpage)
     cpage.check("#tf-shading")

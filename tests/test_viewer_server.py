@@ -26,7 +26,6 @@ import mitvol.viewer
 from mitvol.viewer.render import RenderService, ServiceStopped, Superseded
 from mitvol.viewer.server import MAX_BODY, TOKEN_HEADER
 from mitvol.viewer.state import StateError
-from mitvol.viewer.transfer import shading_available
 
 RES = 48      # small renders: the test machine is shared
 
@@ -645,9 +644,7 @@ def test_transfer_state_comes_from_the_scene(classified):
     t = info["state"]["transfer"]
     expected = {"kind": "threecolour", "low": [0.1, 0.2, 0.9], "mid": [1.0, 0.75, 0.3], "high": [0.9, 0.15, 0.1],
                 "mid_position": 0.5, "opacity": [[0.0, 0.0], [0.45, 0.0], [0.5, 1.0], [0.55, 0.0], [1.0, 0.0]],
-                "scale": 40.0, "classification": "post"}
-    if shading_available():
-        expected["shading"] = False
+                "scale": 40.0, "classification": "post", "shading": False}
     assert t == expected
     editor = info["transfer"]
     assert editor["classifications"] == ["post", "pre"]
@@ -761,14 +758,8 @@ def test_transfer_function_survives_a_restart(scenes):
     os.unlink(state_file)
 
 
-def test_shading_switch_edits_the_scene_and_reloads_it(scenes, monkeypatch):
+def test_shading_switch_edits_the_scene_and_reloads_it(scenes):
     import mitvol.viewer.transfer as transfer
-    shades = transfer.shading_available()
-    if not shades:
-        # A classified medium that does not shade (yet) hides the switch; its
-        # mechanism is tested with the check forced (the medium then ignores the
-        # phase object, and the image stays the same).
-        monkeypatch.setattr(transfer, "_SHADING", True)
     scene = os.path.join(scenes, "marschner_lobb.xml")
     with mitvol.viewer.serve(scene, defines={"res": "40"}, block=False, quiet=True, state_path=False) as v:
         info = api(v, "api/state").json()
@@ -780,10 +771,10 @@ def test_shading_switch_edits_the_scene_and_reloads_it(scenes, monkeypatch):
         shaded = decode_png(r.body)
         assert v.service.transfer.medium is not medium               # loaded anew
         assert values(v)["values"]["transfer"]["shading"] is True
-        assert not np.array_equal(shaded, plain) if shades else np.array_equal(shaded, plain)
+        assert not np.array_equal(shaded, plain)
         assert api(v, "api/save", "POST", {"path": "ml-shaded.xml"}).status == 200
         saved = os.path.join(scenes, "ml-shaded.xml")
-        assert f'<{transfer.shading_tag()} type="blinn_phong" name="shading" />' in open(saved).read()
+        assert f'<{transfer.SHADING_TAG} type="blinn_phong" name="shading" />' in open(saved).read()
         np.testing.assert_array_equal(srgb8(mi.render(mi.load_file(saved))), shaded)
         assert render(v, {"transfer": {"shading": "on"}}).status == 400
         r = render(v, {"transfer": {"shading": False}})

@@ -267,39 +267,11 @@ class TransferAdapter:
                 for el in shading:
                     medium.remove(el)
             elif not shading:
-                ET.SubElement(medium, shading_tag(), {"type": "blinn_phong", "name": "shading"})
+                ET.SubElement(medium, SHADING_TAG, {"type": "blinn_phong", "name": "shading"})
 
 
-def shading_available() -> bool:
-    """Whether the classified medium shades with a nested ``blinn_phong`` object
-    (tried once): it must keep the object it was given. Mitsuba's ``Medium`` base
-    class also accepts any phase function, as its own phase, and ignores it here:
-    that does not count."""
-    global _SHADING
-    if _SHADING is None:
-        try:
-            shading = mi.load_dict({"type": "blinn_phong"})
-            grid = mi.TensorXf(np.ones((2, 2, 2, 1), np.float32))
-            medium = mi.load_dict({"type": "classified", "volume": {"type": "gridvolume", "data": grid},
-                                   "range_min": 0.0, "range_max": 1.0, "shading": shading})
-            _SHADING = any(value is shading for value in vars(medium).values())
-        except Exception:       # no such plugin, or the medium refuses the object
-            _SHADING = False
-    return _SHADING
-
-
-_SHADING = None
-
-
-def shading_tag() -> str:
-    """The XML tag of a ``blinn_phong`` object: the one of its Mitsuba object type
-    (Mitsuba's parser checks that they match)."""
-    shading = mi.load_dict({"type": "blinn_phong"})
-    for cls, tag in ((mi.Texture, "texture"), (mi.PhaseFunction, "phase"), (mi.Volume, "volume"),
-                     (mi.BSDF, "bsdf")):
-        if isinstance(shading, cls):
-            return tag
-    raise ValueError(f"blinn_phong is a {shading.class_name()}: expected a texture or a phase function")
+#: The XML tag of mitvol's ``blinn_phong`` shading: a texture (its registration).
+SHADING_TAG = "texture"
 
 
 def factory_for(service, previous: TransferAdapter | None = None, shading: bool | None = None):
@@ -312,9 +284,7 @@ def factory_for(service, previous: TransferAdapter | None = None, shading: bool 
     for shape in service.scene.shapes():
         medium = shape.interior_medium()
         if medium is not None and hasattr(medium, "transfer_function") and hasattr(medium.transfer_function, "opacity"):
-            if not shading_available():
-                shading = None
-            elif shading is None:
+            if shading is None:
                 element = next((el for el in service.document.tree.getroot().iter("medium")
                                 if el.get("type") == "classified"), None)
                 shading = element is not None and any(el.get("name") == "shading" for el in element)
