@@ -10,7 +10,7 @@ STAMP   := $(VENV)/.installed
 PYTHON3 ?= python3
 SUDO    := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: setup render test bench bench-quick clean
+.PHONY: setup render test fuzz bench bench-quick clean
 
 setup: $(STAMP)
 
@@ -30,6 +30,14 @@ render: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+# The property-based differential test (tests/test_fuzz.py) at a long budget: about
+# 10 minutes here. `make test` runs the same file at its small default budget
+# (MITVOL_FUZZ_EXAMPLES=200). Prints how many examples it tried and Hypothesis's statistics.
+FUZZ_EXAMPLES ?= 3000
+fuzz: $(STAMP)
+	MITVOL_FUZZ_EXAMPLES=$(FUZZ_EXAMPLES) $(BIN)/python -m pytest -q -s -p no:cacheprovider \
+	  --hypothesis-show-statistics tests/test_fuzz.py
 
 # The benchmarks (benchmarks/README.md), one folder per suite: `bench` runs the accuracy
 # suite (speed against error, scaling), the peer suite (VTK, which it installs with OSMesa
