@@ -35,8 +35,10 @@ def time_frame(scene, seed: int = 0, spp: int = 0, integrator=None, update=None)
     and the thread synchronised), ``trace_s`` (until ``mi.render`` returns: the update
     and Python's tracing of the kernels, before they run), ``exec_s`` (the kernels'
     execution), ``compile_s`` (codegen + backend of the kernels compiled for this
-    render), ``kernels``, ``kernels_compiled``, ``kernels_from_disk`` and ``history``
-    (Dr.Jit's kernel history of the render).
+    render), ``kernels``, ``kernels_compiled``, ``kernels_from_disk``, and
+    ``slowest_kernel_s`` and ``slowest_kernel_ops`` (the execution time and IR
+    operation count of the longest-running kernel: the march, in a ``raymarch`` render).
+    The kernel history itself is not kept (its entries hold the kernels' source).
     """
     dr.kernel_history()  # clear
     with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
@@ -51,6 +53,7 @@ def time_frame(scene, seed: int = 0, spp: int = 0, integrator=None, update=None)
         history = dr.kernel_history()
     jit = [k for k in history if k["type"] == dr.KernelType.JIT]
     compiled = [k for k in jit if not k.get("cache_hit", True)]
+    slowest = max(jit, key=lambda k: k.get("execution_time", 0.0), default={})
     return image, {
         "wall_s": wall,
         "trace_s": traced - t0,
@@ -59,7 +62,8 @@ def time_frame(scene, seed: int = 0, spp: int = 0, integrator=None, update=None)
         "kernels": len(jit),
         "kernels_compiled": len(compiled),
         "kernels_from_disk": sum(1 for k in compiled if k.get("cache_disk", False)),
-        "history": history,
+        "slowest_kernel_s": slowest.get("execution_time", 0.0) * 1e-3,
+        "slowest_kernel_ops": slowest.get("operation_count"),
     }
 
 

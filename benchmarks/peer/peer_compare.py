@@ -34,7 +34,6 @@ from mitvol.llvm import select_libllvm  # noqa: E402
 
 select_libllvm()
 
-import drjit as dr  # noqa: E402
 import mitsuba as mi  # noqa: E402
 
 mi.set_variant("llvm_ad_rgb")
@@ -88,11 +87,9 @@ def profile(scene) -> dict:
     """Where one steady frame's time goes: kernels (the march, film) and the rest."""
     time_frame(scene)
     _, t = time_frame(scene, seed=7)            # tracing ends where evaluation starts: trace_s
-    jit = [k for k in t["history"] if k["type"] == dr.KernelType.JIT]
-    march = max(jit, key=lambda k: k.get("execution_time", 0.0))
-    other = sum(k.get("execution_time", 0.0) for k in t["history"]) - march["execution_time"]
-    return {"wall_s": t["wall_s"], "march_s": march["execution_time"] * 1e-3, "film_and_rest_s": other * 1e-3,
-            "tracing_s": t["trace_s"], "kernels": t["kernels"], "march_ops": march.get("operation_count")}
+    return {"wall_s": t["wall_s"], "march_s": t["slowest_kernel_s"],
+            "film_and_rest_s": t["exec_s"] - t["slowest_kernel_s"], "tracing_s": t["trace_s"],
+            "kernels": t["kernels"], "march_ops": t["slowest_kernel_ops"]}
 
 
 def early_termination(data, res, runs) -> dict:
