@@ -169,7 +169,7 @@ def test_alpha_of_an_emissive_volume_with_a_surface_behind():
         "sensor": {"type": "orthographic", "to_world": T().look_at([0, -4, 0], [0, 0, 0], [0, 0, 1]).scale(2.0),
                    "film": {"type": "hdrfilm", "width": 8, "height": 8, "pixel_format": "rgba",
                             "rfilter": {"type": "box"}}},
-        "volume": classified_volume(data, tf),
+        "volume": classified_volume(data, tf, value_range=(0.0, 1.0)),
         "wall": {"type": "rectangle", "to_world": T().translate([1.0, 3, 0]).rotate([1, 0, 0], 90),
                  "bsdf": {"type": "diffuse"}}})
     image = np.array(mi.render(scene, spp=1))
