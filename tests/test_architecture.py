@@ -154,7 +154,7 @@ def media():
     T = mi.ScalarTransform4f
     heterogeneous = mi.load_dict({
         "type": "cube", "bsdf": {"type": "null"},
-        "interior": {"type": "heterogeneous", "scale": 3.0,
+        "interior": {"type": "heterogeneous", "scale": 3.0, "albedo": 0.0,
                      "sigma_t": {"type": "gridvolume", "grid": mi.VolumeGrid(data[..., None]),
                                  "to_world": T().translate([-1, -1, -1]).scale(2)}}})
     out = {}
