@@ -115,3 +115,15 @@ def test_shipped_mri_skips_exactly():
     off, on = images
     assert off.max() > 0.1                                 # the head is there
     np.testing.assert_array_equal(on, off)
+
+
+@pytest.mark.parametrize("shape", [(1, 1, 1), (9, 1, 17), (8, 16, 24), (7, 8, 9)])
+def test_dilated_reduce_on_awkward_shapes(shape):
+    data = np.random.default_rng(2).uniform(size=shape)
+    for reduce, pick in ((np.maximum, np.max), (np.minimum, np.min)):
+        got = dilated_brick_reduce(data, BRICK_SIZE, reduce)
+        want = np.empty([-(-n // BRICK_SIZE) for n in shape])
+        for idx in np.ndindex(*want.shape):
+            sl = tuple(slice(max(b * BRICK_SIZE - 1, 0), min((b + 1) * BRICK_SIZE + 1, n)) for b, n in zip(idx, shape))
+            want[idx] = pick(data[sl])
+        np.testing.assert_array_equal(got, want)
