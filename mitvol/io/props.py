@@ -17,7 +17,11 @@ byte_order   |string|         ``.raw``: little (default) or big
 channels     |int|            ``.raw``: values per voxel (default 1)
 offset       |int|            ``.raw``: header bytes to skip (default 0)
 spacing      vector/|float|   ``.raw``, ``.npy``: voxel size ``sx, sy, sz`` (default 1, 1, 1);
-                              the other formats carry their own
+                              ``.tif``, ``.zarr``: when the file states none; the other
+                              formats carry their own
+channel      |int|            ``.tif``, ``.zarr``: the channel of a multi-channel image
+time         |int|            ``.tif``, ``.zarr``: the time point of a time series
+level        |int|            ``.zarr`` (OME-Zarr): the resolution level (default 0, the finest)
 ===========  ===============  ================================================================
 
 A parameter the file's format does not take (``dims`` for a ``.nrrd``) is an error.
@@ -35,7 +39,7 @@ from . import format_of, shipped
 
 #: The read options a plugin may forward, and how each is parsed.
 _STRING_OPTIONS = ("dtype", "byte_order")
-_INT_OPTIONS = ("channels", "offset")
+_INT_OPTIONS = ("channels", "offset", "channel", "time", "level")
 
 
 def triple(value, parameter: str, plugin: str) -> tuple[float, float, float]:
@@ -66,7 +70,7 @@ def read_request(props: mi.Properties, plugin: str):
     else:
         name = str(props["filename"])
         path = str(mi.file_resolver().resolve(name))
-        if not os.path.isfile(path):
+        if not os.path.exists(path):     # a directory too: a Zarr store is one
             raise FileNotFoundError(f'{plugin}: filename = "{name}" was not found (resolved to {path})')
     fmt = format_of(path, props["format"] if "format" in props else None)
     options = {}
