@@ -6,7 +6,8 @@ parameters; this module turns them into a call of :func:`mitvol.io.load`:
 ===========  ===============  ================================================================
 name         type             meaning
 ===========  ===============  ================================================================
-filename     |string|         the file (.raw, .nrrd, .nhdr, .vol, .npy, .nii, .nii.gz),
+filename     |string|         the file (.raw, .nrrd, .nhdr, .vol, .npy, .nii, .nii.gz, .dcm,
+                              a DICOMDIR, or a folder: a DICOM series or a Zarr store),
                               resolved like any Mitsuba file: relative to the scene's folder
 dataset      |string|         instead of filename: a scan of :mod:`mitvol.datasets`
                               (e.g. ``mni152_t1``)
@@ -22,6 +23,9 @@ spacing      vector/|float|   ``.raw``, ``.npy``: voxel size ``sx, sy, sz`` (def
 channel      |int|            ``.tif``, ``.zarr``: the channel of a multi-channel image
 time         |int|            ``.tif``, ``.zarr``: the time point of a time series
 level        |int|            ``.zarr`` (OME-Zarr): the resolution level (default 0, the finest)
+series       |string|         DICOM (a folder, a DICOMDIR): the SeriesInstanceUID or SeriesNumber
+                              of one series, where the folder holds several
+resample     |boolean|        DICOM: resample an irregular or tilted series onto a regular grid
 ===========  ===============  ================================================================
 
 A parameter the file's format does not take (``dims`` for a ``.nrrd``) is an error.
@@ -38,7 +42,8 @@ import numpy as np
 from . import format_of, shipped
 
 #: The read options a plugin may forward, and how each is parsed.
-_STRING_OPTIONS = ("dtype", "byte_order")
+_STRING_OPTIONS = ("dtype", "byte_order", "series")
+_BOOL_OPTIONS = ("resample",)
 _INT_OPTIONS = ("channels", "offset", "channel", "time", "level")
 
 
@@ -81,6 +86,9 @@ def read_request(props: mi.Properties, plugin: str):
     for key in _STRING_OPTIONS:
         if key in props:
             options[key] = str(props[key])
+    for key in _BOOL_OPTIONS:
+        if key in props:
+            options[key] = props[key]       # as given: the reader refuses anything but a boolean
     for key in _INT_OPTIONS:
         if key in props:
             # as given: the reader refuses 8.5 (int() would silently read at byte 8)
