@@ -33,7 +33,8 @@ from .raw import parse_name, scivis_name
 def add_convert_parser(sub) -> None:
     p = sub.add_parser("convert", help="convert a volume between .raw, .nrrd, .vol, .npy and NIfTI",
                        description=__doc__.split("\n\n")[0])
-    p.add_argument("input", help="volume file to read (.raw, .nrrd, .nhdr, .vol, .npy, .nii, .nii.gz)")
+    p.add_argument("input", help="volume file to read (.raw, .nrrd, .nhdr, .vol, .npy, .nii, .nii.gz), "
+                   "or a DICOM series (a folder, a DICOMDIR, a .dcm file)")
     p.add_argument("output", nargs="?", help="volume file to write (.raw, .nrrd, .vol, .npy, .nii, .nii.gz)")
     p.add_argument("--from", dest="in_format", help="input format, if the extension does not say")
     p.add_argument("--to", dest="out_format", help="output format, if the extension does not say")
@@ -43,6 +44,9 @@ def add_convert_parser(sub) -> None:
     p.add_argument("--offset", type=int, help=".raw input: header bytes to skip")
     p.add_argument("--channels", type=int, help=".raw input: values per voxel")
     p.add_argument("--spacing", help=".raw/.npy input: voxel size sx,sy,sz (default 1,1,1)")
+    p.add_argument("--series", help="DICOM input: the SeriesInstanceUID or SeriesNumber of one series")
+    p.add_argument("--resample", action="store_true",
+                   help="DICOM input: resample an irregular or tilted series onto a regular grid")
     p.add_argument("--encoding", choices=("gzip", "raw"), help=".nrrd output encoding (default gzip)")
     p.add_argument("--keep-name", action="store_true",
                    help=".raw output: keep OUT as given instead of naming it NAME_XxYxZ_TYPE.raw")
@@ -70,9 +74,11 @@ def read_options(args) -> dict:
         options["dims"] = _triple(args.dims, "--dims", int)
     if args.spacing is not None:
         options["spacing"] = _triple(args.spacing, "--spacing", float)
-    for key in ("dtype", "byte_order", "offset", "channels"):
+    for key in ("dtype", "byte_order", "offset", "channels", "series"):
         if getattr(args, key) is not None:
             options[key] = getattr(args, key)
+    if args.resample:
+        options["resample"] = True
     return options
 
 
