@@ -4,17 +4,19 @@ import math
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 from mitsuba.ad.integrators.common import ADIntegrator, RBIntegrator
 
 from ..compositing import step_terms
-from ..geometry import cube_to_world
+from ..geometry import box_edge_lengths, cube_to_world
 from ..media import EAContext
 from ..properties import refuse_unread
 from ..shading.lights import SceneLights
 from ..skipping import leap
-from .aovs import aov_names, aov_values, parse_aovs
-from .segments import distance_to_hit, is_null, sample_media, scene_volumes, segments, step_end
+from .aovs import AOV_CHANNELS, aov_names, aov_values, parse_aovs
+from .modes import check_mode, march_iso, march_projection, mode_bricks, value_range
+from .segments import colour_to_spectrum, distance_to_hit, is_null, sample_media, scene_volumes, segments, step_end
 
 #: The most steps a ray may take along a volume's longest diagonal: a ``step_size``
 #: that needs more is refused (a 1024³ volume at half a voxel takes about 3,500; a
@@ -25,6 +27,7 @@ MAX_STEPS_PER_DIAGONAL = 100_000
 #: ignored (an emission–absorption march has no bounces), so that one scene file
 #: sets them for ``volpath`` and still runs under ``raymarch``.
 PROPERTIES = ("step_size", "opacity_threshold", "jitter", "skip_empty", "aovs", "hide_emitters",
+              "mode", "window_min", "window_max", "attenuation", "iso_value", "iso_colour", "iso_opacity",
               "max_depth", "rr_depth", "(a nested integrator)")
 
 
@@ -61,6 +64,24 @@ class RayMarchIntegrator(RBIntegrator):
        - |string|
        - Extra output channels, ``name:type`` separated by commas, with ``type`` one
          of ``depth``, ``opacity``, ``entry``, ``exit``, ``steps``. (Default: none)
+     * - mode
+       - |string|
+       - ``composite`` (emission–absorption, below), or a projection: ``mip``,
+         ``minip``, ``average``, ``attenuated_mip``, ``additive``, or ``iso`` (see
+         :mod:`mitvol.integrators.modes` and ``docs/modes.md``). Structural: a new mode
+         compiles its kernel once. (Default: composite)
+     * - window_min, window_max
+       - |float|
+       - Projection modes: the window of the projected value (the medium's value units:
+         ``u`` of a ``classified`` medium, the extinction of Mitsuba's) mapped onto its
+         colour map. (Default: the volume's value range)
+     * - attenuation
+       - |float|
+       - ``attenuated_mip``: attenuation per voxel length of windowed value. (Default: 0.05)
+     * - iso_value, iso_colour, iso_opacity
+       - |float|, |rgb|, |float|
+       - ``iso``: the level in the data's units (e.g. HU; normalised by the medium where it
+         normalises), the surface's colour and opacity. (Default: -, white, 1)
      * - hide_emitters
        - |bool|
        - Hide the emitters seen directly behind (and through) the volumes: the
@@ -141,6 +162,7 @@ class RayMarchIntegrator(RBIntegrator):
             self.nested = value
 
         self.skip_empty = bool(props.get("skip_empty", True))   # structural: set at load time
+        self._mode_properties(props)
         refuse_unread(props, "raymarch", PROPERTIES)   # hide_emitters, max_depth, rr_depth: read by the base
 
         self._volumes = None
@@ -150,6 +172,40 @@ class RayMarchIntegrator(RBIntegrator):
         dr.make_opaque(self.step_size, self.opacity_threshold, self.jitter)
 
     # ------------------------------------------------------------------ parameters
+
+    def _mode_properties(self, props):
+        """``mode`` (structural) and its parameters (opaque: editing them compiles nothing)."""
+        self.mode = check_mode(str(props.get("mode", "composite")))
+        window = [props.get("window_min", None), props.get("window_max", None)]
+        self.auto_window = [w is None for w in window]
+        self.window_min = mi.Float(0.0 if window[0] is None else float(window[0]))
+        self.window_max = mi.Float(1.0 if window[1] is None else float(window[1]))
+        self.attenuation = mi.Float(float(props.get("attenuation", 0.05)))
+        iso = props.get("iso_value", None)
+        if self.mode == "iso" and iso is None:
+            raise ValueError('raymarch: mode = "iso" needs iso_value: the level of the surface, in the data\'s units')
+        self.iso_value = mi.Float(0.0 if iso is None else float(iso))
+        colour = props.get("iso_colour", None)
+        self.iso_colour = mi.Color3f(1.0) if colour is None else mi.Color3f(colour)
+        self.iso_opacity = mi.Float(float(props.get("iso_opacity", 1.0)))
+        self._check_mode_values()
+        dr.make_opaque(self.window_min, self.window_max, self.attenuation, self.iso_value, self.iso_colour,
+                       self.iso_opacity)
+
+    def _check_mode_values(self):
+        lo, hi = float(dr.slice(self.window_min)), float(dr.slice(self.window_max))
+        if not all(self.auto_window) and not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+            raise ValueError(f"raymarch: window [{lo:.7g}, {hi:.7g}] is invalid: expected finite "
+                             "window_min < window_max")
+        a = float(dr.slice(self.attenuation))
+        if not (math.isfinite(a) and a >= 0.0):
+            raise ValueError(f"raymarch: attenuation = {a} is invalid: expected a finite value >= 0")
+        o = float(dr.slice(self.iso_opacity))
+        if not 0.0 <= o <= 1.0:
+            raise ValueError(f"raymarch: iso_opacity = {o} is invalid: expected a value in [0, 1]")
+        if not math.isfinite(float(dr.slice(self.iso_value))):
+            raise ValueError(f"raymarch: iso_value = {float(dr.slice(self.iso_value))} is invalid: "
+                             "expected a finite value")
 
     @staticmethod
     def _check_step(step):
@@ -176,6 +232,9 @@ class RayMarchIntegrator(RBIntegrator):
         cb.put("step_size", self.step_size, mi.ParamFlags.NonDifferentiable)
         cb.put("opacity_threshold", self.opacity_threshold, mi.ParamFlags.NonDifferentiable)
         cb.put("jitter", self.jitter, mi.ParamFlags.NonDifferentiable)
+        if self.mode != "composite":
+            for name in ("window_min", "window_max", "attenuation", "iso_value", "iso_colour", "iso_opacity"):
+                cb.put(name, getattr(self, name), mi.ParamFlags.NonDifferentiable)
 
     def parameters_changed(self, keys):
         if "step_size" in keys:
@@ -185,9 +244,14 @@ class RayMarchIntegrator(RBIntegrator):
             self.auto_step = False
         if "opacity_threshold" in keys:
             self._check_threshold(float(dr.slice(self.opacity_threshold)))
+        for k, name in enumerate(("window_min", "window_max")):
+            if name in keys:
+                self.auto_window[k] = False
+        self._check_mode_values()
         # Values written by params.update() are literals: make them opaque, or every
         # new value would compile a new kernel.
-        dr.make_opaque(self.step_size, self.opacity_threshold, self.jitter)
+        dr.make_opaque(self.step_size, self.opacity_threshold, self.jitter, self.window_min, self.window_max,
+                       self.attenuation, self.iso_value, self.iso_colour, self.iso_opacity)
 
     def aov_names(self):
         return aov_names(self.aovs)
@@ -215,6 +279,29 @@ class RayMarchIntegrator(RBIntegrator):
         self._has_surfaces = any(not is_null(s) for s in scene.shapes())
         self._volumes = volumes
         self._lights = SceneLights(scene)    # Python-side: traced only by a medium that shades
+        if self.mode != "composite":
+            self._prepare_mode(volumes)
+
+    def _prepare_mode(self, volumes):
+        """The window (resolved in place where not set), the mode's bricks and the
+        iso-level in the medium's value units."""
+        if len(volumes) != 1:
+            raise ValueError(f'raymarch: mode = "{self.mode}" renders one volume: the scene has {len(volumes)}')
+        v = volumes[0]
+        lo, hi = value_range(v.medium, v.to_world)
+        for k, (name, value) in enumerate((("window_min", lo), ("window_max", hi))):
+            if self.auto_window[k] and float(dr.slice(getattr(self, name))) != value:
+                mi.set_property(getattr(self, name), mi.Float(value))
+        dr.make_opaque(self.window_min, self.window_max)
+        self._check_mode_values()
+        window = (float(dr.slice(self.window_min)), float(dr.slice(self.window_max)))
+        self._mode_bricks = mode_bricks(self.mode, v.medium, v.to_world, window) if self.skip_empty else None
+        self._iso_level = mi.Float(v.medium.value_of_data(float(dr.slice(self.iso_value))))
+        dr.make_opaque(self._iso_level)
+        res = v.medium.voxel_resolution()
+        extent = box_edge_lengths(v.to_world) if v.to_world is not None else None
+        self._voxel = (float(np.min(extent / np.asarray(res, np.float64)))
+                       if res is not None and extent is not None else 1.0)
 
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         self.prepare_scene(scene)
@@ -314,6 +401,11 @@ class RayMarchIntegrator(RBIntegrator):
                **kwargs  # Absorbs unused arguments
     ) -> tuple[mi.Spectrum, mi.Bool, list[mi.Float], mi.Spectrum]:
         primal = mode == dr.ADMode.Primal
+        if dr.hint(self.mode != "composite", mode="scalar"):
+            if dr.hint(not primal, mode="scalar"):
+                raise ValueError(f'raymarch: mode = "{self.mode}" is not differentiable: gradients need '
+                                 'mode = "composite"')
+            return self.sample_mode(scene, sampler, ray, active)
         if self._volumes is None:
             self.prepare_scene(scene)
         volumes = self._volumes
@@ -416,6 +508,45 @@ class RayMarchIntegrator(RBIntegrator):
             aovs,                   # Auxiliary outputs
             L                       # State for the differential phase
         )
+
+    def sample_mode(self, scene, sampler, ray, active):
+        """A projection or iso-surface mode (:mod:`mitvol.integrators.modes`)."""
+        if self._volumes is None:
+            self.prepare_scene(scene)
+        volume = self._volumes[0]
+        ray = mi.Ray3f(ray)
+        active = mi.Bool(active)
+        si_bg, t_surface = None, math.inf
+        if self._has_surfaces:
+            si_bg, t_surface = self.first_surface(scene, ray, active)
+        ξ = dr.select(self.jitter, sampler.next_1d(active), 0.5)
+        L_bg, opaque = self.background(scene, sampler, ray, si_bg, active)
+        ctx = EAContext(-ray.d, ray.wavelengths, scene, self._lights)
+        if self.mode == "iso":
+            hit, p, t_hit = march_iso(volume, ray, ξ, self.step_size, t_surface, active, self._iso_level)
+            _, g = volume.medium.eval_value_gradient(p, hit)
+            c = volume.medium.shade_surface(self.iso_colour, g, p, ctx, hit)
+            a = dr.select(hit, self.iso_opacity, 0.0)
+            L = dr.select(hit, a * colour_to_spectrum(c), 0.0) + (1.0 - a) * L_bg
+            alpha = dr.select(hit, a + (1.0 - a) * dr.select(opaque, 1.0, 0.0), dr.select(opaque, 1.0, 0.0))
+            depth = dr.select(hit, t_hit, 0.0)
+        else:
+            w, L_sum, A, entered = march_projection(
+                self.mode, volume, ray, ξ, self.step_size, t_surface, active, ctx, self._mode_bricks,
+                self.window_min, self.window_max, self.attenuation, self._voxel)
+            if self.mode == "additive":
+                a = dr.minimum(A, 1.0)
+                L = L_sum + (1.0 - a) * L_bg
+            else:
+                a = dr.select(entered, 1.0, 0.0)
+                L = dr.select(entered, colour_to_spectrum(volume.medium.value_colour(w, entered)), L_bg)
+            alpha = dr.select(opaque, 1.0, a)
+            depth = mi.Float(0.0)
+        aovs = [depth if kind == "depth" else (alpha if kind == "opacity" else mi.Float(0.0))
+                for _, kind in self.aovs for _ in AOV_CHANNELS[kind]]
+        if self._with_alpha:
+            aovs.append(alpha)
+        return L, active, aovs, L
 
     def to_string(self):
         return (f"RayMarchIntegrator[step_size={self.step_size}, "

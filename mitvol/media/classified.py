@@ -11,6 +11,7 @@ import numpy as np
 
 from ..geometry import grid_follows_box
 from ..io.finite import finite_tensor
+from ..shading.blinn_phong import headlight
 from ..shading.gradient import gradient
 from ..skipping import BRICK_SIZE, BrickGrid, brick_slices, dilated_brick_reduce
 from .classification import CLASSIFICATIONS, normalise
@@ -383,6 +384,18 @@ class ClassifiedMedium(mi.Medium):
     def breakpoints(self):
         """The transfer function's control points in ``u`` (sorted, unique)."""
         return self.transfer_function.breakpoints()
+
+    def value_of_data(self, x: float) -> float:
+        lo, hi = float(dr.slice(self.range_min)), float(dr.slice(self.range_max))
+        return (float(x) - lo) / (hi - lo)
+
+    def value_colour(self, w, active=True):
+        return self.transfer_function.eval_colour(w, active)
+
+    def shade_surface(self, c, gradient, p, ctx, active=True):
+        if self.shading is None:
+            return headlight(c, gradient, ctx.wo)
+        return self.shading.shade(c, gradient, p, ctx, active)
 
     def read_brick(self, index, halo: int = 1):
         params = mi.traverse(self.volume)

@@ -19,6 +19,7 @@ import numpy as np
 
 from ..geometry import grid_follows_box
 from ..io.finite import finite_tensor
+from ..shading.blinn_phong import headlight
 from ..shading.gradient import central_difference_gradient, half_voxel
 from ..skipping import BRICK_SIZE, BrickGrid, brick_slices, dilated_brick_reduce
 
@@ -53,6 +54,7 @@ class MitsubaMedium:
         self._finite = set()     # versions of the grid's data known to be finite
         self._fills = {}         # box transform bytes -> whether the grid fills that box
         self._bricks = {}        # (box transform bytes, data version) -> BrickGrid
+        self._ranges = None      # (data version, scale, brick min, brick max) of the extinction
         if scatters(medium):
             warnings.warn(f'raymarch: the medium of shape "{name}" has a non-zero albedo; scattering '
                           "is not modelled, it is rendered as absorbing only.", stacklevel=3)
@@ -139,12 +141,24 @@ class MitsubaMedium:
     def value_ranges(self, box_to_world):
         if self.volume is None or box_to_world is None or not self._fills_box(box_to_world):
             return None
-        values = np.array(self._data(), np.float64).mean(axis=3) * self._scale()
-        return (dilated_brick_reduce(values, BRICK_SIZE, np.minimum),
-                dilated_brick_reduce(values, BRICK_SIZE, np.maximum))
+        key, scale = self._data().array.index, self._scale()
+        if self._ranges is None or self._ranges[:2] != (key, scale):
+            values = np.array(self._data(), np.float64).mean(axis=3) * scale
+            self._ranges = (key, scale, dilated_brick_reduce(values, BRICK_SIZE, np.minimum),
+                            dilated_brick_reduce(values, BRICK_SIZE, np.maximum))
+        return self._ranges[2:]
 
     def breakpoints(self):
         return np.zeros(0)                       # extinction is the value itself: linear
+
+    def value_of_data(self, x: float) -> float:
+        return float(x) * self._scale()          # data × scale is the extinction
+
+    def value_colour(self, w, active=True):
+        return mi.Color3f(w)                     # grey: the extinction has no colour map
+
+    def shade_surface(self, c, gradient, p, ctx, active=True):
+        return headlight(c, gradient, ctx.wo)
 
     def read_brick(self, index, halo: int = 1):
         if self.volume is None:

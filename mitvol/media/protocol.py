@@ -31,6 +31,12 @@ member                          what
                                 pieces meet (a transfer function's control points), sorted:
                                 between two, ``σ`` and ``c`` are polynomials of the value
                                 (exact segment integration); empty for a linear medium
+``value_of_data(x)``            a value in the data's units (an iso-value in HU) as a value of
+                                ``eval_value``
+``value_colour(w, active)``     the medium's colour map at ``w ∈ [0, 1]`` (``Color3f``): how
+                                projection modes colour a windowed value
+``shade_surface(c, g, p, …)``   colour ``c`` of a surface point ``p`` with value gradient ``g``,
+                                lit as the medium shades (iso-surfaces)
 ``read_brick(index, halo)``     numpy voxels of brick ``index = (bz, by, bx)`` of
                                 ``BRICK_SIZE³`` with ``halo`` voxels around it (clamped to
                                 the grid), the raw data: a piece for distributed rendering
@@ -82,6 +88,12 @@ class EAMedium(Protocol):
     def value_ranges(self, box_to_world): ...
 
     def breakpoints(self): ...
+
+    def value_of_data(self, x: float) -> float: ...
+
+    def value_colour(self, w, active=True): ...
+
+    def shade_surface(self, c, gradient, p, ctx, active=True): ...
 
     def read_brick(self, index, halo: int = 1): ...
 

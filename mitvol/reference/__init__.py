@@ -22,6 +22,8 @@ Modules, one job each
 * :mod:`.quadrature`: Gauss–Legendre rules, spectral integration, the emission term.
 * :mod:`.integral`: :func:`integrate`, the chord and the solver per medium (and its cost).
 * :mod:`.cameras`: rays of Mitsuba's ``perspective`` sensor, per pixel or sub-pixel.
+* :mod:`.projections`: maximum, minimum and mean of the interpolant along rays, and
+  the first crossing of a level (MIP, MinIP, average, iso-surfaces), exactly.
 * :mod:`.polynomials`, :mod:`.ragged`, :mod:`.checks`: cubic arithmetic, per-ray
   bookkeeping of ragged lists, argument checks.
 
@@ -41,9 +43,11 @@ from .geometry import box_chord, default_grid_to_world, scale, translate
 from .integral import EAResult, integrate
 from .lattice import grid_interpolate
 from .media import ClassifiedMedium, GridMedium, HomogeneousMedium, ImplicitMedium
+from .projections import first_crossing, project
 
 __all__ = [
     "TransferFunction", "HomogeneousMedium", "GridMedium", "ClassifiedMedium", "ImplicitMedium",
     "EAResult", "integrate", "box_chord", "grid_interpolate", "default_grid_to_world",
     "look_at", "x_fov", "perspective_rays", "pixel_rays", "gauss_pixel_offsets", "translate", "scale",
+    "project", "first_crossing",
 ]

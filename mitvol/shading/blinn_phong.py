@@ -83,6 +83,14 @@ def shading_normal(gradient, threshold):
     return dr.select(valid, n, 0.0), valid
 
 
+def headlight(c, gradient, wo):
+    """``c·|n·ω|`` with ``n`` along ``gradient`` and ``ω`` towards the eye: a light at
+    the eye, for surfaces of media without shading (``c`` where the gradient is 0)."""
+    g2 = dr.squared_norm(gradient)
+    cos = dr.abs(dr.dot(gradient, wo)) * dr.rsqrt(dr.select(g2 > 0.0, g2, 1.0))
+    return c * dr.select(g2 > 0.0, cos, 1.0)
+
+
 class BlinnPhongShading(mi.Texture):
     r"""
     .. _shading-blinn_phong:

@@ -1,0 +1,190 @@
+r"""The rendering modes of ``raymarch`` other than emission–absorption compositing.
+
+All march the same step lattice as ``composite`` (steps of ``step_size`` sampled at
+``u_seg + (k + ξ)·Δt``, cut at the volume's entry and exit) through one volume, and
+read the medium's *value* ``s`` (:meth:`~mitvol.media.protocol.EAMedium.eval_value`:
+the normalised intensity ``u`` of ``classified``, the extinction of Mitsuba's media):
+
+=================  ==========================================================================
+mode               per ray
+=================  ==========================================================================
+``mip``            ``max s`` over the samples (maximum intensity projection)
+``minip``          ``min s`` over the samples
+``average``        ``Σ s·Δ / chord``: the mean of ``s`` over the chord, by length (midpoint rule)
+``attenuated_mip`` ``max s·exp(-a·W)``, ``W`` the integral of the windowed value ``w`` before
+                   the sample, in voxel lengths (napari's / vispy's ``attenuated_mip``, with its
+                   per-sample sum replaced by the integral so that it does not change with the
+                   step; ``a`` = ``attenuation``)
+``additive``       ``Σ α·c`` over the samples, ``α = 1 - e^{-σΔ}`` (napari's colour sum): light
+                   added without occlusion
+``iso``            the first crossing of ``s = iso_value`` (data units), refined to float32 by
+                   bisection between the two samples that bracket it, shaded with the
+                   medium's ``blinn_phong`` (or a headlight ``|n·ω|``) at the exact gradient
+=================  ==========================================================================
+
+A projected value ``v`` is shown through the window ``[window_min, window_max]`` (value
+units; default: the volume's value range) as ``w = clamp((v - min)/(max - min))``, coloured
+by the medium's colour map at ``w`` (a ``classified`` medium's transfer-function colour; grey
+for Mitsuba's media). Alpha: 1 where a ray crosses the volume (the projection covers its
+footprint), else the background's; ``additive`` has alpha ``min(Σα, 1)`` and adds the
+background behind ``1 - min(Σα, 1)``; ``iso`` has alpha ``iso_opacity`` on a hit.
+
+Empty-space skipping stays exact: bricks are left out only where their samples cannot
+change the image — ``mip``/``attenuated_mip``: bricks whose values stay at or below
+``window_min`` (their samples clamp to ``w = 0`` and never beat a sample above it);
+``minip``: at or above ``window_max``; ``average``: bricks whose value is exactly 0
+(``s·Δ`` adds nothing; the chord is measured, not summed); ``additive``: the composite
+bricks (zero extinction); ``iso``: none (a crossing may lie between the last sample
+before a skipped brick and the first after it).
+"""
+
+from __future__ import annotations
+
+import math
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from ..compositing import step_opacity
+from ..skipping import BrickGrid, leap
+from .segments import sample_media, segments, step_end
+
+MODES = ("composite", "mip", "minip", "average", "attenuated_mip", "additive", "iso")
+
+#: Bisection steps refining an iso-surface crossing: 2^-24 of a step, float32's resolution.
+ISO_BISECTIONS = 24
+
+
+def check_mode(mode: str) -> str:
+    if mode not in MODES:
+        raise ValueError(f'raymarch: mode = "{mode}" is invalid: expected one of {", ".join(MODES)}')
+    return mode
+
+
+def mode_bricks(mode: str, medium, box_to_world, window) -> BrickGrid | None:
+    """The bricks a ``mode`` may leap over (see the module docstring), or None."""
+    if mode == "iso" or box_to_world is None:
+        return None
+    if mode == "additive":
+        return medium.brick_grid(box_to_world)
+    ranges = medium.value_ranges(box_to_world)
+    res = medium.voxel_resolution()
+    if ranges is None or res is None:
+        return None
+    lo, hi = ranges
+    if mode in ("mip", "attenuated_mip"):
+        occupied = hi > window[0]
+    elif mode == "minip":
+        occupied = lo < window[1]
+    else:                                         # average
+        occupied = (lo != 0.0) | (hi != 0.0)
+    return BrickGrid(occupied, (res[2], res[1], res[0]))
+
+
+def window_value(v, window_min, window_max):
+    """``w = clamp((v - min)/(max - min), 0, 1)`` (NaN-free: an infinite ``v`` of a
+    ray that took no sample clamps)."""
+    return dr.clip((v - window_min) / (window_max - window_min), 0.0, 1.0)
+
+
+@dr.syntax
+def march_projection(mode, volume, ray, ξ, Δt, t_surface, active, ctx, bricks, window_min, window_max,
+                     attenuation, voxel):
+    """One of the projection modes along ``ray`` through ``volume``: ``(w, L, A, entered)``
+    with ``w`` the windowed projected value (``additive``: ``L`` the colour sum and ``A``
+    the summed opacity)."""
+    march, t_begin, o, u0s, u1s, u_end = segments([volume], ray, active, t_surface)
+    u, u_seg, k = mi.Float(0.0), mi.Float(0.0), mi.Float(0.0)
+    m = mi.Float(math.inf if mode == "minip" else (0.0 if mode == "average" else -math.inf))
+    W = mi.Float(0.0)                         # attenuated_mip: ∫ w ds so far, in voxels
+    L, A = mi.Spectrum(0.0), mi.Float(0.0)    # additive
+    ray_local = bricks.local_ray(volume.to_local, o, ray.d) if bricks is not None else None
+    inv_Δt = 1.0 / Δt
+    inv_voxel = 1.0 / voxel
+    medium = volume.medium
+
+    while dr.hint(march, label=f"raymarch ({mode})"):
+        u_b, u_event, in_any = step_end(u, u_seg, k, Δt, u_end, u0s, u1s)
+        Δ = u_b - u
+        u_s = u + ξ * Δ
+        skip = mi.Bool(False)
+        if dr.hint(bricks is not None, mode="scalar"):
+            skip, u_b, k = leap(bricks, ray_local, u_s, u_seg, k, Δt, inv_Δt, ξ, u_b, u_event, march, in_any)
+        p = o + u_s * ray.d
+        sampled = march & ~skip
+        if sampled:
+            if dr.hint(mode == "additive", mode="scalar"):
+                σ, c = sample_media([volume], u0s, u1s, p, u, ctx, sampled, False)
+                α = step_opacity(σ * Δ)
+                L += α * c
+                A += dr.mean(α)
+            else:
+                s = medium.eval_value(p, sampled)
+                if dr.hint(mode == "mip", mode="scalar"):
+                    m = dr.maximum(m, s)
+                elif dr.hint(mode == "minip", mode="scalar"):
+                    m = dr.minimum(m, s)
+                elif dr.hint(mode == "average", mode="scalar"):
+                    m += s * Δ
+                else:                         # attenuated_mip
+                    m = dr.maximum(m, s * dr.exp(-attenuation * W))
+                    W += window_value(s, window_min, window_max) * Δ * inv_voxel
+        at_event = u_b >= u_event
+        u_seg = dr.select(at_event, u_b, u_seg)
+        k = dr.select(at_event, 0.0, k + 1.0)
+        u = mi.Float(u_b)
+        march &= u < u_end
+
+    entered = u_end > 0.0
+    if dr.hint(mode == "average", mode="scalar"):
+        m = m / dr.select(entered, u_end, 1.0)
+    return window_value(m, window_min, window_max), L, A, entered
+
+
+@dr.syntax
+def march_iso(volume, ray, ξ, Δt, t_surface, active, level):
+    """The first crossing of the medium's value with ``level`` along ``ray``:
+    ``(hit, p)``, the crossing refined between the two samples that bracket it."""
+    march, t_begin, o, u0s, u1s, u_end = segments([volume], ray, active, t_surface)
+    medium = volume.medium
+    u, u_seg, k = mi.Float(0.0), mi.Float(0.0), mi.Float(0.0)
+    # The first sample of the march is at the volume's entry: a crossing between the
+    # entry and the first lattice sample counts too
+    u_prev = mi.Float(0.0)
+    s_prev = medium.eval_value(o, march) - level
+    hit = mi.Bool(False)
+    u_hit = mi.Float(0.0)
+    while dr.hint(march, label="raymarch (iso)"):
+        u_b, u_event, in_any = step_end(u, u_seg, k, Δt, u_end, u0s, u1s)
+        u_s = dr.select(u_b >= u_end, u_end, u + ξ * (u_b - u))   # the last sample at the exit
+        s = medium.eval_value(o + u_s * ray.d, march) - level
+        crossed = march & (((s_prev <= 0.0) & (s > 0.0)) | ((s_prev >= 0.0) & (s < 0.0)))
+        if crossed:
+            lo, hi, s_lo = mi.Float(u_prev), mi.Float(u_s), mi.Float(s_prev)
+            for _ in range(ISO_BISECTIONS):          # unrolled: a fixed refinement
+                mid = 0.5 * (lo + hi)
+                s_mid = medium.eval_value(o + mid * ray.d, crossed) - level
+                left = (s_mid > 0.0) != (s_lo > 0.0)
+                hi = dr.select(left, mid, hi)
+                lo = dr.select(left, lo, mid)
+                s_lo = dr.select(left, s_lo, s_mid)
+            u_hit = 0.5 * (lo + hi)
+            hit = mi.Bool(True)
+        at_event = u_b >= u_event
+        u_seg = dr.select(at_event, u_b, u_seg)
+        k = dr.select(at_event, 0.0, k + 1.0)
+        u = mi.Float(u_b)
+        u_prev = mi.Float(u_s)
+        s_prev = mi.Float(s)
+        march &= (u < u_end) & ~crossed
+    return hit, o + u_hit * ray.d, t_begin + u_hit
+
+
+def value_range(medium, box_to_world) -> tuple[float, float]:
+    """The volume's overall value range (the default window), from its brick bounds."""
+    ranges = medium.value_ranges(box_to_world)
+    if ranges is None:
+        return 0.0, 1.0
+    lo, hi = float(np.min(ranges[0])), float(np.max(ranges[1]))
+    return (lo, hi) if hi > lo else (lo, lo + 1.0)
