@@ -1,6 +1,8 @@
 """Volume files in and out: ``.raw``, ``.nrrd``/``.nhdr``, Mitsuba ``.vol``, ``.npy``, and
 NIfTI ``.nii``/``.nii.gz`` when nibabel is installed (the ``datasets`` extra), and DICOM
-series (a folder, a list of files, a DICOMDIR: :mod:`.dicom`) when pydicom is (``dicom``).
+series (a folder, a list of files, a DICOMDIR: :mod:`.dicom`) when pydicom is (``dicom``),
+TIFF stacks and ImageJ hyperstacks (:mod:`.tiff`, the ``tiff`` extra) and Zarr/OME-Zarr
+stores, read lazily brick by brick (:mod:`.zarr_store`, the ``zarr`` extra).
 
 ::
 
@@ -29,13 +31,14 @@ from __future__ import annotations
 import inspect
 import os
 
-from . import dicom, nifti, npy, nrrd, raw, vol
+from . import dicom, nifti, npy, nrrd, raw, tiff, vol, zarr_store
 from .placement import box_to_world, grid_to_world, volume_box_to_world, voxel_center
 from .scene_dict import gridvolume_dict, medium_dict, normalized, shape_dict, volume_grid
 from .volume_data import DTYPES, VolumeData, VolumeInfo
 
 #: Format name → module with ``read``, ``read_info``, ``write`` and ``EXTENSIONS``.
-FORMATS = {"raw": raw, "nrrd": nrrd, "vol": vol, "npy": npy, "nifti": nifti, "dicom": dicom}
+FORMATS = {"raw": raw, "nrrd": nrrd, "vol": vol, "npy": npy, "nifti": nifti, "dicom": dicom,
+           "tiff": tiff, "zarr": zarr_store}
 
 __all__ = ["DTYPES", "FORMATS", "VolumeData", "VolumeInfo", "box_to_world", "format_of",
            "grid_to_world", "gridvolume_dict", "load", "load_info", "medium_dict", "save",
@@ -46,7 +49,8 @@ def format_of(path, format=None) -> str:
     """The format name of ``path``: ``format`` if given, else from the extension."""
     if format is not None:
         key = str(format).strip().lower().lstrip(".")
-        key = {"nhdr": "nrrd", "nii": "nifti", "nii.gz": "nifti", "dcm": "dicom", "dicomdir": "dicom"}.get(key, key)
+        key = {"nhdr": "nrrd", "nii": "nifti", "nii.gz": "nifti", "dcm": "dicom", "dicomdir": "dicom",
+               "tif": "tiff", "ome.zarr": "zarr"}.get(key, key)
         if key not in FORMATS:
             raise ValueError(f"format = {format!r} is invalid: expected one of {', '.join(FORMATS)}")
         return key
@@ -56,6 +60,9 @@ def format_of(path, format=None) -> str:
     for key, module in FORMATS.items():
         if any(name.endswith(e) for e in module.EXTENSIONS):
             return key
+    if os.path.isdir(path) and any(os.path.exists(os.path.join(path, m))
+                                   for m in ("zarr.json", ".zgroup", ".zarray")):
+        return "zarr"             # a Zarr store named without .zarr (or given as "store/")
     if os.path.isdir(path):       # a folder with no format's extension: a DICOM series
         return "dicom"
     ext = os.path.splitext(name)[1]
