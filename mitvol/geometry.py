@@ -10,6 +10,7 @@ distances.
 from __future__ import annotations
 
 import functools
+import math
 
 import drjit as dr
 import mitsuba as mi
@@ -40,6 +41,30 @@ def slab_intersect(o, d):
     t_exit = dr.fmin(dr.fmin(t_hi.x, t_hi.y), t_hi.z)
     hit = (t_enter <= t_exit) & (t_exit >= 0.0)
     return hit, t_enter, t_exit
+
+
+def slab_intersect_box(o, d, lo, hi):
+    """:func:`slab_intersect` for the axis-aligned box ``[lo, hi]`` (local
+    coordinates; a crop box inside ``[-1, 1]³``): ``(t_enter, t_exit)``."""
+    inv_d = 1.0 / d
+    t_a = (lo - o) * inv_d
+    t_b = (hi - o) * inv_d
+    t_lo = dr.fmin(t_a, t_b)
+    t_hi = dr.fmax(t_a, t_b)
+    return dr.fmax(dr.fmax(t_lo.x, t_lo.y), t_lo.z), dr.fmin(dr.fmin(t_hi.x, t_hi.y), t_hi.z)
+
+
+def half_space_interval(o, d, point, normal, t0, t1):
+    """``[t0, t1]`` cut to the half-space ``normal·(x - point) >= 0`` (the side the
+    normal points to) along the ray ``o + t·d``. A ray parallel to the plane keeps its
+    interval on the kept side and loses it on the other."""
+    s0 = dr.dot(normal, o - point)
+    sd = dr.dot(normal, d)
+    t_plane = -s0 / sd
+    t0 = dr.select(sd > 0.0, dr.maximum(t0, t_plane), t0)
+    t1 = dr.select(sd < 0.0, dr.minimum(t1, t_plane), t1)
+    t1 = dr.select((sd == 0.0) & (s0 < 0.0), -math.inf, t1)
+    return t0, t1
 
 
 @functools.lru_cache(maxsize=None)

@@ -8,8 +8,9 @@ the normalised intensity ``u`` of ``classified``, the extinction of Mitsuba's me
 =================  ==========================================================================
 mode               per ray
 =================  ==========================================================================
-``mip``            ``max s`` over the samples (maximum intensity projection)
-``minip``          ``min s`` over the samples
+``mip``            ``max s`` over the samples and the chord's two ends (maximum intensity
+                   projection)
+``minip``          ``min s`` over the samples and the chord's two ends
 ``average``        ``Σ s·Δ / chord``: the mean of ``s`` over the chord, by length (midpoint rule)
 ``attenuated_mip`` ``max s·exp(-a·W)``, ``W`` the integral of the windowed value ``w`` before
                    the sample, in voxel lengths (napari's / vispy's ``attenuated_mip``, with its
@@ -90,11 +91,11 @@ def window_value(v, window_min, window_max):
 
 @dr.syntax
 def march_projection(mode, volume, ray, ξ, Δt, t_surface, active, ctx, bricks, window_min, window_max,
-                     attenuation, voxel):
+                     attenuation, voxel, clipping=None):
     """One of the projection modes along ``ray`` through ``volume``: ``(w, L, A, entered)``
     with ``w`` the windowed projected value (``additive``: ``L`` the colour sum and ``A``
     the summed opacity)."""
-    march, t_begin, o, u0s, u1s, u_end = segments([volume], ray, active, t_surface)
+    march, t_begin, o, u0s, u1s, u_end = segments([volume], ray, active, t_surface, clipping)
     u, u_seg, k = mi.Float(0.0), mi.Float(0.0), mi.Float(0.0)
     m = mi.Float(math.inf if mode == "minip" else (0.0 if mode == "average" else -math.inf))
     W = mi.Float(0.0)                         # attenuated_mip: ∫ w ds so far, in voxels
@@ -103,6 +104,12 @@ def march_projection(mode, volume, ray, ξ, Δt, t_surface, active, ctx, bricks,
     inv_Δt = 1.0 / Δt
     inv_voxel = 1.0 / voxel
     medium = volume.medium
+    if dr.hint(mode in ("mip", "minip"), mode="scalar"):
+        # The chord's two ends too: where a cut or the box's face bounds the field, the
+        # extremum sits there, and half a step inside it a sample misses it (first order)
+        ends = [medium.eval_value(o + t * ray.d, march) for t in (0.0, u_end)]
+        extremum = dr.maximum if mode == "mip" else dr.minimum
+        m = dr.select(march, extremum(m, extremum(ends[0], ends[1])), m)
 
     while dr.hint(march, label=f"raymarch ({mode})"):
         u_b, u_event, in_any = step_end(u, u_seg, k, Δt, u_end, u0s, u1s)
@@ -143,10 +150,10 @@ def march_projection(mode, volume, ray, ξ, Δt, t_surface, active, ctx, bricks,
 
 
 @dr.syntax
-def march_iso(volume, ray, ξ, Δt, t_surface, active, level):
+def march_iso(volume, ray, ξ, Δt, t_surface, active, level, clipping=None):
     """The first crossing of the medium's value with ``level`` along ``ray``:
     ``(hit, p)``, the crossing refined between the two samples that bracket it."""
-    march, t_begin, o, u0s, u1s, u_end = segments([volume], ray, active, t_surface)
+    march, t_begin, o, u0s, u1s, u_end = segments([volume], ray, active, t_surface, clipping)
     medium = volume.medium
     u, u_seg, k = mi.Float(0.0), mi.Float(0.0), mi.Float(0.0)
     # The first sample of the march is at the volume's entry: a crossing between the

@@ -16,18 +16,22 @@ from ..shading.lights import SceneLights
 from ..skipping import leap
 from .aovs import AOV_CHANNELS, aov_names, aov_values, parse_aovs
 from .modes import check_mode, march_iso, march_projection, mode_bricks, value_range
-from .segments import colour_to_spectrum, distance_to_hit, is_null, sample_media, scene_volumes, segments, step_end
+from .segments import Clipping, colour_to_spectrum, distance_to_hit, is_null, sample_media, scene_volumes, segments, step_end
 
 #: The most steps a ray may take along a volume's longest diagonal: a ``step_size``
 #: that needs more is refused (a 1024³ volume at half a voxel takes about 3,500; a
 #: step of 1e-9 would hang the render for hours, uninterruptibly inside one kernel).
 MAX_STEPS_PER_DIAGONAL = 100_000
 
+#: Clipping planes a scene may give (``clip_point_i``, ``clip_normal_i``), as 3D Slicer.
+MAX_CLIP_PLANES = 6
+
 #: Properties ``raymarch`` takes. ``max_depth`` and ``rr_depth`` are read and
 #: ignored (an emission–absorption march has no bounces), so that one scene file
 #: sets them for ``volpath`` and still runs under ``raymarch``.
 PROPERTIES = ("step_size", "opacity_threshold", "jitter", "skip_empty", "aovs", "hide_emitters",
               "mode", "window_min", "window_max", "attenuation", "iso_value", "iso_colour", "iso_opacity",
+              "crop_min", "crop_max", "clip_point_0..5", "clip_normal_0..5",
               "max_depth", "rr_depth", "(a nested integrator)")
 
 
@@ -82,6 +86,14 @@ class RayMarchIntegrator(RBIntegrator):
        - |float|, |rgb|, |float|
        - ``iso``: the level in the data's units (e.g. HU; normalised by the medium where it
          normalises), the surface's colour and opacity. (Default: -, white, 1)
+     * - crop_min, crop_max
+       - |vector|
+       - A crop box in each volume's own ``[0, 1]³`` frame (3D Slicer's ROI): only the
+         part of the volume inside it is rendered, in every mode. (Default: none)
+     * - clip_point_i, clip_normal_i
+       - |point|, |vector|
+       - Up to six clipping planes (``i`` = 0…5) in world space; each keeps the side
+         its normal points to. (Default: none)
      * - hide_emitters
        - |bool|
        - Hide the emitters seen directly behind (and through) the volumes: the
@@ -163,6 +175,7 @@ class RayMarchIntegrator(RBIntegrator):
 
         self.skip_empty = bool(props.get("skip_empty", True))   # structural: set at load time
         self._mode_properties(props)
+        self._clipping_properties(props)
         refuse_unread(props, "raymarch", PROPERTIES)   # hide_emitters, max_depth, rr_depth: read by the base
 
         self._volumes = None
@@ -191,6 +204,47 @@ class RayMarchIntegrator(RBIntegrator):
         self._check_mode_values()
         dr.make_opaque(self.window_min, self.window_max, self.attenuation, self.iso_value, self.iso_colour,
                        self.iso_opacity)
+
+    def _clipping_properties(self, props):
+        """The crop box and clipping planes: which exist is structural, their values opaque."""
+        crop = [props.get(name, None) for name in ("crop_min", "crop_max")]
+        self.crop_min = self.crop_max = None
+        if any(c is not None for c in crop):
+            lo = [0.0, 0.0, 0.0] if crop[0] is None else list(crop[0])
+            hi = [1.0, 1.0, 1.0] if crop[1] is None else list(crop[1])
+            self.crop_min, self.crop_max = mi.Vector3f(lo), mi.Vector3f(hi)
+        self.clip_planes = []
+        for i in range(MAX_CLIP_PLANES):
+            point, normal = props.get(f"clip_point_{i}", None), props.get(f"clip_normal_{i}", None)
+            if (point is None) != (normal is None):
+                raise ValueError(f"raymarch: clip_point_{i} and clip_normal_{i} go together: "
+                                 f"expected both or neither")
+            if point is not None:
+                self.clip_planes.append((mi.Point3f(list(point)), mi.Vector3f(list(normal))))
+        self._check_clipping()
+
+    def _clipping_values(self):
+        values = [self.crop_min, self.crop_max] if self.crop_min is not None else []
+        return values + [x for plane in self.clip_planes for x in plane]
+
+    def _check_clipping(self):
+        if self.crop_min is not None:
+            lo = np.array(self.crop_min, np.float64).ravel()
+            hi = np.array(self.crop_max, np.float64).ravel()
+            if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(0.0 <= lo)
+                    and np.all(lo < hi) and np.all(hi <= 1.0)):
+                raise ValueError(f"raymarch: crop box [{lo.tolist()}, {hi.tolist()}] is invalid: expected "
+                                 "0 <= crop_min < crop_max <= 1 on every axis (the volume's [0, 1]³)")
+        for i, (point, normal) in enumerate(self.clip_planes):
+            n = np.array(normal, np.float64).ravel()
+            if not (np.all(np.isfinite(n)) and np.linalg.norm(n) > 0.0
+                    and np.all(np.isfinite(np.array(point, np.float64)))):
+                raise ValueError(f"raymarch: clip plane {i} (point {np.array(point).ravel().tolist()}, normal "
+                                 f"{n.tolist()}) is invalid: expected a finite point and a non-zero normal")
+        dr.make_opaque(*self._clipping_values())
+        self._clipping = (Clipping((self.crop_min, self.crop_max) if self.crop_min is not None else None,
+                                   self.clip_planes)
+                          if self._clipping_values() else None)
 
     def _check_mode_values(self):
         lo, hi = float(dr.slice(self.window_min)), float(dr.slice(self.window_max))
@@ -235,6 +289,12 @@ class RayMarchIntegrator(RBIntegrator):
         if self.mode != "composite":
             for name in ("window_min", "window_max", "attenuation", "iso_value", "iso_colour", "iso_opacity"):
                 cb.put(name, getattr(self, name), mi.ParamFlags.NonDifferentiable)
+        if self.crop_min is not None:
+            cb.put("crop_min", self.crop_min, mi.ParamFlags.NonDifferentiable)
+            cb.put("crop_max", self.crop_max, mi.ParamFlags.NonDifferentiable)
+        for i, (point, normal) in enumerate(self.clip_planes):
+            cb.put(f"clip_point_{i}", point, mi.ParamFlags.NonDifferentiable)
+            cb.put(f"clip_normal_{i}", normal, mi.ParamFlags.NonDifferentiable)
 
     def parameters_changed(self, keys):
         if "step_size" in keys:
@@ -248,6 +308,7 @@ class RayMarchIntegrator(RBIntegrator):
             if name in keys:
                 self.auto_window[k] = False
         self._check_mode_values()
+        self._check_clipping()
         # Values written by params.update() are literals: make them opaque, or every
         # new value would compile a new kernel.
         dr.make_opaque(self.step_size, self.opacity_threshold, self.jitter, self.window_min, self.window_max,
@@ -422,7 +483,7 @@ class RayMarchIntegrator(RBIntegrator):
         # -------- Segments: each volume's [t_enter, t_exit] clipped to [0, t_surface]
 
         # Marched in u = t - t_begin from the origin o re-based at the first entry
-        march, t_begin, o, u0s, u1s, u_end = segments(volumes, ray, active, t_surface)
+        march, t_begin, o, u0s, u1s, u_end = segments(volumes, ray, active, t_surface, self._clipping)
 
         # --------------------- Configure loop state ----------------------
 
@@ -523,7 +584,8 @@ class RayMarchIntegrator(RBIntegrator):
         L_bg, opaque = self.background(scene, sampler, ray, si_bg, active)
         ctx = EAContext(-ray.d, ray.wavelengths, scene, self._lights)
         if self.mode == "iso":
-            hit, p, t_hit = march_iso(volume, ray, ξ, self.step_size, t_surface, active, self._iso_level)
+            hit, p, t_hit = march_iso(volume, ray, ξ, self.step_size, t_surface, active, self._iso_level,
+                                      self._clipping)
             _, g = volume.medium.eval_value_gradient(p, hit)
             c = volume.medium.shade_surface(self.iso_colour, g, p, ctx, hit)
             a = dr.select(hit, self.iso_opacity, 0.0)
@@ -533,7 +595,7 @@ class RayMarchIntegrator(RBIntegrator):
         else:
             w, L_sum, A, entered = march_projection(
                 self.mode, volume, ray, ξ, self.step_size, t_surface, active, ctx, self._mode_bricks,
-                self.window_min, self.window_max, self.attenuation, self._voxel)
+                self.window_min, self.window_max, self.attenuation, self._voxel, self._clipping)
             if self.mode == "additive":
                 a = dr.minimum(A, 1.0)
                 L = L_sum + (1.0 - a) * L_bg

@@ -15,7 +15,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..geometry import box_edge_lengths, slab_intersect
+from ..geometry import box_edge_lengths, half_space_interval, slab_intersect, slab_intersect_box
 from ..media import as_ea_medium
 
 
@@ -120,17 +120,43 @@ def scene_volumes(scene, cube_to_world, boundaries: dict, wrappers: dict, skip: 
     return volumes
 
 
-def segments(volumes, ray: mi.Ray3f, active: mi.Bool, t_surface):
+class Clipping:
+    """A crop box in each volume's own ``[0, 1]³`` frame and clipping planes in the
+    world (a plane keeps the side its normal points to), applied to every volume's
+    segment. Values are Dr.Jit variables made opaque (edited without recompiling);
+    which of them exist is structural."""
+
+    def __init__(self, crop=None, planes=()):
+        self.crop = crop                  # (lo, hi) as mi.Vector3f in [0, 1]³, or None
+        self.planes = list(planes)        # [(point, normal)] as mi.Point3f / mi.Vector3f
+
+    def cut(self, volume, ray, t0, t1):
+        """``[t0, t1]`` of ``ray`` through ``volume`` cut by the crop box and planes."""
+        if self.crop is not None and volume.to_world is not None:
+            lo, hi = self.crop
+            # [0, 1]³ of the volume is [-1, 1]³ of its box
+            te, tx = slab_intersect_box(volume.to_local @ ray.o, volume.to_local @ ray.d,
+                                        2.0 * lo - 1.0, 2.0 * hi - 1.0)
+            t0, t1 = dr.maximum(t0, te), dr.minimum(t1, tx)
+        for point, normal in self.planes:
+            t0, t1 = half_space_interval(ray.o, ray.d, point, normal, t0, t1)
+        return t0, t1
+
+
+def segments(volumes, ray: mi.Ray3f, active: mi.Bool, t_surface, clipping: Clipping | None = None):
     """Each volume's ``[t_enter, t_exit]`` along ``ray`` clipped to ``[0, t_surface]``
     (``inf, inf`` where it is missed), in the frame of the march.
 
     Returns ``(march, t_begin, o, u0s, u1s, u_end)``: which rays enter a volume, the
     distance ``t_begin`` to the first entry, the point ``o`` there, each segment as
     ``[u0, u1)`` in ``u = t - t_begin``, and the end ``u_end`` of the last one.
+    ``clipping`` (a :class:`Clipping`) cuts each segment first.
     """
     t0s, t1s = [], []
     for v in volumes:
         hit, t0, t1 = v.interval(ray, active)
+        if clipping is not None:          # Python-side: a scene without clipping traces nothing
+            t0, t1 = clipping.cut(v, ray, t0, t1)
         t0 = dr.maximum(t0, 0.0)
         t1 = dr.minimum(t1, t_surface)
         hit &= active & (t0 < t1)
