@@ -78,7 +78,7 @@ def test_convert_refuses_bad_input_and_leaves_no_output(tmp_path, capsys):
     bad.write_bytes(bytes(500))
     for args, match in [([str(tmp_path / "o.vol")], r"holds 500 bytes, but 8×8×8 uint8 voxels need 512 bytes"),
                         ([str(tmp_path / "o.vol"), "--dims", "8x8"], r"--dims '8x8' is invalid: expected three numbers"),
-                        ([str(tmp_path / "o.tif")], r"extension '.tif' is not a volume format")]:
+                        ([str(tmp_path / "o.xyz")], r"extension '.xyz' is not a volume format")]:
         assert main(["convert", str(bad), *args]) == 1
         err = capsys.readouterr().err
         assert err.startswith("mitvol: convert: ") and err.count("\n") == 1 and re.search(match, err), err

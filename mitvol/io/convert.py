@@ -14,7 +14,10 @@ becomes NRRD ``space directions``/``space origin`` in ``space:
 left-posterior-superior`` (as ITK and 3D Slicer write), and back. Converting to
 ``.vol`` stores float32 (exact up to 16-bit
 integers; a warning says when values are rounded); converting to ``.raw`` drops the
-spacing, which the command says.
+spacing, and to ``.tif`` the origin and axes, which the command says. ``.zarr`` is
+written as a Zarr v3 store with OME-NGFF 0.5 metadata (spacing and origin). A TIFF
+hyperstack or an OME-Zarr image with several channels or time points needs
+``--channel``/``--time``; ``--level`` picks an OME-Zarr resolution level.
 """
 
 from __future__ import annotations
@@ -31,28 +34,39 @@ from .raw import parse_name, scivis_name
 
 
 def add_convert_parser(sub) -> None:
-    p = sub.add_parser("convert", help="convert a volume between .raw, .nrrd, .vol, .npy and NIfTI",
+    p = sub.add_parser("convert", help="convert a volume between .raw, .nrrd, .vol, .npy, NIfTI, TIFF and Zarr",
                        description=__doc__.split("\n\n")[0])
-    p.add_argument("input", help="volume file to read (.raw, .nrrd, .nhdr, .vol, .npy, .nii, .nii.gz), "
+    p.add_argument("input", help="volume file to read (.raw, .nrrd, .nhdr, .vol, .npy, .nii, .nii.gz, "
+                   ".tif, .tiff, a .zarr store), "
                    "or a DICOM series (a folder, a DICOMDIR, a .dcm file)")
-    p.add_argument("output", nargs="?", help="volume file to write (.raw, .nrrd, .vol, .npy, .nii, .nii.gz)")
+    p.add_argument("output", nargs="?", help="volume file to write (.raw, .nrrd, .vol, .npy, .nii, .nii.gz, .tif, .zarr)")
     p.add_argument("--from", dest="in_format", help="input format, if the extension does not say")
     p.add_argument("--to", dest="out_format", help="output format, if the extension does not say")
-    p.add_argument("--dims", help=".raw input: XxYxZ (default: from an Open SciVis file name)")
-    p.add_argument("--dtype", help=".raw input: voxel type (default: from the file name)")
-    p.add_argument("--byte-order", choices=("little", "big"), help=".raw input byte order (default little)")
-    p.add_argument("--offset", type=int, help=".raw input: header bytes to skip")
-    p.add_argument("--channels", type=int, help=".raw input: values per voxel")
-    p.add_argument("--spacing", help=".raw/.npy input: voxel size sx,sy,sz (default 1,1,1)")
-    p.add_argument("--series", help="DICOM input: the SeriesInstanceUID or SeriesNumber of one series")
-    p.add_argument("--resample", action="store_true",
-                   help="DICOM input: resample an irregular or tilted series onto a regular grid")
+    add_read_arguments(p)
     p.add_argument("--encoding", choices=("gzip", "raw"), help=".nrrd output encoding (default gzip)")
     p.add_argument("--keep-name", action="store_true",
                    help=".raw output: keep OUT as given instead of naming it NAME_XxYxZ_TYPE.raw")
     p.add_argument("--info", action="store_true", help="print what INPUT holds and write nothing")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_convert)
+
+
+def add_read_arguments(p) -> None:
+    """The reader options on the command line (``mitvol convert``, ``mitvol info``):
+    :func:`read_options` turns the given ones into ``io.load`` keywords."""
+    p.add_argument("--dims", help=".raw input: XxYxZ (default: from an Open SciVis file name)")
+    p.add_argument("--dtype", help=".raw input: voxel type (default: from the file name)")
+    p.add_argument("--byte-order", choices=("little", "big"), help=".raw input byte order (default little)")
+    p.add_argument("--offset", type=int, help=".raw input: header bytes to skip")
+    p.add_argument("--channels", type=int, help=".raw input: values per voxel")
+    p.add_argument("--spacing", help=".raw/.npy input: voxel size sx,sy,sz (default 1,1,1); "
+                   ".tif/.zarr input: overrides the file's")
+    p.add_argument("--series", help="DICOM input: the SeriesInstanceUID or SeriesNumber of one series")
+    p.add_argument("--resample", action="store_true",
+                   help="DICOM input: resample an irregular or tilted series onto a regular grid")
+    p.add_argument("--channel", type=int, help="TIFF/Zarr input: the channel to read (0-based)")
+    p.add_argument("--time", type=int, help="TIFF/Zarr input: the time point to read (0-based)")
+    p.add_argument("--level", type=int, help="OME-Zarr input: the resolution level (default 0, the finest)")
 
 
 def _triple(text: str, option: str, cast):
@@ -74,7 +88,7 @@ def read_options(args) -> dict:
         options["dims"] = _triple(args.dims, "--dims", int)
     if args.spacing is not None:
         options["spacing"] = _triple(args.spacing, "--spacing", float)
-    for key in ("dtype", "byte_order", "offset", "channels", "series"):
+    for key in ("dtype", "byte_order", "offset", "channels", "series", "channel", "time", "level"):
         if getattr(args, key) is not None:
             options[key] = getattr(args, key)
     if args.resample:
@@ -134,6 +148,9 @@ def cmd_convert(args) -> int:
         sp = ",".join(f"{s:g}" for s in volume.spacing)
         print(f"mitvol convert: note: .{fmt_out} does not store the spacing {sp}: pass it when "
               f"reading {out} (spacing option, or --spacing {sp})", file=sys.stderr)
+    if fmt_out == "tiff" and (volume.origin is not None or volume.axes is not None):
+        print(f"mitvol convert: note: .tif does not store the origin or axes of {args.input}: "
+              f"{out} holds the grid and its spacing only", file=sys.stderr)
     print(f"mitvol convert: {args.input} → {out}: {volume.describe()} in "
           f"{time.perf_counter() - t0:.2f} s")
     return 0
