@@ -25,6 +25,7 @@ import traceback
 import warnings
 
 from .io.convert import add_convert_parser
+from .io.info import add_info_parser
 from .io.files import check_writable
 from .io.images import IMAGE_ONLY, check_image_path, write_image_atomic
 from .llvm import select_libllvm
@@ -268,7 +269,7 @@ def cmd_render(args) -> int:
 
 # ----------------------------------------------------------------- main
 
-PARSERS = [add_render_parser, add_convert_parser, add_view_parser]
+PARSERS = [add_render_parser, add_convert_parser, add_info_parser, add_view_parser]
 
 
 def build_parser() -> argparse.ArgumentParser:
