@@ -435,40 +435,64 @@ class March:
     hit: np.ndarray
 
 
-def _local_chord(ol, dl):
-    """Float64 slab test in the box's local frame: ``(t_start, chord)`` for t ≥ 0."""
+def _local_chord(ol, dl, lo=-1.0, hi=1.0):
+    """Float64 slab test in the box's local frame, between the planes ``lo`` and ``hi``
+    per axis: ``(t_start, chord)`` for t ≥ 0."""
     with np.errstate(divide="ignore", invalid="ignore"):
-        ta, tb = (-1.0 - ol) / dl, (1.0 - ol) / dl
-        lo, hi = np.fmin(ta, tb), np.fmax(ta, tb)
-        t_enter = np.max(np.where(np.isnan(lo), -np.inf, lo), axis=1)
-        t_exit = np.min(np.where(np.isnan(hi), np.inf, hi), axis=1)
+        ta, tb = (lo - ol) / dl, (hi - ol) / dl
+        near, far = np.fmin(ta, tb), np.fmax(ta, tb)
+        t_enter = np.max(np.where(np.isnan(near), -np.inf, near), axis=1)
+        t_exit = np.min(np.where(np.isnan(far), np.inf, far), axis=1)
     hit = (t_enter <= t_exit) & (t_exit > 0.0)
     start = np.maximum(t_enter, 0.0)
     return np.where(hit, start, 0.0), np.where(hit, t_exit - start, 0.0)
 
 
 def chord_error(box32, o, d):
-    """How far float32 can move each ray's start ``max(t_enter, 0)`` and its chord:
-    the marcher's slab test runs in the box's local frame, on ``o`` and ``d`` mapped by
-    the float32 inverse of ``to_world``, each component off by a few ulps of the terms
-    of its dot product. Each component is moved by that much (origin and direction,
-    either sign) and the float64 slab test redone; the largest changes are returned
-    (grazing rays and rays in a face plane amplify them: they are ill-conditioned)."""
+    """How far float32 can move each ray's start ``max(t_enter, 0)`` and its chord.
+
+    The marcher's slab test runs in the box's local frame, on ``o`` and ``d`` mapped by
+    the float32 inverse of ``to_world``: each component is off by a few ulps of the
+    terms of its dot product. And the box it intersects is fitted to the cube's mesh,
+    whose vertices are float32 world positions: each face may sit an ulp of the
+    vertex coordinates away. These are moved by that much (the origin along every
+    combination of axes and signs, the faces one at a time and all together, the
+    direction per component) and the float64 slab test redone; the largest changes
+    are returned (grazing rays, rays in a face plane and rays from an edge or corner
+    amplify them: they are ill-conditioned).
+    """
     inv = np.linalg.inv(box32)
     A, b = inv[:3, :3], inv[:3, 3]
     ol, dl = o @ A.T + b, d @ A.T
     e_o = 4 * EPS32 * (np.abs(o) @ np.abs(A).T + np.abs(b) + np.abs(ol))
     e_d = 4 * EPS32 * (np.abs(d) @ np.abs(A).T)
+    corners = np.array(list(np.ndindex(2, 2, 2)), np.float64) * 2 - 1
+    vertex = float(np.abs(corners @ box32[:3, :3].T + box32[:3, 3]).max())
+    e_face = 2 * EPS32 * vertex * np.abs(A).sum(axis=1)                   # per local axis
     start, chord = _local_chord(ol, dl)
     d_start, d_chord = np.zeros(len(o)), np.zeros(len(o))
+
+    def compare(ol2, dl2, lo=-1.0, hi=1.0):
+        s2, c2 = _local_chord(ol2, dl2, lo, hi)
+        np.maximum(d_start, np.abs(s2 - start), out=d_start)
+        np.maximum(d_chord, np.abs(c2 - chord), out=d_chord)
+
+    # The origin against the planes: every combination of axes and signs at once (a
+    # ray from an edge or a corner enters only if it moves inwards along two or three)
+    reach = e_o + e_face
+    for signs in np.ndindex(3, 3, 3):
+        compare(ol + (np.array(signs) - 1.0) * reach, dl)
+    # Each face on its own (a chord between two faces of one axis), the box grown or
+    # shrunk as a whole, and the direction per component
+    for grow in (1.0, -1.0):
+        compare(ol, dl, lo=-1.0 - grow * e_face, hi=1.0 + grow * e_face)
     for axis in range(3):
-        for so, sd in ((1, 0), (-1, 0), (0, 1), (0, -1)):
-            ol2, dl2 = ol.copy(), dl.copy()
-            ol2[:, axis] += so * e_o[:, axis]
-            dl2[:, axis] += sd * e_d[:, axis]
-            s2, c2 = _local_chord(ol2, dl2)
-            d_start = np.maximum(d_start, np.abs(s2 - start))
-            d_chord = np.maximum(d_chord, np.abs(c2 - chord))
+        for sign in (1.0, -1.0):
+            shift = np.zeros(3)
+            shift[axis] = sign
+            compare(ol, dl + shift * e_d)
+            compare(ol, dl, lo=-1.0 + shift * e_face)
+            compare(ol, dl, hi=1.0 + shift * e_face)
     return d_start, d_chord
 
 

@@ -31,8 +31,9 @@ compile) with ``skip_empty`` on and off and asserts:
 
    ``B`` bounds what float32 can change in the same scheme (first order, doubled):
    each lookup's position is off by a few ulps of the coordinates and by the error
-   of the ray's start (the float32 slab test in the box's frame, with its
-   sensitivity per ray: grazing rays and rays in a face plane are ill-conditioned),
+   of the ray's start (the float32 slab test in the box's frame, against a box fitted
+   to float32 mesh vertices, with its sensitivity per ray: grazing rays, rays in a
+   face plane and rays from an edge or corner are ill-conditioned),
    which through the grid's largest voxel-to-voxel step bounds how far each sample's
    σ and colour can move; their effect on ``L`` is bounded by ``|∂L/∂σ_k| ≤ Δ_k·T_k·M``
    and ``|∂L/∂c_k| = T_k·α_k`` (``M``: the largest colour or background), plus
