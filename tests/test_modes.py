@@ -150,6 +150,30 @@ def test_iso_surface_distance_against_the_exact_root():
     assert rel.max() < 1e-5, rel.max()
 
 
+def test_several_iso_surfaces_composite_every_crossing():
+    data = blob(empty_rim=False)
+    levels, opacities = (1.5, 0.8, 2.4), (0.5, 0.3, 0.6)
+    props = {"type": "raymarch", "mode": "iso", "jitter": False, "aovs": "d:depth,a:opacity",
+             "hide_emitters": True, "opacity_threshold": 1.0}
+    for i, (level, opacity) in enumerate(zip(levels, opacities)):
+        suffix = "" if i == 0 else f"_{i}"
+        props[f"iso_value{suffix}"], props[f"iso_opacity{suffix}"] = level, opacity
+    sc = scene(props, data)
+    o, d = rays(600)
+    _, aovs = march(sc, o, d)
+    depth, alpha = aovs
+    m = to_matrix(BOX)
+    counts = [R.crossing_count(data, m, o, d, level) for level in levels]
+    want_alpha = 1.0 - np.prod([(1.0 - a) ** n for a, n in zip(opacities, counts)], axis=0)
+    first = np.min([R.first_crossing(data, m, o, d, level) for level in levels], axis=0)
+    crossed = np.isfinite(first)
+    assert crossed.sum() > 200
+    # Every crossing found (a ray may miss a grazing one: both samples on one side)
+    agree = np.abs(alpha - want_alpha) < 1e-5
+    assert agree[crossed].mean() > 0.97 and np.all(alpha[~crossed] == 0.0)
+    np.testing.assert_allclose(depth[crossed & agree], first[crossed & agree], rtol=1e-5)
+
+
 def test_iso_surface_of_a_classified_sphere_has_the_right_silhouette():
     # implicit_sphere: value 1 inside radius r0, falling linearly to 0 at its support
     # radius r1 (``radius``, with ``falloff`` r1 - r0); the level 0.5 is the sphere of

@@ -18,9 +18,11 @@ mode               per ray
                    step; ``a`` = ``attenuation``)
 ``additive``       ``Σ α·c`` over the samples, ``α = 1 - e^{-σΔ}`` (napari's colour sum): light
                    added without occlusion
-``iso``            the first crossing of ``s = iso_value`` (data units), refined to float32 by
-                   bisection between the two samples that bracket it, shaded with the
-                   medium's ``blinn_phong`` (or a headlight ``|n·ω|``) at the exact gradient
+``iso``            the crossings of ``s`` with up to four iso-values (data units), each
+                   refined to float32 by bisection between the two samples that bracket
+                   it, shaded with the medium's ``blinn_phong`` (or a headlight ``|n·ω|``)
+                   at the exact gradient, composited front to back with its colour and
+                   opacity, nearest first
 =================  ==========================================================================
 
 A projected value ``v`` is shown through the window ``[window_min, window_max]`` (value
@@ -49,7 +51,7 @@ import numpy as np
 
 from ..compositing import step_opacity
 from ..skipping import BrickGrid, leap
-from .segments import sample_media, segments, step_end
+from .segments import colour_to_spectrum, sample_media, segments, step_end
 
 MODES = ("composite", "mip", "minip", "average", "attenuated_mip", "additive", "iso")
 
@@ -149,43 +151,75 @@ def march_projection(mode, volume, ray, ξ, Δt, t_surface, active, ctx, bricks,
     return window_value(m, window_min, window_max), L, A, entered
 
 
+def _compare_swap(a, b):
+    """``(a, b)`` ordered by their first entry (a crossing's position), per lane."""
+    swap = a[0] > b[0]
+    return ([dr.select(swap, y, x) for x, y in zip(a, b)],
+            [dr.select(swap, x, y) for x, y in zip(a, b)])
+
+
 @dr.syntax
-def march_iso(volume, ray, ξ, Δt, t_surface, active, level, clipping=None):
-    """The first crossing of the medium's value with ``level`` along ``ray``:
-    ``(hit, p)``, the crossing refined between the two samples that bracket it."""
+def march_iso(volume, ray, ξ, Δt, t_surface, active, surfaces, ctx, threshold, clipping=None):
+    """Iso-surfaces along ``ray``: every crossing of the medium's value with one of the
+    ``surfaces`` (``[(level, colour, opacity)]``, levels in value units) is refined
+    between the two samples that bracket it, shaded at the exact gradient there and
+    composited front to back, nearest first (within a step too). Returns
+    ``(L, T, t_first, hit)``: the surfaces' radiance, what they let through, the
+    distance to the first crossing and whether there is one."""
     march, t_begin, o, u0s, u1s, u_end = segments([volume], ray, active, t_surface, clipping)
     medium = volume.medium
     u, u_seg, k = mi.Float(0.0), mi.Float(0.0), mi.Float(0.0)
     # The first sample of the march is at the volume's entry: a crossing between the
     # entry and the first lattice sample counts too
     u_prev = mi.Float(0.0)
-    s_prev = medium.eval_value(o, march) - level
-    hit = mi.Bool(False)
-    u_hit = mi.Float(0.0)
+    s_prev = medium.eval_value(o, march)
+    L, T = mi.Spectrum(0.0), mi.Float(1.0)
+    hit, u_first = mi.Bool(False), mi.Float(0.0)
     while dr.hint(march, label="raymarch (iso)"):
         u_b, u_event, in_any = step_end(u, u_seg, k, Δt, u_end, u0s, u1s)
         u_s = dr.select(u_b >= u_end, u_end, u + ξ * (u_b - u))   # the last sample at the exit
-        s = medium.eval_value(o + u_s * ray.d, march) - level
-        crossed = march & (((s_prev <= 0.0) & (s > 0.0)) | ((s_prev >= 0.0) & (s < 0.0)))
-        if crossed:
-            lo, hi, s_lo = mi.Float(u_prev), mi.Float(u_s), mi.Float(s_prev)
-            for _ in range(ISO_BISECTIONS):          # unrolled: a fixed refinement
-                mid = 0.5 * (lo + hi)
-                s_mid = medium.eval_value(o + mid * ray.d, crossed) - level
-                left = (s_mid > 0.0) != (s_lo > 0.0)
-                hi = dr.select(left, mid, hi)
-                lo = dr.select(left, lo, mid)
-                s_lo = dr.select(left, s_lo, s_mid)
-            u_hit = 0.5 * (lo + hi)
-            hit = mi.Bool(True)
+        s = medium.eval_value(o + u_s * ray.d, march)
+
+        # ----------- Crossings in this step, each refined and shaded
+        hits = []
+        for level, colour, opacity in surfaces:
+            below_prev, below = s_prev - level, s - level
+            crossed = march & (((below_prev <= 0.0) & (below > 0.0)) | ((below_prev >= 0.0) & (below < 0.0)))
+            u_x, c_x = mi.Float(math.inf), mi.Spectrum(0.0)
+            if crossed:
+                lo, hi, s_lo = mi.Float(u_prev), mi.Float(u_s), mi.Float(below_prev)
+                for _ in range(ISO_BISECTIONS):          # unrolled: a fixed refinement
+                    mid = 0.5 * (lo + hi)
+                    s_mid = medium.eval_value(o + mid * ray.d, crossed) - level
+                    left = (s_mid > 0.0) != (s_lo > 0.0)
+                    hi = dr.select(left, mid, hi)
+                    lo = dr.select(left, lo, mid)
+                    s_lo = dr.select(left, s_lo, s_mid)
+                u_x = 0.5 * (lo + hi)
+                p = o + u_x * ray.d
+                g = medium.eval_value_gradient(p, crossed)[1]
+                c_x = colour_to_spectrum(medium.shade_surface(colour, g, p, ctx, crossed))
+            hits.append([u_x, c_x, dr.select(crossed, opacity, 0.0)])
+
+        # ----------- Nearest first: a compare-swap network on the crossings' positions
+        for i in range(len(hits)):
+            for j in range(len(hits) - 1 - i):
+                hits[j], hits[j + 1] = _compare_swap(hits[j], hits[j + 1])
+        for u_x, c_x, a_x in hits:
+            L += T * a_x * c_x
+            first = (u_x < math.inf) & ~hit
+            u_first = dr.select(first, u_x, u_first)
+            hit |= u_x < math.inf
+            T *= 1.0 - a_x
+
         at_event = u_b >= u_event
         u_seg = dr.select(at_event, u_b, u_seg)
         k = dr.select(at_event, 0.0, k + 1.0)
         u = mi.Float(u_b)
         u_prev = mi.Float(u_s)
         s_prev = mi.Float(s)
-        march &= (u < u_end) & ~crossed
-    return hit, o + u_hit * ray.d, t_begin + u_hit
+        march &= (u < u_end) & (1.0 - T < threshold)
+    return L, T, t_begin + u_first, hit
 
 
 def value_range(medium, box_to_world) -> tuple[float, float]:

@@ -26,11 +26,15 @@ MAX_STEPS_PER_DIAGONAL = 100_000
 #: Clipping planes a scene may give (``clip_point_i``, ``clip_normal_i``), as 3D Slicer.
 MAX_CLIP_PLANES = 6
 
+#: Iso-surfaces a scene may give: iso_value and iso_value_1 … iso_value_3.
+MAX_ISO_SURFACES = 4
+
 #: Properties ``raymarch`` takes. ``max_depth`` and ``rr_depth`` are read and
 #: ignored (an emission–absorption march has no bounces), so that one scene file
 #: sets them for ``volpath`` and still runs under ``raymarch``.
 PROPERTIES = ("step_size", "opacity_threshold", "jitter", "skip_empty", "aovs", "hide_emitters",
               "mode", "window_min", "window_max", "attenuation", "iso_value", "iso_colour", "iso_opacity",
+              "iso_value_1..3", "iso_colour_1..3", "iso_opacity_1..3",
               "crop_min", "crop_max", "clip_point_0..5", "clip_normal_0..5",
               "max_depth", "rr_depth", "(a nested integrator)")
 
@@ -85,7 +89,9 @@ class RayMarchIntegrator(RBIntegrator):
      * - iso_value, iso_colour, iso_opacity
        - |float|, |rgb|, |float|
        - ``iso``: the level in the data's units (e.g. HU; normalised by the medium where it
-         normalises), the surface's colour and opacity. (Default: -, white, 1)
+         normalises), the surface's colour and opacity; ``iso_value_1`` … ``iso_value_3``
+         (with ``iso_colour_i``, ``iso_opacity_i``) add surfaces, composited nearest
+         first. (Default: -, white, 1)
      * - crop_min, crop_max
        - |vector|
        - A crop box in each volume's own ``[0, 1]³`` frame (3D Slicer's ROI): only the
@@ -201,9 +207,18 @@ class RayMarchIntegrator(RBIntegrator):
         colour = props.get("iso_colour", None)
         self.iso_colour = mi.Color3f(1.0) if colour is None else mi.Color3f(colour)
         self.iso_opacity = mi.Float(float(props.get("iso_opacity", 1.0)))
+        self.iso_surfaces = [("iso_value", "iso_colour", "iso_opacity")]
+        for i in range(1, MAX_ISO_SURFACES):
+            names = (f"iso_value_{i}", f"iso_colour_{i}", f"iso_opacity_{i}")
+            if names[0] not in props:
+                continue
+            colour = props.get(names[1], None)
+            setattr(self, names[0], mi.Float(float(props[names[0]])))
+            setattr(self, names[1], mi.Color3f(1.0) if colour is None else mi.Color3f(colour))
+            setattr(self, names[2], mi.Float(float(props.get(names[2], 1.0))))
+            self.iso_surfaces.append(names)
         self._check_mode_values()
-        dr.make_opaque(self.window_min, self.window_max, self.attenuation, self.iso_value, self.iso_colour,
-                       self.iso_opacity)
+        dr.make_opaque(self.window_min, self.window_max, self.attenuation, *self._iso_values())
 
     def _clipping_properties(self, props):
         """The crop box and clipping planes: which exist is structural, their values opaque."""
@@ -246,6 +261,9 @@ class RayMarchIntegrator(RBIntegrator):
                                    self.clip_planes)
                           if self._clipping_values() else None)
 
+    def _iso_values(self):
+        return [getattr(self, name) for names in self.iso_surfaces for name in names]
+
     def _check_mode_values(self):
         lo, hi = float(dr.slice(self.window_min)), float(dr.slice(self.window_max))
         if not all(self.auto_window) and not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
@@ -254,12 +272,13 @@ class RayMarchIntegrator(RBIntegrator):
         a = float(dr.slice(self.attenuation))
         if not (math.isfinite(a) and a >= 0.0):
             raise ValueError(f"raymarch: attenuation = {a} is invalid: expected a finite value >= 0")
-        o = float(dr.slice(self.iso_opacity))
-        if not 0.0 <= o <= 1.0:
-            raise ValueError(f"raymarch: iso_opacity = {o} is invalid: expected a value in [0, 1]")
-        if not math.isfinite(float(dr.slice(self.iso_value))):
-            raise ValueError(f"raymarch: iso_value = {float(dr.slice(self.iso_value))} is invalid: "
-                             "expected a finite value")
+        for value, _, opacity in self.iso_surfaces:
+            o = float(dr.slice(getattr(self, opacity)))
+            if not 0.0 <= o <= 1.0:
+                raise ValueError(f"raymarch: {opacity} = {o} is invalid: expected a value in [0, 1]")
+            v = float(dr.slice(getattr(self, value)))
+            if not math.isfinite(v):
+                raise ValueError(f"raymarch: {value} = {v} is invalid: expected a finite value")
 
     @staticmethod
     def _check_step(step):
@@ -287,7 +306,7 @@ class RayMarchIntegrator(RBIntegrator):
         cb.put("opacity_threshold", self.opacity_threshold, mi.ParamFlags.NonDifferentiable)
         cb.put("jitter", self.jitter, mi.ParamFlags.NonDifferentiable)
         if self.mode != "composite":
-            for name in ("window_min", "window_max", "attenuation", "iso_value", "iso_colour", "iso_opacity"):
+            for name in ("window_min", "window_max", "attenuation") + tuple(n for ns in self.iso_surfaces for n in ns):
                 cb.put(name, getattr(self, name), mi.ParamFlags.NonDifferentiable)
         if self.crop_min is not None:
             cb.put("crop_min", self.crop_min, mi.ParamFlags.NonDifferentiable)
@@ -312,7 +331,7 @@ class RayMarchIntegrator(RBIntegrator):
         # Values written by params.update() are literals: make them opaque, or every
         # new value would compile a new kernel.
         dr.make_opaque(self.step_size, self.opacity_threshold, self.jitter, self.window_min, self.window_max,
-                       self.attenuation, self.iso_value, self.iso_colour, self.iso_opacity)
+                       self.attenuation, *self._iso_values())
 
     def aov_names(self):
         return aov_names(self.aovs)
@@ -357,8 +376,11 @@ class RayMarchIntegrator(RBIntegrator):
         self._check_mode_values()
         window = (float(dr.slice(self.window_min)), float(dr.slice(self.window_max)))
         self._mode_bricks = mode_bricks(self.mode, v.medium, v.to_world, window) if self.skip_empty else None
-        self._iso_level = mi.Float(v.medium.value_of_data(float(dr.slice(self.iso_value))))
-        dr.make_opaque(self._iso_level)
+        self._iso = []
+        for value, colour, opacity in self.iso_surfaces:
+            level = mi.Float(v.medium.value_of_data(float(dr.slice(getattr(self, value)))))
+            dr.make_opaque(level)
+            self._iso.append((level, getattr(self, colour), getattr(self, opacity)))
         res = v.medium.voxel_resolution()
         extent = box_edge_lengths(v.to_world) if v.to_world is not None else None
         self._voxel = (float(np.min(extent / np.asarray(res, np.float64)))
@@ -584,13 +606,10 @@ class RayMarchIntegrator(RBIntegrator):
         L_bg, opaque = self.background(scene, sampler, ray, si_bg, active)
         ctx = EAContext(-ray.d, ray.wavelengths, scene, self._lights)
         if self.mode == "iso":
-            hit, p, t_hit = march_iso(volume, ray, ξ, self.step_size, t_surface, active, self._iso_level,
-                                      self._clipping)
-            _, g = volume.medium.eval_value_gradient(p, hit)
-            c = volume.medium.shade_surface(self.iso_colour, g, p, ctx, hit)
-            a = dr.select(hit, self.iso_opacity, 0.0)
-            L = dr.select(hit, a * colour_to_spectrum(c), 0.0) + (1.0 - a) * L_bg
-            alpha = dr.select(hit, a + (1.0 - a) * dr.select(opaque, 1.0, 0.0), dr.select(opaque, 1.0, 0.0))
+            L_iso, T, t_hit, hit = march_iso(volume, ray, ξ, self.step_size, t_surface, active, self._iso, ctx,
+                                             self.opacity_threshold, self._clipping)
+            L = L_iso + T * L_bg
+            alpha = dr.select(opaque, 1.0, 1.0 - T)
             depth = dr.select(hit, t_hit, 0.0)
         else:
             w, L_sum, A, entered = march_projection(

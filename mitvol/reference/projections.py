@@ -106,6 +106,16 @@ def _clamped_integral(c, h, lo, hi):
     return out * h
 
 
+def crossing_count(data, to_world, origins, directions, level, *, scale=1.0, offset=0.0,
+                   grid_to_world=None, t_max=None):
+    """Per ray, how many times ``scale·v + offset`` crosses ``level`` inside the box."""
+    ray, h, c, hit, t0, t1, lead = _pieces(data, to_world, grid_to_world, origins, directions, t_max)
+    c = c * scale
+    c[:, 0] += offset
+    piece, _ = _level_crossings(c, np.array([float(level)]))
+    return np.bincount(ray[piece], minlength=hit.size).reshape(lead)
+
+
 def first_crossing(data, to_world, origins, directions, level, *, scale=1.0, offset=0.0,
                    grid_to_world=None, t_max=None):
     """Per ray, the distance ``t`` to the first point where ``scale·v + offset``
