@@ -230,7 +230,7 @@ def _get(ds, keyword: str, where: str, what: str, tag: str):
     value = ds.get(keyword)
     if value is None or (hasattr(value, "__len__") and not isinstance(value, (str, bytes)) and len(value) == 0) \
             or value == "":
-        raise ValueError(f"{where}: DICOM tag {keyword} ({tag}) is missing: expected {what}")
+        raise ValueError(f"{where}: DICOM tag {keyword} {tag} is missing: expected {what}")
     return value
 
 
@@ -700,13 +700,15 @@ def _geometry(source: str, frames: list[_Frame], resample: bool) -> _Geometry:
                              + ": expected positions along the normal (pass resample=True to resample)")
         if irregular:
             k = int(np.argmax(np.abs(steps - step)))
-            missing = round(float(steps[k]) / step) - 1
-            why = f"{missing} slice(s) missing?" if missing >= 1 else "irregular spacing"
-            raise ValueError(f"{source}: gap in the series: {frames[k].name} at {_fmt(t[k] + frames[0].position @ normal)} mm "
-                             f"and {frames[k + 1].name} at {_fmt(t[k + 1] + frames[0].position @ normal)} mm along the "
-                             f"slice normal are {_fmt(float(steps[k]))} mm apart, but the expected spacing (the median "
-                             f"step) is {_fmt(step)} mm ({why}): expected regular positions (pass resample=True "
-                             "to resample onto a regular grid)")
+            ratio = float(steps[k]) / step
+            gap = ratio > 1.5 and abs(ratio - round(ratio)) < 0.1      # a whole number of slices left out
+            base = float(frames[0].position @ normal)
+            raise ValueError(f"{source}: {'gap in the series' if gap else 'irregular spacing'}: {frames[k].name} "
+                             f"at {_fmt(base + t[k])} mm and {frames[k + 1].name} at {_fmt(base + t[k + 1])} mm "
+                             f"along the slice normal are {_fmt(float(steps[k]))} mm apart, but the expected "
+                             f"spacing (the median step) is {_fmt(step)} mm"
+                             + (f" ({round(ratio) - 1} slice(s) missing?)" if gap else "")
+                             + ": expected regular positions (pass resample=True to resample onto a regular grid)")
         if off_grid:
             k = int(np.argmax(np.abs(t - regular * np.arange(n))))
             raise ValueError(f"{source}: irregular spacing: {frames[k].name} is "
@@ -738,14 +740,6 @@ def _dtype_for(frames, ranges) -> np.dtype:
     return np.dtype(np.int16)
 
 
-def _declared_ranges(frames):
-    out = []
-    for fr in frames:
-        bits = fr.file.bits_stored
-        out.append((-(1 << (bits - 1)), (1 << (bits - 1)) - 1) if fr.file.signed else (0, (1 << bits) - 1))
-    return out
-
-
 def _placement(geo: _Geometry):
     origin = _LPS_TO_RAS @ geo.origin
     axes = _LPS_TO_RAS @ geo.axes
@@ -761,11 +755,14 @@ def _plan(path, series, resample, progress_bar=False):
 
 def read_info(path, series=None, resample=False) -> VolumeInfo:
     """Dims, spacing, origin, axes and type of the series at ``path``, from the headers
-    alone. The type is the one the headers guarantee exact: ``int16`` when the stored
-    range (``BitsStored``, ``PixelRepresentation``) rescales into int16, else ``float32``;
-    :func:`read` looks at the values, and gives ``int16`` whenever they all fit."""
+    alone, pixel data unread. The type: ``int16`` when every slope and intercept is an
+    integer, else (and when resampled) ``float32``. :func:`read` decides from the values:
+    it gives ``float32`` also where an integer rescale leaves int16's range, which the
+    headers cannot tell (``BitsStored`` only bounds it: a GE CT's signed 16 bits with
+    intercept −1024 could, its values never do; unsigned 16-bit MR above 32767 does)."""
     source, geo = _plan(path, series, resample)
-    dtype = np.dtype(np.float32) if geo.resample else _dtype_for(geo.frames, _declared_ranges(geo.frames))
+    integral = all(float(fr.slope).is_integer() and float(fr.intercept).is_integer() for fr in geo.frames)
+    dtype = np.dtype(np.int16 if integral and not geo.resample else np.float32)
     origin, axes = _placement(geo)
     return VolumeInfo(geo.dims, dtype.name, 1, geo.spacing, origin, axes, source=source)
 

@@ -12,7 +12,7 @@ from ..properties import refuse_unread
 
 #: Properties ``volumebox`` takes (the file's, then the box's and its default medium's).
 PROPERTIES = ("filename", "dataset", "format", "dims", "dtype", "byte_order", "channels", "offset",
-              "spacing", "anchor", "to_world", "scale", "albedo", "normalize", "filter_type",
+              "spacing", "series", "resample", "anchor", "to_world", "scale", "albedo", "normalize", "filter_type",
               "(a nested interior medium)", "(a nested bsdf)")
 
 
@@ -48,7 +48,7 @@ def create(props: mi.Properties):
 
     .. pluginparameters::
 
-     * - filename, format, dims, dtype, byte_order, channels, offset, spacing
+     * - filename, format, dims, dtype, byte_order, channels, offset, spacing, series, resample
        - |string|, ...
        - The file and how to read it, as for ``datavolume`` (see :mod:`mitvol.io.props`).
      * - anchor

@@ -26,10 +26,12 @@ def create(props: mi.Properties):
 
     .. pluginparameters::
 
-     * - filename, format, dims, dtype, byte_order, channels, offset, spacing
+     * - filename, format, dims, dtype, byte_order, channels, offset, spacing, series, resample
        - |string|, ...
        - The file and how to read it: see :mod:`mitvol.io.props` (``.raw`` needs
-         dims and dtype unless its name says them, e.g. ``bonsai_256x256x256_uint8.raw``).
+         dims and dtype unless its name says them, e.g. ``bonsai_256x256x256_uint8.raw``;
+         a DICOM series is a folder or a DICOMDIR, ``series`` picks one of several and
+         ``resample`` regularises gaps and tilts, see :mod:`mitvol.io.dicom`).
      * - normalize
        - |string|
        - ``none`` (the file's values), ``dtype`` (unsigned integers / type maximum) or
