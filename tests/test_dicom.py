@@ -328,6 +328,15 @@ def test_two_series_in_one_folder_are_named_then_chosen(tmp_path, tree):
     assert one_line(e).startswith("series = '9' is invalid for ") and "'CT bone'" in str(e.value)
 
 
+def test_a_single_slice_takes_its_depth_from_the_thickness_tags(tmp_path, tree):
+    positions, paths = write_series(tmp_path / "s", tree[:1], thickness=3.5)
+    v = io.load(paths[0])
+    assert v.dims == (18, 14, 1) and v.spacing == pytest.approx((0.6, 0.8, 3.5))
+    check_placement(v, positions, AXIAL)
+    edit(paths[0], lambda ds: setattr(ds, "SpacingBetweenSlices", "2.25"))   # preferred to SliceThickness
+    assert io.load(tmp_path / "s").spacing[2] == pytest.approx(2.25)
+
+
 def test_list_of_files_and_dicomdir(tmp_path, tree):
     from pydicom.fileset import FileSet
     positions, paths = write_series(tmp_path / "s", tree)
@@ -439,6 +448,8 @@ def _encapsulated(syntax):
     (_set("PixelSpacing", ["0", "1"]), "PixelSpacing is 0\\1: expected two spacings > 0"),
     (_set("SamplesPerPixel", 3), "SamplesPerPixel is 3: expected 1 (a greyscale image"),
     (_set("BitsAllocated", 12), "BitsAllocated is 12: expected 8, 16 or 32"),
+    (_set("PhotometricInterpretation", "PALETTE COLOR"), "PhotometricInterpretation is 'PALETTE COLOR': "
+     "expected MONOCHROME2 or MONOCHROME1"),
     (_set("RescaleSlope", "0"), "RescaleSlope is '0': expected a number other than 0"),
     (_set("Rows", 8), "PixelData holds 40 bytes, but NumberOfFrames = 1 of 5x8 pixels of 16 bits need 80 bytes"),
     (_set("ImageOrientationPatient", decimal([0, 1, 0, 0, 0, -1])),

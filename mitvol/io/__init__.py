@@ -63,8 +63,8 @@ def format_of(path, format=None) -> str:
     if os.path.isdir(path) and any(os.path.exists(os.path.join(path, m))
                                    for m in ("zarr.json", ".zgroup", ".zarray")):
         return "zarr"             # a Zarr store named without .zarr (or given as "store/")
-    if os.path.isdir(path):       # a folder with no format's extension: a DICOM series
-        return "dicom"
+    if os.path.isdir(path) or dicom.is_dicom_file(path):    # a folder: a DICOM series; a file
+        return "dicom"                                      # named IM0001: DICOM's own marker says
     ext = os.path.splitext(name)[1]
     known = ", ".join(e for m in FORMATS.values() for e in m.EXTENSIONS)
     raise ValueError(f"{path}: extension {ext or '(none)'!r} is not a volume format mitvol knows: "

@@ -141,6 +141,17 @@ def _dicomdir_files(path: str) -> list[str]:
     return files
 
 
+def is_dicom_file(path) -> bool:
+    """Whether ``path`` is a file with DICOM's part-10 marker (``DICM`` at byte 128):
+    how a file without an extension (``IM0001``) is known as DICOM."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(132)
+    except (OSError, TypeError):
+        return False
+    return head[128:132] == b"DICM"
+
+
 def _is_dicomdir(path: str) -> bool:
     if os.path.basename(path).upper() == "DICOMDIR":
         return True
@@ -427,9 +438,11 @@ def _read_header(path: str, named: bool, with_pixels: bool = False):
             raise ValueError(f"{path}: not a readable DICOM file: {_line(e)}") from None
         ds.file_meta = meta
         element = None if with_pixels else _pixel_element(source, path, implicit, little)
-        if element is not None and element[1] is None and syntax in _NATIVE:
-            raise ValueError(f"{path}: PixelData has an undefined length, but the transfer syntax "
-                             f"{_syntax_name(syntax)} is uncompressed: expected a defined length")
+        if element is not None and (element[1] is None) != (syntax not in _NATIVE and syntax != _DEFLATED):
+            raise ValueError(f"{path}: PixelData has {'an undefined' if element[1] is None else 'a defined'} "
+                             f"length, but the transfer syntax {_syntax_name(syntax)} is "
+                             f"{'uncompressed' if element[1] is None else 'compressed'}: expected "
+                             f"{'a defined length' if element[1] is None else 'encapsulated fragments'}")
         frames = None
         if element is not None and element[1] is None:
             frames = _count_fragments(source, path, _frame_count(ds, path))
@@ -491,6 +504,11 @@ def _file_frames(path: str, named: bool) -> list[_Frame] | None:
         raise ValueError(f"{where}: DICOM tags Rows, Columns are {rows}, {columns}: expected values >= 1")
     _integer(ds, "SamplesPerPixel", "(0028,0002)", where, allowed=(1,),
              what="1 (a greyscale image; colour images are not volumes mitvol reads)")
+    photometric = str(ds.get("PhotometricInterpretation", "MONOCHROME2")).strip()
+    if photometric not in ("MONOCHROME1", "MONOCHROME2"):
+        # PALETTE COLOR has one sample per pixel too, but its values index a colour table
+        raise ValueError(f"{where}: DICOM tag PhotometricInterpretation is {photometric!r}: expected "
+                         "MONOCHROME2 or MONOCHROME1 (greyscale values)")
     bits = _integer(ds, "BitsAllocated", "(0028,0100)", where, allowed=(8, 16, 32), what="8, 16 or 32")
     stored = _integer(ds, "BitsStored", "(0028,0101)", where, allowed=range(1, bits + 1),
                       what=f"1 to {bits} (BitsAllocated)")
@@ -513,7 +531,7 @@ def _file_frames(path: str, named: bool) -> list[_Frame] | None:
                              f"holds {_describe_bytes(os.path.getsize(path))}: the file is truncated")
     else:
         table, count = fragments
-        if count < frames or (table and table < frames and table != 1):
+        if count < frames or (table and table < frames):
             raise ValueError(f"{where}: encapsulated PixelData holds {count} fragment(s), but NumberOfFrames = "
                              f"{frames}: expected at least one fragment per frame")
     _check_decoder(where, syntax)
