@@ -16,7 +16,8 @@ from ..shading.lights import SceneLights
 from ..skipping import leap
 from .aovs import AOV_CHANNELS, aov_names, aov_values, parse_aovs
 from .modes import check_mode, march_iso, march_projection, mode_bricks, value_range
-from .segments import Clipping, colour_to_spectrum, distance_to_hit, is_null, sample_media, scene_volumes, segments, step_end
+from .segments import (Clipping, colour_to_spectrum, distance_to_hit, is_null, owned, sample_media, scene_volumes,
+                       segments, step_end)
 
 #: The most steps a ray may take along a volume's longest diagonal: a ``step_size``
 #: that needs more is refused (a 1024³ volume at half a voxel takes about 3,500; a
@@ -35,7 +36,7 @@ MAX_ISO_SURFACES = 4
 PROPERTIES = ("step_size", "opacity_threshold", "jitter", "skip_empty", "aovs", "hide_emitters",
               "mode", "window_min", "window_max", "attenuation", "iso_value", "iso_colour", "iso_opacity",
               "iso_value_1..3", "iso_colour_1..3", "iso_opacity_1..3",
-              "crop_min", "crop_max", "clip_point_0..5", "clip_normal_0..5",
+              "crop_min", "crop_max", "clip_point_0..5", "clip_normal_0..5", "own_min", "own_max",
               "max_depth", "rr_depth", "(a nested integrator)")
 
 
@@ -100,6 +101,15 @@ class RayMarchIntegrator(RBIntegrator):
        - |point|, |vector|
        - Up to six clipping planes (``i`` = 0…5) in world space; each keeps the side
          its normal points to. (Default: none)
+     * - own_min, own_max
+       - |vector|
+       - Sort-last rendering of one volume in parts: this render takes only the steps
+         whose sample lies in ``[own_min, own_max)`` of the volume's ``[0, 1]³``, on the
+         step lattice of the whole volume (unlike a crop box, which restarts the steps at
+         the cut), so that the parts of a partition, composited front to back
+         (premultiplied ``L`` and the ``opacity`` AOV's transmittance), equal the whole.
+         Composite mode, one volume; set ``opacity_threshold`` to 1 (early termination
+         belongs to the whole ray). (Default: all of it)
      * - hide_emitters
        - |bool|
        - Hide the emitters seen directly behind (and through) the volumes: the
@@ -228,6 +238,16 @@ class RayMarchIntegrator(RBIntegrator):
             lo = [0.0, 0.0, 0.0] if crop[0] is None else list(crop[0])
             hi = [1.0, 1.0, 1.0] if crop[1] is None else list(crop[1])
             self.crop_min, self.crop_max = mi.Vector3f(lo), mi.Vector3f(hi)
+        own = [props.get(name, None) for name in ("own_min", "own_max")]
+        self._own = None
+        if any(c is not None for c in own):
+            lo = np.array([0.0, 0.0, 0.0] if own[0] is None else list(own[0]), np.float64)
+            hi = np.array([1.0, 1.0, 1.0] if own[1] is None else list(own[1]), np.float64)
+            if not (np.all(0.0 <= lo) and np.all(lo < hi) and np.all(hi <= 1.0)):
+                raise ValueError(f"raymarch: own box [{lo.tolist()}, {hi.tolist()}] is invalid: expected "
+                                 "0 <= own_min < own_max <= 1 on every axis (the volume's [0, 1]³)")
+            self._own = (mi.Vector3f(lo.tolist()), mi.Vector3f(hi.tolist()))
+            dr.make_opaque(*self._own)
         self.clip_planes = []
         for i in range(MAX_CLIP_PLANES):
             point, normal = props.get(f"clip_point_{i}", None), props.get(f"clip_normal_{i}", None)
@@ -357,6 +377,9 @@ class RayMarchIntegrator(RBIntegrator):
 
         # Only a scene with visible surfaces pays for the search of what truncates the march.
         self._has_surfaces = any(not is_null(s) for s in scene.shapes())
+        if self._own is not None and (len(volumes) != 1 or volumes[0].to_world is None):
+            raise ValueError("raymarch: own_min/own_max (sort-last parts) need one box volume: "
+                             f"the scene has {len(volumes)}")
         self._volumes = volumes
         self._lights = SceneLights(scene)    # Python-side: traced only by a medium that shades
         if self.mode != "composite":
@@ -367,6 +390,8 @@ class RayMarchIntegrator(RBIntegrator):
         iso-level in the medium's value units."""
         if len(volumes) != 1:
             raise ValueError(f'raymarch: mode = "{self.mode}" renders one volume: the scene has {len(volumes)}')
+        if self._own is not None:
+            raise ValueError(f'raymarch: own_min/own_max (sort-last parts) need mode = "composite", not "{self.mode}"')
         v = volumes[0]
         lo, hi = value_range(v.medium, v.to_world)
         for k, (name, value) in enumerate((("window_min", lo), ("window_max", hi))):
@@ -549,6 +574,8 @@ class RayMarchIntegrator(RBIntegrator):
 
             p = o + u_s * ray.d
             sampled = march & ~skip
+            if dr.hint(self._own is not None, mode="scalar"):
+                sampled &= owned(volumes[0], self._own, p)   # sort-last: this part's steps only
             T_step = mi.Float(1.0) if grey else mi.Spectrum(1.0)
             if dr.hint(primal, mode="scalar"):
                 if sampled:        # a symbolic branch: packets leaping through empty space pass it by

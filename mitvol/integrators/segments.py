@@ -143,6 +143,16 @@ class Clipping:
         return t0, t1
 
 
+def owned(volume, own, p):
+    """Whether world points ``p`` lie in the part ``[lo, hi)`` of ``volume``'s own
+    ``[0, 1]³`` that a render owns (``own = (lo, hi)``): half-open so that the parts of
+    a partition own every sample exactly once, closed at the volume's faces (0 and 1)."""
+    lo, hi = own
+    q = (volume.to_local @ mi.Point3f(p)) * 0.5 + 0.5
+    inside = ((q >= lo) | (lo <= 0.0)) & ((q < hi) | (hi >= 1.0))
+    return inside.x & inside.y & inside.z
+
+
 def segments(volumes, ray: mi.Ray3f, active: mi.Bool, t_surface, clipping: Clipping | None = None):
     """Each volume's ``[t_enter, t_exit]`` along ``ray`` clipped to ``[0, t_surface]``
     (``inf, inf`` where it is missed), in the frame of the march.

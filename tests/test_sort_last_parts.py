@@ -1,0 +1,65 @@
+"""own_min/own_max: parts of one volume rendered apart on the whole volume's step
+lattice, composited front to back, equal the single render (the hook of sort-last
+rendering)."""
+
+import itertools
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from mitvol import classified_volume
+from mitvol import reference as R
+from raytools import march, to_matrix
+from test_modes import BOX, blob, rays
+
+TF = {"type": "piecewise", "colour": "0 0.2 0.4 1, 0.5 1 0.6 0.2, 1 1 1 1", "opacity": "0 0, 0.3 1, 1 3"}
+
+
+def _scene(extra=None, jitter=False):
+    volume = classified_volume(blob((17, 19, 23), empty_rim=False), TF, to_world=BOX, scale=4.0)
+    return mi.load_dict({"type": "scene",
+                         "integrator": {"type": "raymarch", "jitter": jitter, "opacity_threshold": 1.0,
+                                        "hide_emitters": True, "aovs": "a:opacity", **(extra or {})},
+                         "box": volume})
+
+
+def _parts(cuts):
+    """The boxes [lo, hi) of the partition of [0, 1]³ by the cut positions per axis."""
+    edges = [np.concatenate([[0.0], np.asarray(c, np.float64), [1.0]]) for c in cuts]
+    for i, j, k in itertools.product(*(range(len(e) - 1) for e in edges)):
+        yield ((edges[0][i], edges[1][j], edges[2][k]), (edges[0][i + 1], edges[1][j + 1], edges[2][k + 1]))
+
+
+@pytest.mark.parametrize("cuts", [([], [], []), ([0.5], [0.5], [0.5]), ([0.3, 0.71], [0.25, 0.5, 0.77], [0.5])])
+@pytest.mark.parametrize("jitter", [False, True])
+def test_parts_composited_front_to_back_equal_the_whole(cuts, jitter):
+    o, d = rays(300)
+    whole_L, (whole_a,) = march(_scene(jitter=jitter), o, d, seed=7)
+    m = to_matrix(BOX)
+    L = np.zeros_like(whole_L)
+    T_acc = np.ones(len(o))
+    pieces = []
+    for lo, hi in _parts(cuts):
+        L_k, (a_k,) = march(_scene({"own_min": list(lo), "own_max": list(hi)}, jitter=jitter), o, d, seed=7)
+        # The part's box in the world: its entry along each ray orders the parts (they are convex)
+        sub = m @ R.translate(2 * np.array(lo) - 1) @ R.scale(np.array(hi) - np.array(lo)) @ R.translate(1.0)
+        t_enter, _, hit = R.box_chord(o, d, sub)
+        pieces.append((np.where(hit, np.maximum(t_enter, 0.0), np.inf), L_k, 1.0 - a_k))
+    order = np.argsort(np.stack([p[0] for p in pieces]), axis=0)
+    for rank in range(len(pieces)):
+        for ray in range(len(o)):
+            _, L_k, T_k = pieces[order[rank, ray]]
+            L[ray] += T_acc[ray] * L_k[ray]
+            T_acc[ray] *= T_k[ray]
+    assert whole_L.max() > 0.1
+    np.testing.assert_allclose(L, whole_L, atol=1e-5)
+    np.testing.assert_allclose(1.0 - T_acc, whole_a, atol=1e-5)
+
+
+def test_bad_parts_are_refused():
+    with pytest.raises(Exception, match="own box .* is invalid"):
+        mi.load_dict({"type": "raymarch", "own_min": [0.5, 0, 0], "own_max": [0.5, 1, 1]})
+    with pytest.raises(Exception, match='need mode = "composite"'):
+        sc = _scene({"mode": "mip", "own_min": [0, 0, 0], "own_max": [0.5, 1, 1]})
+        march(sc, *rays(4))
