@@ -126,7 +126,10 @@ def cmd_info(args) -> int:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             fmt = format_of(args.input, args.in_format)
-            options = read_options(args)
+            try:
+                options = read_options(args)
+            except SystemExit as e:         # convert's own words for a malformed --dims/--spacing
+                raise SystemExit(str(e.code).replace("mitvol convert:", "mitvol info:", 1)) from None
             info = load_info(args.input, format=fmt, **options)
             print("\n".join(describe_header(args.input, fmt, info)), flush=True)
             if not args.header_only:

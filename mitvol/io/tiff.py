@@ -334,7 +334,7 @@ def _spacing(path: str, tif, series, option, dims):
         sizes[2] = _positive(md.get("spacing"))
         unit = md.get("unit")
         unit = str(unit).replace("\\u00B5", "µ").strip() if unit else None
-        source = "ImageJ metadata (resolution tags and spacing)"
+        source = "ImageJ metadata"
     elif tif.is_ome and _ome_spacing(tif) is not None and any(s is not None for s in _ome_spacing(tif)):
         sizes, unit, source = _ome_spacing(tif), "mm", "OME-XML PhysicalSize"
     else:
