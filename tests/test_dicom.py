@@ -493,6 +493,19 @@ def test_header_claiming_1e5_frames_is_refused_quickly_without_allocating(tmp_pa
             assert elapsed < 2.0 and peak < 32 << 20, (elapsed, peak)
 
 
+def test_deflated_file_inflates_only_to_its_limit(tmp_path, monkeypatch):
+    # 64 KiB of zeros deflate to a few hundred bytes; the limit stops the inflation there.
+    stored = np.zeros((1, 128, 256), np.uint16)
+    write_series(tmp_path / "s", stored, syntax=uid.DeflatedExplicitVRLittleEndian)
+    from mitvol.io import dicom
+    monkeypatch.setattr(dicom, "DEFLATE_LIMIT", 32 << 10)
+    with pytest.raises(ValueError) as e:
+        io.load(tmp_path / "s")
+    assert "deflated dataset inflates to more than 32768 bytes (32.0 KiB)" in one_line(e)
+    monkeypatch.setattr(dicom, "DEFLATE_LIMIT", 1 << 20)
+    assert io.load(tmp_path / "s").dims == (256, 128, 1)
+
+
 def test_refusals_of_the_source(tmp_path):
     (tmp_path / "empty").mkdir()
     (tmp_path / "text").mkdir()
