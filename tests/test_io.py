@@ -375,9 +375,9 @@ def test_npy_unknown_dtype_and_shape_are_refused(tmp_path):
 # ------------------------------------------------------------------ dispatch and atomicity
 
 def test_load_refuses_unknown_extension_and_options(tmp_path):
-    path = tmp_path / "x.tiff"
+    path = tmp_path / "x.xyz"
     path.write_bytes(b"")
-    with pytest.raises(ValueError, match=r"extension '.tiff' is not a volume format mitvol knows"):
+    with pytest.raises(ValueError, match=r"extension '.xyz' is not a volume format mitvol knows"):
         io.load(path)
     np.save(tmp_path / "a.npy", sample("uint8"))
     with pytest.raises(TypeError, match=r"option\(s\) dims not understood by the .npy reader"):
