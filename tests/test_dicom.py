@@ -402,6 +402,15 @@ def test_enhanced_multiframe(tmp_path, tree):
     assert v.spacing == pytest.approx((0.6, 0.8, 1.5))
     check_placement(v, [np.array([float(ds_string(c)) for c in p]) for p in positions], orientation)
     assert io.load_info(tmp_path / "mf.dcm").dims == (18, 14, 10)
+    # A frame without its position, and fewer per-frame items than frames: refused by name.
+    edit(tmp_path / "mf.dcm", lambda ds: delattr(ds.PerFrameFunctionalGroupsSequence[3], "PlanePositionSequence"))
+    with pytest.raises(ValueError) as e:
+        io.load(tmp_path / "mf.dcm")
+    assert "mf.dcm frame 4: DICOM tag PlanePositionSequence > ImagePositionPatient is missing" in one_line(e)
+    edit(tmp_path / "mf.dcm", lambda ds: ds.PerFrameFunctionalGroupsSequence.pop(3))
+    with pytest.raises(ValueError) as e:
+        io.load(tmp_path / "mf.dcm")
+    assert "PerFrameFunctionalGroupsSequence holds 9 item(s), but NumberOfFrames = 10" in one_line(e)
 
 
 # ------------------------------------------------------------------ refusals

@@ -105,6 +105,10 @@ def _describe_bytes(n: int) -> str:
     return f"{n} bytes"
 
 
+class _Refusal(ValueError):
+    """mitvol's own refusal, raised where pydicom's errors are being wrapped."""
+
+
 # --------------------------------------------------------------------------- files
 
 
@@ -396,18 +400,19 @@ def _inflate(fp, path):
                 break
             out += inflater.decompress(chunk, DEFLATE_LIMIT + 1 - len(out))
             if len(out) > DEFLATE_LIMIT or inflater.unconsumed_tail:
-                raise ValueError(f"{path}: deflated dataset inflates to more than {_describe_bytes(DEFLATE_LIMIT)}: "
+                raise _Refusal(f"{path}: deflated dataset inflates to more than {_describe_bytes(DEFLATE_LIMIT)}: "
                                  "expected a DICOM file that size at most (decompression stopped there)")
         out += inflater.flush()
     except zlib.error as e:
-        raise ValueError(f"{path}: deflated dataset is corrupt: {_line(e)}") from None
+        raise _Refusal(f"{path}: deflated dataset is corrupt: {_line(e)}") from None
     return bytes(out)
 
 
 def _read_header(path: str, named: bool, with_pixels: bool = False):
-    """``(dataset, file meta, pixel element (offset, length) or None)``, or None for a
-    file in a folder that is not DICOM. ``with_pixels``: the whole dataset, pixel data
-    included (compressed and deflated files)."""
+    """``(dataset, transfer syntax, pixel element, fragments)``, or None for a file in a
+    folder that is not DICOM. The pixel element is ``(value offset, length or None)``
+    (None: no PixelData); fragments ``(offset table entries, fragments)`` for
+    encapsulated data. ``with_pixels``: the whole dataset, pixel data included."""
     pydicom = _pydicom()
     with open(path, "rb") as fp:
         head = fp.read(132)
@@ -419,10 +424,12 @@ def _read_header(path: str, named: bool, with_pixels: bool = False):
         try:
             fp.seek(0)
             pydicom.filereader.read_preamble(fp, False)
+            # pydicom's own file-meta reader (private, pinned at 3.0.2): dcmread would
+            # inflate a deflated dataset with no bound, and hides where the pixels start.
             meta = pydicom.filereader._read_file_meta_info(fp)
             syntax = str(meta.get("TransferSyntaxUID", ""))
             if not syntax:
-                raise ValueError(f"{path}: DICOM tag TransferSyntaxUID (0002,0010) is missing: "
+                raise _Refusal(f"{path}: DICOM tag TransferSyntaxUID (0002,0010) is missing: "
                                  "expected the file meta's transfer syntax")
             if syntax == _DEFLATED:
                 buffer = _io.BytesIO(_inflate(fp, path))
@@ -432,7 +439,7 @@ def _read_header(path: str, named: bool, with_pixels: bool = False):
                 source = fp
             stop = None if with_pixels else (lambda tag, vr, length: tag == _PIXEL_DATA)
             ds = pydicom.filereader.read_dataset(source, implicit, little, stop_when=stop)
-        except ValueError:
+        except _Refusal:
             raise
         except Exception as e:          # pydicom raises its own errors and struct/OS errors
             raise ValueError(f"{path}: not a readable DICOM file: {_line(e)}") from None
