@@ -21,7 +21,7 @@ import pytest
 from pydicom import uid
 from pydicom.encaps import encapsulate
 
-from dicomtools import (AXIAL, CORONAL, LPS_TO_RAS, SAGITTAL, decimal, ds_string, enhanced_ct, image_dataset,
+from dicomtools import (AXIAL, CORONAL, SAGITTAL, decimal, ds_string, enhanced_ct, image_dataset,
                         oblique, save, world, write_series)
 from mitvol import io
 from mitvol.cli import main
@@ -584,9 +584,23 @@ def test_convert_reads_a_series_and_keeps_its_placement(tmp_path, tree, capsys):
     assert io.load(tmp_path / "gap.nrrd").dims == (18, 14, 10)
 
 
-def test_progress_callback_counts_every_frame(tmp_path, tree):
+def test_progress_callback_counts_every_frame(tmp_path, tree, monkeypatch):
     write_series(tmp_path / "s", tree)
     seen = []
     v = io.load(tmp_path / "s", progress=seen.append)
     assert len(seen) == 10 and sum(seen) == v.data.nbytes
-    assert LPS_TO_RAS[0, 0] == -1     # the RAS world: x and y of DICOM's LPS negated
+    # Without a callback, a series over 100 slices gets tqdm bars (headers, then slices).
+    from mitvol.io import dicom
+    bars = []
+    real = dicom._bar
+
+    def recording(total, desc, unit):
+        bars.append((total, unit))
+        return real(total, desc, unit)
+
+    monkeypatch.setattr(dicom, "_bar", recording)
+    io.load(tmp_path / "s")
+    assert bars == []
+    write_series(tmp_path / "long", np.zeros((101, 2, 3), np.uint16))
+    io.load(tmp_path / "long")
+    assert bars == [(101, "file"), (101, "slice")]
