@@ -8,7 +8,11 @@ pixel from the pinhole projection of tests/test_volume_plugins.py.
 from __future__ import annotations
 
 import math
+import struct
+import time
+import tracemalloc
 import warnings
+import zlib
 
 import numpy as np
 import pytest
@@ -230,3 +234,34 @@ def test_convert_tiff_to_nrrd_and_back(tmp_path, capsys):
     assert main(["convert", str(src), str(tmp_path / "x.npy")]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "2 channels on axis C" in err, err
+
+
+def test_a_header_claiming_a_trillion_voxels_is_refused_quickly(tmp_path):
+    """A 150-byte TIFF whose one deflate page claims 10⁶ × 10⁶ pixels: refused before
+    anything is allocated (tifffile would allocate the page, then fail to inflate it)."""
+    payload = zlib.compress(bytes(16))
+    side = 1_000_000
+    tags = [(256, 4, side), (257, 4, side), (258, 3, 8), (259, 3, 8), (262, 3, 1), (273, 4, 0),
+            (277, 3, 1), (278, 4, side), (279, 4, len(payload))]
+    data_offset = 8 + 2 + 12 * len(tags) + 4
+    ifd = struct.pack("<H", len(tags))
+    for tag, kind, value in tags:
+        value = data_offset if tag == 273 else value
+        ifd += struct.pack("<HHI", tag, kind, 1) + (struct.pack("<HH", value, 0) if kind == 3 else struct.pack("<I", value))
+    path = tmp_path / "huge.tif"
+    path.write_bytes(b"II*\x00" + struct.pack("<I", 8) + ifd + struct.pack("<I", 0) + payload)
+    tracemalloc.start()
+    try:
+        t0 = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")          # no spacing in the file: said, not tested here
+            assert io.load_info(path).dims == (side, side, 1)
+            with pytest.raises(ValueError) as e:
+                io.load(path)
+        elapsed = time.perf_counter() - t0
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    one_line(str(e.value), "huge.tif", "1×1000000×1000000 (z × y × x) uint8 voxels need 1000000000000 bytes",
+             "more than this machine's memory")
+    assert elapsed < 5.0 and peak < 32 << 20, (elapsed, peak)

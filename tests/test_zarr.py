@@ -159,7 +159,7 @@ def test_a_trillion_voxels_stay_lazy_and_read_is_refused(tmp_path, capsys):
         assert not brick[0].any() and not brick[101].any() and not brick[:, 100].any()
         with pytest.raises(ValueError) as e:
             io.load(path)
-        one_line(str(e.value), "huge.zarr", "10000×10000×10000 uint8 voxels need 1000000000000 bytes",
+        one_line(str(e.value), "huge.zarr", "10000×10000×10000 (z × y × x) uint8 voxels need 1000000000000 bytes",
                  "more than this machine's memory", "read_brick")
         elapsed = time.perf_counter() - t0
         peak = tracemalloc.get_traced_memory()[1]

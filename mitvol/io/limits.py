@@ -25,10 +25,11 @@ def physical_memory() -> int:
         return 1 << 40
 
 
-def check_allocation(source: str, shape, dtype, hint: str = "") -> int:
+def check_allocation(source: str, shape, dtype, hint: str = "", axes: str = "z × y × x") -> int:
     """The bytes of an array of ``shape`` and ``dtype``; refuses, in one line naming
     ``source``, one that cannot fit in this machine's memory. ``hint`` says what to
-    do instead (read it brick by brick, pick a resolution level)."""
+    do instead (read it brick by brick, pick a resolution level); ``axes`` names the
+    axes of ``shape`` in the message."""
     count = 1
     for n in shape:
         count *= int(n)
@@ -36,7 +37,7 @@ def check_allocation(source: str, shape, dtype, hint: str = "") -> int:
     limit = physical_memory()
     if nbytes > limit:
         dims = "×".join(str(int(n)) for n in shape)
-        raise ValueError(f"{source}: {dims} {np.dtype(dtype).name} voxels need {describe_bytes(nbytes)}, "
+        raise ValueError(f"{source}: {dims} ({axes}) {np.dtype(dtype).name} voxels need {describe_bytes(nbytes)}, "
                          f"more than this machine's memory ({describe_bytes(limit)}): expected an "
                          f"array that fits in memory{hint}")
     return nbytes

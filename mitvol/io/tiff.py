@@ -396,7 +396,7 @@ def _decode(path, tif, series, layout: _Layout, progress) -> np.ndarray:
     select, shape, split = layout.select, layout.shape, layout.page_axes
     if split < 0:
         # The pages do not enumerate the leading axes (tiles, volumetric pages): decode all
-        check_allocation(path, shape, series.dtype)
+        check_allocation(path, shape, series.dtype, axes=" × ".join(layout.axes))
         kept = np.asarray(series.asarray()).reshape(shape)[select]
         letters = [a for a, s in zip(layout.axes, select) if isinstance(s, slice)]
         if progress is not None:
