@@ -1,31 +1,27 @@
 """The viewer end to end in headless Chromium (Debian's, driven by Playwright):
 the page loads from the printed address (with the session's token) and shows the
-image, the mouse orbits, pans and zooms, inputs reach the server's scene, bad
-input is explained, reloads keep the state, a saved scene renders the image
-shown, and replacing a file asks first."""
+image filling its area at the window's size and device-pixel ratio, previews while
+dragging and the refined image after, which equals a render of the saved scene; the
+mouse orbits, pans and zooms, inputs reach the server's scene, bad input is
+explained, reloads keep the state, and replacing a file asks first."""
 
 from __future__ import annotations
 
-import base64
 import math
 import os
-import shutil
-import tempfile
 import time
 
 import mitsuba as mi
 import numpy as np
 import pytest
-from viewer_tools import api, copy_scenes, decode_png, srgb8
+from viewer_tools import api, copy_scenes, launch_chromium, shown_image, srgb8
 
 import mitvol.viewer
+from mitvol.viewer.refine import LEVELS
 
-CHROMIUM = "/usr/bin/chromium"
-# As the machine's notes require: no sandbox as root, no GPU, and no background
-# networking (this machine's closed network refuses it, many connections at a time).
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 RES = 64
+#: The window of most tests: small, so that refined frames stay cheap on a shared machine.
+WINDOW = {"width": 640, "height": 420}
 
 
 @pytest.fixture(scope="module")
@@ -42,17 +38,19 @@ def viewer(scenes):
 
 
 @pytest.fixture(scope="module")
-def browser():
+def chromium():
     from playwright.sync_api import sync_playwright
-    assert os.path.exists(CHROMIUM), "Debian's chromium is missing: `make setup` installs it"
-    profile = tempfile.mkdtemp(prefix="mitvol-chromium-")
     with sync_playwright() as p:
-        context = p.chromium.launch_persistent_context(
-            profile, executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS,
-            viewport={"width": 900, "height": 600})
-        yield context
-        context.close()
-    shutil.rmtree(profile, ignore_errors=True)
+        b = launch_chromium(p)
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def browser(chromium):
+    context = chromium.new_context(viewport=WINDOW)
+    yield context
+    context.close()
 
 
 @pytest.fixture
@@ -81,14 +79,22 @@ def shown_request(pg) -> int:
     return int(pg.get_attribute("#view", "data-request"))
 
 
-def shown_image(pg) -> np.ndarray:
-    """The image on screen, decoded from the bytes the page received."""
-    data = pg.evaluate("""async () => {
-        const r = await fetch(document.getElementById('view').src);
-        const bytes = new Uint8Array(await r.arrayBuffer());
-        let s = ''; for (const b of bytes) s += String.fromCharCode(b);
-        return btoa(s); }""")
-    return decode_png(base64.b64decode(data))
+def view_size(pg) -> tuple[int, int]:
+    """The size the page renders at (its image area in device pixels)."""
+    w, h = pg.get_attribute("#frame", "data-view-size").split("x")
+    return int(w), int(h)
+
+
+def use_view_size(pg):
+    """Save at the view's size (the button): the saved image is then the whole view."""
+    n = shown_request(pg)
+    pg.click("#size-view")
+    wait_idle(pg, n)
+    assert page_state(pg)["render"]["width"] == view_size(pg)[0]
+
+
+def page_state(pg) -> dict:
+    return pg.evaluate("window.viewerState()")
 
 
 def server_values(viewer) -> dict:
@@ -118,27 +124,30 @@ def distance(a, b):
 
 def test_page_shows_the_image_frame_time_and_size(page):
     status = page.inner_text("#status")
-    assert f"{RES}×{RES}" in status and "render" in status and " ms" in status
+    w, h = view_size(page)
+    assert f"{w}×{h}" in status and "render" in status and " ms" in status
     img = shown_image(page)
-    assert img.shape == (RES, RES, 3) and img.std() > 1.0
+    assert img.shape == (h, w, 3) and img.std() > 1.0
     assert page.inner_text("#scene") == "heterogeneous_box.xml"
+    assert page.inner_text("#mark") == "refined"
 
 
-def set_size(pg, width, height):
-    for id_, value in (("#width", width), ("#height", height)):
-        n = shown_request(pg)
-        pg.fill(id_, str(value))
-        pg.press(id_, "Enter")
-        wait_idle(pg, n)
+def renders_seen(pg):
+    """(preview, level, size) of each image response from here on."""
+    seen = []
+    pg.on("response", lambda r: r.url.endswith("/api/render") and r.status == 200
+          and seen.append((r.headers["x-preview"], int(r.headers["x-level"]), r.headers["x-image-size"])))
+    return seen
 
 
 def test_drag_orbits_the_camera_with_previews_while_dragging(page, viewer):
-    set_size(page, 320, 240)              # large enough for a reduced preview (longest side 160)
     before_img = shown_image(page)
     cam0 = page.evaluate("window.viewerState().camera")
-    sizes = []
-    page.on("response", lambda r: r.url.endswith("/api/render") and r.status == 200
-            and sizes.append((r.headers["x-preview"], r.headers["x-image-size"])))
+    seen = renders_seen(page)
+    marks = []
+    page.expose_function("markSeen", lambda text: marks.append(text))
+    page.evaluate("""() => new MutationObserver(() => window.markSeen(document.getElementById('mark').textContent))
+                     .observe(document.getElementById('mark'), {childList: true, characterData: true, subtree: true})""")
     n = shown_request(page)
     drag(page, 60, 20)
     wait_idle(page, n)
@@ -146,12 +155,15 @@ def test_drag_orbits_the_camera_with_previews_while_dragging(page, viewer):
     origin = values["sensor"]["origin"]
     assert distance(origin, cam0["origin"]) > 0.3                 # the camera moved ...
     assert distance(origin, cam0["target"]) == pytest.approx(distance(cam0["origin"], cam0["target"]), rel=1e-4)
-    assert values["sensor"]["film_size"] == [320, 240]            # ... and ends at full resolution
-    assert ("1", "160x120") in sizes                              # previews while dragging
-    assert sizes[-1] == ("0", "320x240")
+    w, h = view_size(page)
+    assert values["sensor"]["film_size"] == [w, h]                # ... and ends refined, at the view's size
+    previews = [s for s in seen if s[0] == "1"]
+    assert previews and all(level >= 1 for _, level, _ in previews)          # previews while dragging
+    assert all(int(size.split("x")[0]) <= w for _, _, size in previews)
+    assert seen[-1] == ("0", 0, f"{w}x{h}")
+    assert "preview" in marks and marks[-1] == "refined"           # the mark says which
     after = shown_image(page)
     assert after.shape == before_img.shape and not np.array_equal(after, before_img)   # the image follows
-    set_size(page, RES, RES)
 
 
 def test_orbit_directions_are_as_on_a_turntable(page):
@@ -195,7 +207,7 @@ def center(pg):
     return box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
 
 
-def test_rendering_inputs_reach_the_scene(page, viewer):
+def test_rendering_inputs_reach_the_scene(page, viewer, scenes):
     n = shown_request(page)
     page.uncheck("#jitter")
     n = wait_idle(page, n)
@@ -204,11 +216,25 @@ def test_rendering_inputs_reach_the_scene(page, viewer):
     page.press("#step", "Enter")
     n = wait_idle(page, n)
     assert server_values(viewer)["integrator"]["step_size"] == pytest.approx(0.03)
+    # The saved image's size: the view stays its own size and shows that frame dashed.
     page.fill("#width", "48")
     page.press("#width", "Enter")
+    n = wait_idle(page, n)
+    w, h = view_size(page)
+    assert shown_image(page).shape == (h, w, 3)
+    assert page.is_visible("#save-frame")
+    frame = page.locator("#save-frame").bounding_box()
+    area = page.locator("#frame").bounding_box()
+    assert frame["width"] / frame["height"] == pytest.approx(48 / RES, rel=0.02)
+    assert frame["width"] <= area["width"] + 0.5 and frame["height"] <= area["height"] + 0.5
+    page.fill("#save-name", "small")
+    page.click("text=PNG")
+    page.wait_for_function("document.getElementById('save-result').textContent.startsWith('saved')")
+    assert "saved small.png (beside the scene) at 48×64" == page.inner_text("#save-result")
+    assert list(mi.Bitmap(os.path.join(scenes, "small.png")).size()) == [48, RES]
+    page.click("#size-scene")
     wait_idle(page, n)
-    assert shown_image(page).shape == (RES, 48, 3)
-    assert f"48×{RES}" in page.inner_text("#status")
+    assert page_state(page)["render"]["width"] == RES and page.is_hidden("#save-frame") is (w * RES == h * RES)
 
 
 def test_bad_input_is_explained_and_reverted(page, viewer):
@@ -220,10 +246,12 @@ def test_bad_input_is_explained_and_reverted(page, viewer):
     assert page.input_value("#width") == str(before["render"]["width"])
     assert api(viewer, "api/state").json()["state"] == before
     n = shown_request(page)
-    page.fill("#width", str(RES))
+    page.fill("#width", str(before["render"]["width"] + 8))
     page.press("#width", "Enter")
-    wait_idle(page, n)
+    n = wait_idle(page, n)
     assert page.is_hidden("#error")
+    page.click("#size-scene")
+    wait_idle(page, n)
 
 
 def test_a_reload_keeps_what_was_set(page, viewer):
@@ -237,6 +265,7 @@ def test_a_reload_keeps_what_was_set(page, viewer):
 
 
 def test_saved_scene_renders_the_displayed_image(page, viewer, scenes):
+    use_view_size(page)
     n = shown_request(page)
     drag(page, 20, -10)
     wait_idle(page, n)
@@ -271,6 +300,7 @@ def save_result(pg, button, answer):
 
 
 def test_replacing_a_file_asks_first(page, scenes):
+    use_view_size(page)
     other = os.path.join(scenes, "marschner_lobb.xml")        # another scene beside this one
     before = open(other, "rb").read()
     page.fill("#save-name", "marschner_lobb")
@@ -354,8 +384,16 @@ def drag_slider(pg, selector, fraction):
     pg.mouse.up()
 
 
+def warm_levels(viewer, pg):
+    """Every refinement level rendered once at the page's view size: each compiles its
+    kernels once, and which an interactive frame gets depends on the measured speed."""
+    w, h = view_size(pg)
+    for level in range(len(LEVELS)):
+        assert api(viewer, "api/render", "POST", {"view": {"width": w, "height": h}, "level": level}).status == 200
+
+
 def test_mid_slider_and_colour_change_the_image_and_the_server_transfer(cpage, classified):
-    api(classified, "api/render", "POST", {"preview": True})      # both sizes compiled before
+    warm_levels(classified, cpage)
     compiled = compiled_kernels(cpage)
     before = shown_image(cpage)
     assert cpage.is_visible("#transfer") and cpage.is_visible("#tf-bar")
@@ -416,6 +454,7 @@ def test_dragging_an_opacity_point_and_the_scale(cpage, classified):
 
 
 def test_transfer_function_is_saved_with_the_scene(cpage, classified, scenes):
+    use_view_size(cpage)
     n = shown_request(cpage)
     cpage.fill("#tf-high", "#10e040")
     n = wait_idle(cpage, n)
@@ -457,3 +496,56 @@ def test_shading_checkbox(cpage, classified):
     wait_idle(cpage, n)
     assert server_values(classified)["transfer"]["shading"] is False
     np.testing.assert_array_equal(shown_image(cpage), before)
+
+
+# ---------------------------------------------------------------------- the view fills the window
+
+@pytest.mark.parametrize("window,ratio", [((760, 460), 1), ((560, 400), 2)], ids=["760x460", "560x400@2x"])
+def test_the_refined_image_fills_the_view_and_is_the_saved_scene(chromium, classified, scenes, window, ratio):
+    context = chromium.new_context(viewport={"width": window[0], "height": window[1]}, device_scale_factor=ratio)
+    pg = context.new_page()
+    errors = []
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    try:
+        pg.goto(classified.url)
+        n = wait_idle(pg, 0)
+        # The image takes its whole area, and is rendered at that area's size in device pixels.
+        area, img = pg.locator("#frame").bounding_box(), pg.locator("#view").bounding_box()
+        assert img == area
+        panel = pg.locator("#panel").bounding_box()
+        assert area["width"] >= window[0] - panel["width"] - 60 and area["height"] >= window[1] - 80
+        w, h = view_size(pg)
+        assert abs(w - area["width"] * ratio) <= 1 and abs(h - area["height"] * ratio) <= 1
+        assert shown_image(pg).shape == (h, w, 3)
+        # Save at the view's size, with jitter off and 2 or 3 samples per pixel.
+        if pg.is_checked("#jitter"):
+            pg.uncheck("#jitter")
+            n = wait_idle(pg, n)
+        spp = 3 if page_state(pg)["render"]["spp"] == 2 else 2      # a change, whatever the test before left
+        pg.fill("#spp", str(spp))
+        pg.press("#spp", "Enter")
+        n = wait_idle(pg, n)
+        use_view_size(pg)
+        # The wheel has no end: the refined frame comes once the view has been idle.
+        seen = renders_seen(pg)
+        n = shown_request(pg)
+        x, y = area["x"] + area["width"] / 2, area["y"] + area["height"] / 2
+        pg.mouse.move(x, y)
+        for _ in range(3):
+            pg.mouse.wheel(0, -120)
+            time.sleep(0.03)
+        wait_idle(pg, n)
+        assert seen[0][0] == "1" and seen[-1] == ("0", 0, f"{w}x{h}")
+        assert pg.inner_text("#mark") == "refined"
+        shown = shown_image(pg)
+        assert shown.shape == (h, w, 3)
+        name = f"fill-{window[0]}x{ratio}"
+        pg.fill("#save-name", name)
+        pg.click("text=Scene XML")
+        pg.wait_for_function("document.getElementById('save-result').textContent.startsWith('saved')")
+        scene = mi.load_file(os.path.join(scenes, name + ".xml"))
+        assert scene.sensors()[0].sampler().sample_count() == spp
+        np.testing.assert_array_equal(srgb8(mi.render(scene)), shown)
+    finally:
+        context.close()
+    assert errors == []

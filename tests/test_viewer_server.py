@@ -23,6 +23,7 @@ import pytest
 from viewer_tools import api, copy_scenes, decode_png, request, srgb8
 
 import mitvol.viewer
+from mitvol.viewer.refine import LEVELS, fitted_fov
 from mitvol.viewer.render import RenderService, ServiceStopped, Superseded
 from mitvol.viewer.server import MAX_BODY, TOKEN_HEADER
 from mitvol.viewer.state import StateError
@@ -43,8 +44,17 @@ def viewer(scenes):
     v.stop()
 
 
-def render(viewer, state=None, preview=False):
-    return api(viewer, "api/render", "POST", {"state": state or {}, "preview": preview})
+def render(viewer, state=None, preview=False, **options):
+    return api(viewer, "api/render", "POST", {"state": state or {}, "preview": preview, **options})
+
+
+def warm_levels(viewer, view=None):
+    """Render every refinement level once (at ``view``, default the state's size):
+    each compiles its kernels once, and which one an interactive frame gets depends
+    on this machine's measured speed."""
+    for level in range(len(LEVELS)):
+        options = {"level": level} | ({"view": {"width": view[0], "height": view[1]}} if view else {})
+        assert render(viewer, **options).status == 200
 
 
 def values(viewer):
@@ -77,9 +87,59 @@ def test_render_returns_png_with_frame_time_and_size(viewer):
     assert img.shape == (24, 40, 3)
     assert img.std() > 1.0                              # the volume shows
     preview = render(viewer, {"render": {"width": 400, "height": 240}}, preview=True)
-    assert preview.headers["X-Preview"] == "1"
-    assert decode_png(preview.body).shape == (96, 160, 3)   # longest side 160
+    assert preview.headers["X-Preview"] == "1" and int(preview.headers["X-Level"]) >= 1
+    assert preview.headers["X-Spp"] == "1"
     assert render(viewer, {"render": {"width": RES, "height": RES}}).status == 200
+
+
+@pytest.mark.parametrize("level,size,spp,step_factor", [(0, "60x40", "4", 1.0), (1, "60x40", "1", 1.0),
+                                                        (2, "30x20", "1", 1.0), (4, "15x10", "1", 1.5),
+                                                        (6, "12x8", "1", 2.0)])
+def test_a_view_renders_at_its_size_and_each_level_at_its_own(viewer, level, size, spp, step_factor):
+    step = api(viewer, "api/state").json()["state"]["render"]["step_size"]
+    r = render(viewer, view={"width": 60, "height": 40}, level=level)
+    assert r.status == 200
+    assert (r.headers["X-Image-Size"], r.headers["X-Spp"], r.headers["X-Level"]) == (size, spp, str(level))
+    assert r.headers["X-Preview"] == ("1" if level else "0")
+    assert float(r.headers["X-Step-Size"]) == pytest.approx(step * step_factor)
+    w, h = map(int, size.split("x"))
+    assert decode_png(r.body).shape == (h, w, 3)
+    v = values(viewer)["values"]
+    assert v["integrator"]["step_size"] == pytest.approx(step * step_factor)
+    # The view is wider than the saved frame (RES × RES): its field of view widens to hold it.
+    assert v["sensor"]["x_fov"] == pytest.approx(fitted_fov(35.0, (RES, RES), (w, h)), rel=1e-6)
+    assert v["sensor"]["x_fov"] > 35.0 + 10.0
+
+
+def test_a_view_of_the_saved_frames_aspect_is_the_saved_image_larger(viewer, scenes):
+    state = {"camera": {"origin": [1.9, -2.0, 1.5]}, "render": {"width": 32, "height": 24, "jitter": False}}
+    shown = decode_png(render(viewer, state, view={"width": 64, "height": 48}).body)
+    assert values(viewer)["values"]["sensor"]["x_fov"] == 35.0          # exactly the state's
+    big = {**state, "render": {**state["render"], "width": 64, "height": 48}}
+    assert api(viewer, "api/save", "POST", {"state": big, "path": "view-64.xml"}).status == 200
+    np.testing.assert_array_equal(srgb8(mi.render(mi.load_file(os.path.join(scenes, "view-64.xml")))), shown)
+    assert render(viewer, {"render": {"width": RES, "height": RES, "jitter": True}}).status == 200
+
+
+@pytest.mark.parametrize("options,message", [
+    ({"view": {"width": 4, "height": 40}}, "view.width = 4 is invalid: expected an integer in [8, 2048]"),
+    ({"view": {"width": 2048, "height": 2049}}, "view.height = 2049 is invalid"),
+    ({"view": [64, 64]}, 'view = [64, 64] is invalid: expected an object {"width": w, "height": h}'),
+    ({"view": {"width": 64}}, "view = "),
+    ({"level": 7}, "level = 7 is invalid: expected an integer in [0, 6]"),
+    ({"level": "1"}, "level"),
+])
+def test_bad_view_or_level_is_refused_by_name(viewer, options, message):
+    r = render(viewer, **options)
+    assert r.status == 400 and message in r.json()["error"], r.body
+    assert render(viewer).status == 200
+
+
+def test_the_state_tells_the_page_the_budget_and_the_levels(viewer):
+    refine = api(viewer, "api/state").json()["refine"]
+    assert refine["budget_ms"] == 50.0 and refine["idle_ms"] > 0
+    assert refine["levels"][0] == {"divisor": 1, "step_factor": 1.0, "one_spp": False}
+    assert len(refine["levels"]) == len(LEVELS)
 
 
 def test_the_scene_holds_what_was_rendered(viewer):
@@ -92,7 +152,7 @@ def test_the_scene_holds_what_was_rendered(viewer):
 
 def test_camera_and_marching_changes_compile_no_kernel(viewer):
     render(viewer, {"render": {"width": RES, "height": RES}})          # warm: this size is compiled
-    render(viewer, {}, preview=True)
+    warm_levels(viewer)
     for i, origin in enumerate(([2.5, 1.0, 2.0], [-1.0, 2.4, 1.5], [0.3, -2.8, -1.0])):
         for preview in (False, True):
             r = render(viewer, {"camera": {"origin": origin}, "render": {"step_size": 0.01 + 0.005 * i,
@@ -655,7 +715,7 @@ def test_transfer_state_comes_from_the_scene(classified):
 
 def test_transfer_changes_reach_the_plugin_and_compile_no_kernel(classified):
     first = decode_png(render(classified).body)
-    render(classified, {}, preview=True)
+    warm_levels(classified)
     changes = [{"mid_position": 0.3}, {"low": "#ff0000"}, {"high": [0.0, 1.0, 0.2]},
                {"opacity": [[0.0, 0.0], [0.4, 0.0], [0.5, 2.0], [0.6, 0.0], [1.0, 0.0]]}, {"scale": 15.0}]
     for change in changes:

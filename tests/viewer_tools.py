@@ -1,5 +1,5 @@
 """Helpers of the viewer tests: a copy of the shipped scenes, HTTP calls (with the
-session's token, as the page sends it), PNG decoding."""
+session's token, as the page sends it), PNG decoding, headless Chromium."""
 
 from __future__ import annotations
 
@@ -72,3 +72,27 @@ def srgb8(image) -> np.ndarray:
     rgb = np.array(image)[..., :3]
     bmp = mi.Bitmap(rgb).convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=True)
     return np.array(bmp)
+
+
+CHROMIUM = "/usr/bin/chromium"
+# As the machine's notes require: no sandbox as root, no GPU, and no background
+# networking (this machine's closed network refuses it, many connections at a time).
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+
+def launch_chromium(playwright):
+    """Debian's Chromium, headless, driven by Playwright (no browser download)."""
+    assert os.path.exists(CHROMIUM), "Debian's chromium is missing: `make setup` installs it"
+    return playwright.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+
+
+def shown_image(pg, selector: str = "#view") -> np.ndarray:
+    """The image on screen, decoded from the bytes the page received (its blob URL)."""
+    import base64
+    data = pg.evaluate("""async (selector) => {
+        const r = await fetch(document.querySelector(selector).src);
+        const bytes = new Uint8Array(await r.arrayBuffer());
+        let s = ''; for (const b of bytes) s += String.fromCharCode(b);
+        return btoa(s); }""", selector)
+    return decode_png(base64.b64decode(data))

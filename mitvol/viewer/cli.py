@@ -20,6 +20,8 @@ def add_view_parser(sub) -> None:
     p.add_argument("--no-state", action="store_true", help="keep no state file")
     p.add_argument("--open", action="store_true", help="open the page in the default browser")
     p.add_argument("--variant", default=None, help="Mitsuba variant (default: llvm_ad_rgb)")
+    p.add_argument("--budget-ms", type=float, default=None, metavar="MS",
+                   help="frame time to hold while dragging, by rendering fewer pixels (default: 50)")
     p.set_defaults(func=cmd_view)
 
 
@@ -50,8 +52,9 @@ def cmd_view(args) -> int:
             raise SystemExit(f"mitvol view: --variant {args.variant!r} is not available: {reason}")
     state = False if args.no_state else (args.state or True)
     try:
+        extra = {} if args.budget_ms is None else {"budget_ms": args.budget_ms}
         serve(args.scene, host=args.host, port=args.port, defines=defines,
-              state_path=state, open_browser=args.open)
+              state_path=state, open_browser=args.open, **extra)
     except (ValueError, OSError) as e:
         raise SystemExit("mitvol view: " + " ".join(str(e).split()))
     return 0

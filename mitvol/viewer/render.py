@@ -16,6 +16,12 @@ are never dropped: they run before the next render, in order.
 Camera, step size, jitter and transfer function changes reach the kernels as
 opaque Dr.Jit values (``dr.make_opaque``), so they re-use the compiled kernel; only
 a new image size compiles (once per size: Dr.Jit caches kernels by content).
+
+A request may name the size of the view it is shown in (the page's image area, in
+device pixels): the frame is rendered at that size, framed so that it shows the
+whole of the saved image (:func:`.refine.fitted_fov`). An interactive request
+(``preview``) is rendered at the level the :class:`.refine.RefinementController`
+chooses for the frame-time budget.
 """
 
 from __future__ import annotations
@@ -25,7 +31,6 @@ import math
 import os
 import tempfile
 import threading
-import time
 
 import drjit as dr
 import mitsuba as mi
@@ -33,13 +38,9 @@ import numpy as np
 
 from ..io.images import write_image_atomic
 from .camera import camera_from_sensor, look_at_transform
+from .refine import LEVELS, Plan, RefinementController, level_plan
 from .scenexml import SceneDocument
 from .state import Schema, StateFile
-
-#: Longest side of the reduced-resolution image rendered while the user drags.
-PREVIEW_SIDE = 160
-#: Samples per pixel of a preview, at most.
-PREVIEW_SPP = 4
 
 
 class Superseded(Exception):
@@ -53,10 +54,12 @@ class ServiceStopped(Exception):
 class Frame:
     """A rendered image (linear RGB, float32) with how it was made."""
 
-    def __init__(self, seq: int, rgb: np.ndarray, preview: bool, render_ms: float, compiled: int):
+    def __init__(self, seq: int, rgb: np.ndarray, plan: Plan, render_ms: float, compiled: int):
         self.seq = seq
         self.rgb = rgb
-        self.preview = preview
+        self.plan = plan
+        self.preview = plan.preview
+        self.level = plan.level
         self.render_ms = render_ms
         self.compiled = compiled      # JIT kernels compiled (not found in Dr.Jit's cache)
 
@@ -83,9 +86,10 @@ class Ticket:
     """One request to the worker; ``wait()`` returns its result or raises."""
 
     def __init__(self, seq: int, kind: str, state: dict, preview: bool = False, path: str | None = None,
-                 overwrite: bool = False):
+                 overwrite: bool = False, view: tuple[int, int] | None = None, level: int | None = None):
         self.seq, self.kind, self.state, self.preview, self.path = seq, kind, state, preview, path
         self.overwrite = overwrite
+        self.view, self.level = view, level
         self._done = threading.Event()
         self._result = None
         self._error = None
@@ -124,10 +128,14 @@ class RenderService:
 
     ``transfer``: an optional adapter for the scene's transfer function (see
     :mod:`mitvol.viewer.transfer`), which adds a ``transfer`` section to the state.
+    ``refinement``: the controller of interactive frames (default: a 50 ms budget,
+    timed with ``time.perf_counter``).
     """
 
     def __init__(self, scene_path: str, defines: dict[str, str] | None = None,
-                 state_path: str | None = None, transfer_factory=None):
+                 state_path: str | None = None, transfer_factory=None,
+                 refinement: RefinementController | None = None):
+        self.refinement = refinement if refinement is not None else RefinementController()
         self.scene_path = os.path.abspath(scene_path)
         self.folder = os.path.dirname(self.scene_path)
         self.document = SceneDocument(scene_path, defines)      # messages name the path as given
@@ -220,12 +228,15 @@ class RenderService:
 
     # ------------------------------------------------------------------ requests (any thread)
 
-    def submit_render(self, state: dict, preview: bool = False) -> Ticket:
-        """Queue a render of ``state`` (already validated), replacing a waiting one."""
+    def submit_render(self, state: dict, preview: bool = False, view: tuple[int, int] | None = None,
+                      level: int | None = None) -> Ticket:
+        """Queue a render of ``state`` (already validated), replacing a waiting one:
+        at ``view`` (width, height; default: the state's size), interactive
+        (``preview``: the controller picks the level) or at a given ``level``."""
         with self._cond:
             self._check_running()
             self._seq += 1
-            ticket = Ticket(self._seq, "render", state, preview)
+            ticket = Ticket(self._seq, "render", state, preview, view=view, level=level)
             if self._pending is not None:
                 self._pending.finish(error=Superseded(
                     f"request {self._pending.seq} was superseded by request {ticket.seq}"))
@@ -278,8 +289,8 @@ class RenderService:
                     self._pending = None
             try:
                 if ticket.kind == "render":
-                    result = self.render(ticket.state, ticket.preview, ticket.seq)
-                    if not ticket.preview:
+                    result = self.render(ticket.state, ticket.preview, ticket.seq, ticket.view, ticket.level)
+                    if not result.preview:
                         self.state_file.save(ticket.state)
                 else:
                     result = self._save(ticket)
@@ -299,51 +310,66 @@ class RenderService:
         if self.transfer is not None:
             self.transfer.invalidate()
 
-    def render(self, state: dict, preview: bool = False, seq: int = 0) -> Frame:
-        """Render ``state`` now, in the calling thread (the worker, or a script with no server)."""
-        w, h, spp = self.image_size(state, preview)
+    def render(self, state: dict, preview: bool = False, seq: int = 0, view: tuple[int, int] | None = None,
+               level: int | None = None) -> Frame:
+        """Render ``state`` now, in the calling thread (the worker, or a script with no
+        server); see :meth:`submit_render` for ``preview``, ``view`` and ``level``."""
+        plan, key = self.plan(state, preview, view, level)
         dr.kernel_history()     # clear what others left
         with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
             # The frame time counts writing the state into the plugins too: a transfer
             # function's parameters_changed does work of its own (majorant, voxels).
-            t0 = time.perf_counter()
-            self.apply(state, (w, h))
-            image = mi.render(self.scene, sensor=self.sensor, spp=spp, seed=0)
-            dr.eval(image)
-            dr.sync_thread()
-            ms = 1000.0 * (time.perf_counter() - t0)
+            with self.refinement.timing() as timed:
+                self.apply(state, plan)
+                image = mi.render(self.scene, sensor=self.sensor, spp=plan.spp, seed=0)
+                dr.eval(image)
+                dr.sync_thread()
             history = dr.kernel_history()
         compiled = sum(1 for k in history if k["type"] == dr.KernelType.JIT and not k["cache_hit"])
+        self.refinement.record(key, plan, timed.ms, compiled)
         self.stats["renders"] += 1
         self.stats["compiled"] += compiled
         self.last_values = self.scene_values()
-        return Frame(seq, np.array(image)[..., :3], preview, ms, compiled)
+        return Frame(seq, np.array(image)[..., :3], plan, timed.ms, compiled)
 
-    @staticmethod
-    def image_size(state: dict, preview: bool) -> tuple[int, int, int]:
+    def plan(self, state: dict, preview: bool = False, view: tuple[int, int] | None = None,
+             level: int | None = None) -> tuple[Plan, tuple]:
+        """The frame to render for a request, and the key its time is recorded under.
+
+        The refined frame (level 0) is the view's size (default: the state's), the
+        state's samples and step; an interactive one is the controller's choice."""
         r = state["render"]
-        w, h, spp = r["width"], r["height"], r["spp"]
-        if preview:
-            f = max(1.0, max(w, h) / PREVIEW_SIDE)
-            w, h, spp = max(8, round(w / f)), max(8, round(h / f)), min(spp, PREVIEW_SPP)
-        return w, h, spp
+        frame = (r["width"], r["height"])
+        size = tuple(view) if view is not None else frame
+        plans = [level_plan(k, size, r["spp"], r["step_size"], self.schema.step_range[1],
+                            state["camera"]["fov"], frame) for k in range(len(LEVELS))]
+        key = (size, r["spp"])
+        if level is None:
+            level = self.refinement.choose(key, plans) if preview else 0
+        plan = plans[level]
+        refined = plans[0]
+        if (plan.width, plan.height, plan.spp, plan.step_size) == \
+                (refined.width, refined.height, refined.spp, refined.step_size):
+            plan = refined          # nothing reduced (one sample per pixel already): it is the refined frame
+        return plan, key
 
-    def apply(self, state: dict, size: tuple[int, int]) -> None:
-        """Write ``state`` into the scene's parameters, as opaque values."""
+    def apply(self, state: dict, plan: Plan) -> None:
+        """Write ``state`` into the scene's parameters, as opaque values, for the frame ``plan``."""
         if self.transfer is not None and self.transfer.structure(state["transfer"]) != self.transfer.structure():
             self._reload(state)
         cam = state["camera"]
         p = self.sensor_params
         p["to_world"] = look_at_transform(cam["origin"], cam["target"], cam["up"])
-        p["x_fov"] = cam["fov"]
-        if tuple(p["film.size"]) != tuple(size):
+        p["x_fov"] = plan.fov
+        size = (plan.width, plan.height)
+        if tuple(p["film.size"]) != size:
             p["film.size"] = mi.ScalarVector2u(*size)
         p.update()
         # params.update() leaves literals: opaque values keep the kernel when they change.
         dr.make_opaque(p["to_world"], p["x_fov"])
         if self.marches:
             q = self.integrator_params
-            q["step_size"] = state["render"]["step_size"]
+            q["step_size"] = plan.step_size
             q["jitter"] = state["render"]["jitter"]
             q.update()
         if self.transfer is not None:
@@ -356,7 +382,7 @@ class RenderService:
         if not ticket.overwrite and os.path.lexists(path):
             raise FileExistsError(f"{path} exists")
         if ticket.kind == "image":
-            frame = self.render(state, False, ticket.seq)
+            frame = self.render(state, False, ticket.seq)     # the state's size: the saved frame
             write_image_atomic(self.sensor.film().bitmap(), path)
             result = {"path": path, "width": frame.width, "height": frame.height}
         else:

@@ -19,7 +19,8 @@ grants)::
     GET  /                 the page
     GET  /static/<file>    its assets, and nothing else
     GET  /api/state        current and default state, limits, scene info
-    POST /api/render       {"state": {...}, "preview": bool} -> image/png (409: superseded)
+    POST /api/render       {"state": {...}, "preview": bool, "view": {"width": w, "height": h},
+                            "level": k} -> image/png (409: superseded); all but state optional
     POST /api/save         {"state": {...}, "path": "out.png|.exr|.xml", "overwrite": bool}
                            -> {"path": ...} (409: the file exists and overwrite is not true)
     GET  /api/values       what the scene's plugins hold now (read back from mi.traverse)
@@ -39,8 +40,9 @@ from flask import Flask, jsonify, request, send_from_directory
 from werkzeug.exceptions import HTTPException, RequestEntityTooLarge
 from werkzeug.serving import WSGIRequestHandler, make_server
 
+from .refine import DEFAULT_BUDGET_MS, LEVELS, RefinementController
 from .render import RenderService, ServiceStopped, Superseded
-from .state import StateError, default_state_path, shown_value
+from .state import Schema, StateError, default_state_path, integer, shown_value
 
 STATIC = os.path.join(os.path.dirname(__file__), "static")
 
@@ -129,6 +131,29 @@ def _json_depth(value) -> int:
                 break
             stack.extend((x, depth + 1) for x in (v.values() if isinstance(v, dict) else v))
     return deepest
+
+
+def render_options(data: dict) -> tuple[bool, tuple[int, int] | None, int | None]:
+    """``preview``, ``view`` and ``level`` of a render request, checked.
+
+    ``view``: the size the image is shown at, in device pixels (the page's image
+    area), within the viewer's image limits; ``level``: a refinement level to render
+    at instead of the controller's choice (benchmarks, tests, scripts)."""
+    preview = data.get("preview", False)
+    if not isinstance(preview, bool):
+        raise StateError("preview", preview, "true or false")
+    view = data.get("view")
+    if view is not None:
+        if not isinstance(view, dict) or set(view) != {"width", "height"}:
+            raise StateError("view", view, 'an object {"width": w, "height": h} (device pixels)')
+        side = integer(8, Schema.MAX_SIDE)
+        view = (side("view.width", view["width"]), side("view.height", view["height"]))
+        if view[0] * view[1] > Schema.MAX_PIXELS:
+            raise StateError("view.width × view.height", view[0] * view[1], f"at most {Schema.MAX_PIXELS} pixels")
+    level = data.get("level")
+    if level is not None:
+        level = integer(0, len(LEVELS) - 1)("level", level)
+    return preview, view, level
 
 
 def _is_loopback_host(host: str | None) -> bool:
@@ -251,7 +276,8 @@ def create_app(service: RenderService, token: str) -> Flask:
         info = {"state": service.state, "default": service.default_state,
                 "limits": service.schema.limits(),
                 "scene": os.path.basename(service.scene_path),
-                "folder": service.folder, "marches": service.marches, "extent": service.extent}
+                "folder": service.folder, "marches": service.marches, "extent": service.extent,
+                "refine": service.refinement.info()}
         info["state_file"] = {"path": service.state_file.path, "error": service.state_file.error}
         if service.transfer is not None:
             info["transfer"] = service.transfer.info()
@@ -260,11 +286,9 @@ def create_app(service: RenderService, token: str) -> Flask:
     @app.post("/api/render")
     def render():
         data = body()
-        state = merged_state(data, {"state", "preview"})
-        preview = data.get("preview", False)
-        if not isinstance(preview, bool):
-            raise StateError("preview", preview, "true or false")
-        ticket = service.submit_render(state, preview)
+        state = merged_state(data, {"state", "preview", "view", "level"})
+        preview, view, level = render_options(data)
+        ticket = service.submit_render(state, preview, view, level)
         try:
             frame = ticket.wait(RENDER_TIMEOUT_S)
         except Superseded as e:
@@ -280,6 +304,9 @@ def create_app(service: RenderService, token: str) -> Flask:
             "X-Render-Ms": f"{frame.render_ms:.1f}",
             "X-Image-Size": f"{frame.width}x{frame.height}",
             "X-Preview": "1" if frame.preview else "0",
+            "X-Level": str(frame.level),
+            "X-Spp": str(frame.plan.spp),
+            "X-Step-Size": repr(frame.plan.step_size),
             "X-Kernels-Compiled": str(frame.compiled),
         })
         return response
@@ -399,7 +426,8 @@ def check_loopback(host: str) -> None:
 
 def serve(scene_path: str, *, host: str = "127.0.0.1", port: int = 0,
           defines: dict[str, str] | None = None, state_path: str | bool | None = True,
-          block: bool = True, open_browser: bool = False, quiet: bool = False) -> Viewer:
+          block: bool = True, open_browser: bool = False, quiet: bool = False,
+          budget_ms: float = DEFAULT_BUDGET_MS) -> Viewer:
     """Serve the viewer for ``scene_path`` on ``host:port`` (a free port by default).
 
     ``state_path``: where the viewer keeps what the user set (True: beside the scene,
@@ -408,6 +436,7 @@ def serve(scene_path: str, *, host: str = "127.0.0.1", port: int = 0,
     interrupted (Ctrl-C) and returns the stopped viewer. Its ``url`` is the page's
     address with this session's token (``http://127.0.0.1:PORT/?token=...``); API
     requests go to ``base_url`` with the token in the ``X-Mitvol-Token`` header.
+    ``budget_ms``: the frame time interactive frames (while the user drags) keep to.
 
     A scene that cannot be loaded (not XML, a bad ``defines`` value) raises
     ``ValueError`` with a one-line message.
@@ -427,7 +456,8 @@ def serve(scene_path: str, *, host: str = "127.0.0.1", port: int = 0,
         state_path = default_state_path(scene_path)
     elif state_path is False:
         state_path = None
-    service = RenderService(scene_path, defines, state_path, transfer_factory=factory_for)
+    service = RenderService(scene_path, defines, state_path, transfer_factory=factory_for,
+                            refinement=RefinementController(budget_ms))
     try:
         viewer = Viewer(service, host, port)
     except BaseException:

@@ -1,9 +1,8 @@
 // Camera moves for mitvol view: pure functions on {origin, target, up, fov}.
 // The camera orbits about `target`, turning about the world axis `up` (a
 // turntable: the horizon stays level). Screen right is forward × up and screen
-// up is right × forward, as for Mitsuba's look-at sensors.
-"use strict";
-
+// up is right × forward, as for Mitsuba's look-at sensors. (An ES module,
+// imported by viewer.js.)
 const V = {
   add: (a, b) => a.map((x, i) => x + b[i]),
   sub: (a, b) => a.map((x, i) => x - b[i]),
@@ -14,7 +13,7 @@ const V = {
   unit: (a) => V.scale(a, 1 / V.norm(a)),
 };
 
-const Camera = {
+export const Camera = {
   // Keep the view this far (radians) from straight up or down the up axis,
   // where the turntable's azimuth is undefined.
   POLE_MARGIN: 0.02,

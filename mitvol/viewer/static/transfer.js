@@ -1,12 +1,12 @@
-// mitvol view: the transfer-function editor. It edits viewerState().transfer in
-// place and calls onChange(preview) — preview while a slider or a point is
-// dragged, full resolution when it is let go.
+// mitvol view: the transfer-function editor. It edits the viewer state's transfer
+// section in place and calls onChange(preview) — preview while a slider or a point
+// is dragged, full resolution when it is let go. One editor per viewer: its
+// elements are looked up inside the viewer's root (a notebook may show several).
 //
 // Colours are linear RGB in the state (as the plugin holds them); colour inputs
 // and the colour bar show them sRGB-encoded, so a picked colour is the colour seen.
-"use strict";
-
-const Transfer = (() => {
+export function createTransfer(root) {
+  const $ = (id) => root.querySelector(`#${id}`);
   const toSrgb = (c) => (c <= 0.0031308 ? 12.92 * c : 1.055 * Math.pow(c, 1 / 2.4) - 0.055);
   const toLinear = (c) => (c <= 0.04045 ? c / 12.92 : Math.pow((c + 0.055) / 1.055, 2.4));
   const clamp01 = (x) => Math.min(1, Math.max(0, x));
@@ -16,8 +16,9 @@ const Transfer = (() => {
 
   let info = null;
   let onChange = null;
+  let getState = null;
   let yMax = 1;                         // top of the opacity plot
-  const t = () => window.viewerState().transfer;
+  const t = () => getState().transfer;
 
   function threeColour(tf, u) {
     const m = tf.mid_position;
@@ -46,8 +47,9 @@ const Transfer = (() => {
     return el("label", {}, label, range, shown);
   }
 
-  function build(container, tfInfo, _state, changed) {
+  function build(container, tfInfo, stateOf, changed) {
     info = tfInfo;
+    getState = stateOf;
     onChange = changed;
     if (info.kind === "threecolour") {
       const colours = el("div", { class: "buttons" });
@@ -266,4 +268,4 @@ const Transfer = (() => {
   }
 
   return { build, sync, hex, fromHex };
-})();
+}
