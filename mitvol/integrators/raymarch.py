@@ -15,6 +15,7 @@ from ..properties import refuse_unread
 from ..shading.lights import SceneLights
 from ..skipping import leap
 from .aovs import AOV_CHANNELS, aov_names, aov_values, parse_aovs
+from .segment_integration import check_segment_medium, march_segments
 from .modes import check_mode, march_iso, march_projection, mode_bricks, value_range
 from .segments import (Clipping, colour_to_spectrum, distance_to_hit, is_null, owned, sample_media, scene_volumes,
                        segments, step_end)
@@ -27,6 +28,9 @@ MAX_STEPS_PER_DIAGONAL = 100_000
 #: Clipping planes a scene may give (``clip_point_i``, ``clip_normal_i``), as 3D Slicer.
 MAX_CLIP_PLANES = 6
 
+#: Ways to integrate a composite step (see the ``integration`` parameter).
+INTEGRATIONS = ("midpoint", "segments")
+
 #: Iso-surfaces a scene may give: iso_value and iso_value_1 … iso_value_3.
 MAX_ISO_SURFACES = 4
 
@@ -36,7 +40,7 @@ MAX_ISO_SURFACES = 4
 PROPERTIES = ("step_size", "opacity_threshold", "jitter", "skip_empty", "aovs", "hide_emitters",
               "mode", "window_min", "window_max", "attenuation", "iso_value", "iso_colour", "iso_opacity",
               "iso_value_1..3", "iso_colour_1..3", "iso_opacity_1..3",
-              "crop_min", "crop_max", "clip_point_0..5", "clip_normal_0..5", "own_min", "own_max",
+              "crop_min", "crop_max", "clip_point_0..5", "clip_normal_0..5", "own_min", "own_max", "integration",
               "max_depth", "rr_depth", "(a nested integrator)")
 
 
@@ -79,6 +83,13 @@ class RayMarchIntegrator(RBIntegrator):
          ``minip``, ``average``, ``attenuated_mip``, ``additive``, or ``iso`` (see
          :mod:`mitvol.integrators.modes` and ``docs/modes.md``). Structural: a new mode
          compiles its kernel once. (Default: composite)
+     * - integration
+       - |string|
+       - ``composite`` mode: ``midpoint`` (each step sampled once) or ``segments``: the
+         transfer function integrated exactly within each step, split where the value
+         crosses its control points (see :mod:`mitvol.integrators.segment_integration`;
+         one unshaded, post-classified volume; not differentiable yet). Structural.
+         (Default: midpoint)
      * - window_min, window_max
        - |float|
        - Projection modes: the window of the projected value (the medium's value units:
@@ -191,6 +202,12 @@ class RayMarchIntegrator(RBIntegrator):
 
         self.skip_empty = bool(props.get("skip_empty", True))   # structural: set at load time
         self._mode_properties(props)
+        self.integration = str(props.get("integration", "midpoint"))
+        if self.integration not in INTEGRATIONS:
+            raise ValueError(f'raymarch: integration = "{self.integration}" is invalid: expected one of '
+                             f'{", ".join(INTEGRATIONS)}')
+        if self.integration == "segments" and self.mode != "composite":
+            raise ValueError(f'raymarch: integration = "segments" integrates mode = "composite", not "{self.mode}"')
         self._clipping_properties(props)
         refuse_unread(props, "raymarch", PROPERTIES)   # hide_emitters, max_depth, rr_depth: read by the base
 
@@ -377,6 +394,8 @@ class RayMarchIntegrator(RBIntegrator):
 
         # Only a scene with visible surfaces pays for the search of what truncates the march.
         self._has_surfaces = any(not is_null(s) for s in scene.shapes())
+        if self.integration == "segments":
+            check_segment_medium(volumes)
         if self._own is not None and (len(volumes) != 1 or volumes[0].to_world is None):
             raise ValueError("raymarch: own_min/own_max (sort-last parts) need one box volume: "
                              f"the scene has {len(volumes)}")
@@ -509,10 +528,10 @@ class RayMarchIntegrator(RBIntegrator):
                **kwargs  # Absorbs unused arguments
     ) -> tuple[mi.Spectrum, mi.Bool, list[mi.Float], mi.Spectrum]:
         primal = mode == dr.ADMode.Primal
-        if dr.hint(self.mode != "composite", mode="scalar"):
+        if dr.hint(self.mode != "composite" or self.integration != "midpoint", mode="scalar"):
             if dr.hint(not primal, mode="scalar"):
-                raise ValueError(f'raymarch: mode = "{self.mode}" is not differentiable: gradients need '
-                                 'mode = "composite"')
+                raise ValueError(f'raymarch: mode = "{self.mode}", integration = "{self.integration}" is not '
+                                 'differentiable: gradients need mode = "composite", integration = "midpoint"')
             return self.sample_mode(scene, sampler, ray, active)
         if self._volumes is None:
             self.prepare_scene(scene)
@@ -632,6 +651,15 @@ class RayMarchIntegrator(RBIntegrator):
         ξ = dr.select(self.jitter, sampler.next_1d(active), 0.5)
         L_bg, opaque = self.background(scene, sampler, ray, si_bg, active)
         ctx = EAContext(-ray.d, ray.wavelengths, scene, self._lights)
+        if self.integration == "segments":
+            L_v, T, o, u_end, t_begin, u = march_segments(volume, ray, self.step_size, t_surface, active,
+                                                          self.opacity_threshold, self._clipping)
+            L = L_v + T * L_bg
+            alpha = dr.select(opaque, 1.0, 1.0 - T)
+            aovs = aov_values(self.aovs, u_end > 0.0, t_begin, o, o + u * ray.d, T, mi.UInt32(0))
+            if self._with_alpha:
+                aovs.append(alpha)
+            return L, active, aovs, L
         if self.mode == "iso":
             L_iso, T, t_hit, hit = march_iso(volume, ray, ξ, self.step_size, t_surface, active, self._iso, ctx,
                                              self.opacity_threshold, self._clipping)

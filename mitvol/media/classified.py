@@ -256,6 +256,7 @@ class ClassifiedMedium(mi.Medium):
     def _update(self):
         """Range, pre-classified voxels and majorant, from the current parameters."""
         self._bricks = {}
+        self._segment_table = None
         lo, hi, data_min, data_max = self._resolve_range()
         # In place: mi.traverse() handed these very objects out, and later edits go to them
         mi.set_property(self.range_min, mi.Float(lo))
@@ -396,6 +397,21 @@ class ClassifiedMedium(mi.Medium):
         if self.shading is None:
             return headlight(c, gradient, ctx.wo)
         return self.shading.shade(c, gradient, p, ctx, active)
+
+    def classify_value(self, s, active=True):
+        """``(σ, c)`` of normalised intensities ``s`` (post-classification's transfer)."""
+        return (self.transfer_function.eval_extinction(s, active) * self.scale,
+                self.transfer_function.eval_colour(s, active))
+
+    def segment_table(self):
+        """The transfer function at its breakpoints (Dr.Jit arrays, rebuilt after every
+        parameter change; their length, the number of breakpoints, is structural)."""
+        if self._segment_table is None:
+            u, σ, c = self.transfer_function.segment_table()
+            scale = float(dr.slice(self.scale))
+            self._segment_table = (mi.Float(u), mi.Float(σ * scale), mi.Float(c.ravel()))
+            dr.make_opaque(*self._segment_table)
+        return self._segment_table
 
     def read_brick(self, index, halo: int = 1):
         params = mi.traverse(self.volume)

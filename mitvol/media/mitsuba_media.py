@@ -160,6 +160,12 @@ class MitsubaMedium:
     def shade_surface(self, c, gradient, p, ctx, active=True):
         return headlight(c, gradient, ctx.wo)
 
+    def classify_value(self, s, active=True):
+        return s, mi.Color3f(0.0)                # the value is the extinction; no emission
+
+    def segment_table(self):
+        return None                              # linear in its value: no breakpoints
+
     def read_brick(self, index, halo: int = 1):
         if self.volume is None:
             return None

@@ -37,6 +37,11 @@ member                          what
                                 projection modes colour a windowed value
 ``shade_surface(c, g, p, …)``   colour ``c`` of a surface point ``p`` with value gradient ``g``,
                                 lit as the medium shades (iso-surfaces)
+``classify_value(s, active)``   ``(σ, c)`` of a value ``s``, without a lookup (exact segment
+                                integration classifies the values at a step's ends)
+``segment_table()``             the classification at its breakpoints as Dr.Jit arrays
+                                ``(s, σ, c)`` (a jump: the breakpoint twice), or None for a
+                                medium linear in its value
 ``read_brick(index, halo)``     numpy voxels of brick ``index = (bz, by, bx)`` of
                                 ``BRICK_SIZE³`` with ``halo`` voxels around it (clamped to
                                 the grid), the raw data: a piece for distributed rendering
@@ -94,6 +99,10 @@ class EAMedium(Protocol):
     def value_colour(self, w, active=True): ...
 
     def shade_surface(self, c, gradient, p, ctx, active=True): ...
+
+    def classify_value(self, s, active=True): ...
+
+    def segment_table(self): ...
 
     def read_brick(self, index, halo: int = 1): ...
 

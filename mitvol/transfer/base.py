@@ -80,6 +80,33 @@ class TransferFunction(mi.Texture):
                                  np.asarray(self.colour_breakpoints(), np.float64).ravel(), [0.0, 1.0]])
         return np.unique(np.clip(points, 0.0, 1.0))
 
+    def segment_table(self):
+        """The transfer function at its breakpoints, for exact integration within a step:
+        ``(u, σ, c)`` numpy arrays (``c`` of shape ``(n, 3)``), sorted by ``u``. Where
+        ``σ`` or ``c`` jumps (two control points at one position) the breakpoint appears
+        twice, with the value from the left, then from the right; elsewhere once.
+        Evaluated by the transfer function's own kernels (so ``opacity_unit = "alpha"``
+        gives its extinction at the points; between them the integration takes it as
+        linear, which the conversion ``-ln(1 - α)/Δt₀`` is not)."""
+        b = self.breakpoints().astype(np.float32)
+        left = np.nextafter(b, np.float32(-np.inf))
+        u = mi.Float(np.concatenate([left, b]))
+        σ = np.array(self.eval_extinction(u), np.float64)
+        c = np.array(self.eval_colour(u), np.float64).T
+        n = len(b)
+        σ_l, σ_r, c_l, c_r = σ[:n], σ[n:], c[:n], c[n:]
+        # A jump is two control points at one position (of the opacity or of the colour)
+        points = [np.array(self.opacity.positions, np.float32).ravel(),
+                  np.asarray(self.colour_breakpoints(), np.float32).ravel()]
+        jumps = np.array([any(np.count_nonzero(x == bj) > 1 for x in points) for bj in b]) & (b > 0.0)
+        rows = []
+        for j in range(n):
+            if jumps[j]:
+                rows.append((b[j], σ_l[j], c_l[j]))
+            rows.append((b[j], σ_r[j], c_r[j]))
+        return (np.array([r[0] for r in rows], np.float64), np.array([r[1] for r in rows], np.float64),
+                np.array([r[2] for r in rows], np.float64).reshape(-1, 3))
+
     # ------------------------------------------------------------------ texture interface
 
     def eval(self, si, active=True):

@@ -1,0 +1,109 @@
+"""integration = "segments": the transfer function integrated exactly within each step
+(the value linear between the step's ends, split at the TF's breakpoints), against
+the float64 reference, which integrates the exact trilinear field."""
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from mitvol import classified_volume
+from mitvol import reference as R
+from raytools import T, float32_rays, march, to_matrix
+
+BOX = T().translate([0.1, -0.05, 0.2]).rotate([0, 0, 1], 20).scale([0.9, 0.7, 0.8])
+SHAPE = (21, 27, 23)
+VOXEL = 2 * 0.7 / 27                       # the smallest voxel's extent
+# A spike of half-width 0.03 in normalised intensity picks out a thin band
+OPACITY = ([0.0, 0.47, 0.5, 0.53, 1.0], [0.2, 0.2, 25.0, 0.2, 0.2])
+COLOUR = ([0.0, 0.5, 1.0], [[0.1, 0.3, 1.0], [1.0, 0.9, 0.3], [1.0, 0.2, 0.1]])
+
+
+def field(kind):
+    axes = [(np.arange(n) + 0.5) / n * 2 - 1 for n in SHAPE]
+    z, y, x = np.meshgrid(*axes, indexing="ij")
+    if kind == "linear":
+        return (0.5 + 0.2 * x - 0.15 * y + 0.1 * z).astype(np.float32)
+    return (0.5 + 0.35 * np.sin(2.1 * x + 0.7) * np.cos(1.7 * y - 0.3) * np.cos(1.3 * z + 0.2)).astype(np.float32)
+
+
+def tf_dict(opacity=OPACITY, colour=COLOUR):
+    return {"type": "piecewise",
+            "colour": ", ".join(f"{a} {' '.join(map(str, b))}" for a, b in zip(*colour)),
+            "opacity": ", ".join(f"{a} {b}" for a, b in zip(*opacity))}
+
+
+def rays(n=400):
+    rng = np.random.default_rng(3)
+    m = to_matrix(BOX)
+    dirs = rng.normal(size=(n, 3))
+    o = m[:3, 3] + 3 * dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+    return float32_rays(o, rng.uniform(-0.8, 0.8, (n, 3)) @ m[:3, :3].T + m[:3, 3] - o)
+
+
+def errors(data, integration, frac, opacity=OPACITY, colour=COLOUR):
+    o, d = rays()
+    ref = R.integrate(R.ClassifiedMedium(data, to_matrix(BOX), R.TransferFunction(*opacity, *colour),
+                                         data_range=(0, 1)), o, d, background=1.0)
+    sc = mi.load_dict({"type": "scene",
+                       "integrator": {"type": "raymarch", "jitter": False, "opacity_threshold": 1.0,
+                                      "step_size": frac * VOXEL, "integration": integration},
+                       "box": classified_volume(data, tf_dict(opacity, colour), to_world=BOX, value_range=(0, 1)),
+                       "env": {"type": "constant", "radiance": 1.0}})
+    L, _ = march(sc, o, d)
+    assert np.all(np.isfinite(L))
+    return np.abs(L - ref.L).max(axis=1)
+
+
+def test_a_field_linear_along_the_rays_is_integrated_exactly_away_from_the_faces():
+    # Trilinear interpolation of a linear field is that field, except within half a
+    # voxel of the faces (where the lookup clamps): there the value has a kink the
+    # linear model of a step misses. Every other ray is exact to float32.
+    seg = errors(field("linear"), "segments", 0.5)
+    mid = errors(field("linear"), "midpoint", 0.5)
+    assert np.median(seg) < 1e-5 < np.median(mid) / 10            # measured 3.1e-6 against 1.1e-4
+    assert np.mean(seg < 1e-4) > 0.85 > 0.6 > np.mean(mid < 1e-4)    # measured 91 % against 49 %
+
+
+@pytest.mark.parametrize("frac", [0.5, 0.25, 0.125])
+def test_a_spike_transfer_function_is_more_accurate_than_the_midpoint_rule(frac):
+    seg = errors(field("smooth"), "segments", frac)
+    mid = errors(field("smooth"), "midpoint", frac)
+    assert seg.max() < 0.7 * mid.max(), (seg.max(), mid.max())
+    assert np.median(seg) < 0.5 * np.median(mid)
+
+
+def test_convergence_order_of_the_linear_value_model():
+    # Measured 1.6 (the midpoint rule: 2.1): the linear model of the value within a
+    # step is second order inside a cell, but misses the kinks of the trilinear field
+    # (docs/raymarch.md, "Exact segment integration")
+    e = [errors(field("smooth"), "segments", f).max() for f in (0.25, 0.125, 0.0625)]
+    order = np.log2(e[0] / e[2]) / 2
+    assert order > 1.5, (e, order)
+
+
+def test_a_step_transfer_function_and_many_points():
+    # Two control points at one intensity (a jump): 3.3x lower max error than the
+    # midpoint rule (1.1e-2 against 3.7e-2). 30 smooth points: finite, and within 2x
+    # of the midpoint rule, which wins there (2.4e-4 against 1.3e-4): with a smooth TF
+    # the value model's error dominates
+    step = ([0.0, 0.5, 0.5, 1.0], [0.1, 0.1, 6.0, 6.0])
+    seg = errors(field("smooth"), "segments", 0.5, opacity=step)
+    mid = errors(field("smooth"), "midpoint", 0.5, opacity=step)
+    assert seg.max() < 0.5 * mid.max()
+    many_x = np.linspace(0, 1, 30)
+    many = (many_x.tolist(), (2.0 + 1.5 * np.sin(9 * many_x)).tolist())
+    seg = errors(field("smooth"), "segments", 0.5, opacity=many)
+    mid = errors(field("smooth"), "midpoint", 0.5, opacity=many)
+    assert seg.max() < 2.5 * mid.max()
+
+
+def test_refusals():
+    data = field("smooth")
+    with pytest.raises(Exception, match='integration = "simpson" is invalid'):
+        mi.load_dict({"type": "raymarch", "integration": "simpson"})
+    with pytest.raises(Exception, match='integrates mode = "composite"'):
+        mi.load_dict({"type": "raymarch", "integration": "segments", "mode": "mip"})
+    sc = mi.load_dict({"type": "scene", "integrator": {"type": "raymarch", "integration": "segments"},
+                       "box": classified_volume(data, tf_dict(), classification="pre")})
+    with pytest.raises(Exception, match='needs classification = "post"'):
+        sc.integrator().prepare_scene(sc)
