@@ -69,7 +69,8 @@ def read_request(props: mi.Properties, plugin: str):
     """``(path, format, options)`` for :func:`mitvol.io.load` from ``props``."""
     if ("filename" in props) == ("dataset" in props):
         raise ValueError(f'{plugin}: exactly one of "filename" (a .raw, .nrrd, .nhdr, .vol, .npy, '
-                         '.nii or .nii.gz file) and "dataset" (see mitvol.datasets) is required')
+                         '.nii, .nii.gz, .tif or .tiff file, a .zarr store or a DICOM series) and '
+                         '"dataset" (see mitvol.datasets) is required')
     if "dataset" in props:
         path = shipped.path(str(props["dataset"]))
     else:
