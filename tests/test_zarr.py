@@ -243,6 +243,18 @@ def test_broken_stores_are_refused_in_one_line(tmp_path):
             one_line(str(e.value), name, part)
 
 
+
+def test_a_corrupt_chunk_is_refused_and_the_others_stay_readable(tmp_path):
+    z = zarr.create_array(str(tmp_path / "c.zarr"), shape=(4, 4, 4), chunks=(2, 2, 2), dtype="uint16", zarr_format=3)
+    z[:] = 7
+    (tmp_path / "c.zarr" / "c" / "0" / "0" / "0").write_bytes(b"garbage")
+    with pytest.raises(ValueError) as e:
+        io.load(tmp_path / "c.zarr")
+    one_line(str(e.value), "c.zarr", "Zarr chunk data could not be decoded")
+    v = zarr_store.open_volume(tmp_path / "c.zarr")
+    np.testing.assert_array_equal(v.read_brick((1, 1, 1), halo=0), np.full((2, 2, 2), 7, np.uint16))
+
+
 def test_marker_voxel_lands_where_its_translation_says(tmp_path):
     """An OME-NGFF 0.5 image with scale and translation, placed with anchor = file: the
     marker's world position is translation + index × scale, projected independently."""
