@@ -72,11 +72,14 @@ def finite_voxels(values: np.ndarray, source: str) -> np.ndarray:
 
 def finite_tensor(tensor, source: str):
     """A Dr.Jit tensor with non-finite voxels replaced (keeping its AD graph), or
-    None when every voxel is finite."""
+    None when every voxel is finite (checked by a Dr.Jit reduction: no copy of the
+    data for clean volumes)."""
     import drjit as dr
     import mitsuba as mi
 
-    fill = nonfinite_fill(np.array(tensor.array), source)
+    if dr.count(~dr.isfinite(dr.detach(tensor.array)))[0] == 0:
+        return None
+    fill = nonfinite_fill(dr.detach(tensor).numpy(), source)
     if fill is None:
         return None
     low, high = fill

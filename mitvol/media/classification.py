@@ -174,7 +174,7 @@ class PreClassification:
                                         filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp)
         else:
             self.texture.set_tensor(voxels)
-        return float(np.max(np.array(voxels)[..., 3]))     # interpolation stays below it
+        return float(np.max(voxels.numpy()[..., 3]))        # interpolation stays below it
 
     def classify(self, p, active, v=None):
         # As a Point3f: a Transform4f drops the translation of a Vector3f (and the
@@ -187,7 +187,7 @@ class PreClassification:
         return self.classify(p, active)[0]
 
     def occupancy(self) -> np.ndarray:
-        σ = np.array(self.texture.tensor())[..., 3]
+        σ = self.texture.tensor().numpy()[..., 3]
         return dilated_brick_reduce(σ, BRICK_SIZE) > 0.0
 
 

@@ -34,10 +34,14 @@ def data_range(volume, plugin: str = "classified") -> tuple[float, float]:
     """
     params = mi.traverse(volume)
     if "data" in params.keys():
-        values = np.array(params["data"].array, np.float64)
-        if values.size == 0 or np.all(np.isnan(values)):
-            raise ValueError(f"{plugin}: the volume's data is empty or all NaN")
-        return float(np.nanmin(values)), float(np.nanmax(values))
+        # Dr.Jit reductions: no host copy of the voxels (a 512³ grid copied in seconds)
+        values = dr.detach(params["data"].array)
+        finite = dr.isfinite(values)
+        if dr.width(values) == 0 or dr.count(finite)[0] == 0:
+            raise ValueError(f"{plugin}: the volume's data is empty or has no finite value")
+        lo = dr.min(dr.select(finite, values, dr.inf))
+        hi = dr.max(dr.select(finite, values, -dr.inf))
+        return float(lo[0]), float(hi[0])
     if hasattr(volume, "min"):
         return float(volume.min()), float(volume.max())
     raise ValueError(f"{plugin}: cannot find the data range of {volume.class_name()}: it has no 'data' "
@@ -356,7 +360,7 @@ class ClassifiedMedium(mi.Medium):
         data = mi.traverse(self.volume)["data"]
         key = data.array.index
         if self._ranges is None or self._ranges[0] != key:
-            v = np.array(data)[..., 0]             # float32, as stored (finite: see _replace_nonfinite)
+            v = dr.detach(data).numpy()[..., 0]    # a view of the float32 voxels (finite: see _replace_nonfinite)
             self._ranges = (key,
                             dilated_brick_reduce(v, BRICK_SIZE, np.minimum).astype(np.float64),
                             dilated_brick_reduce(v, BRICK_SIZE, np.maximum).astype(np.float64))
@@ -417,8 +421,8 @@ class ClassifiedMedium(mi.Medium):
         params = mi.traverse(self.volume)
         if "data" not in params.keys():
             return None
-        data = np.array(params["data"])
-        return data[brick_slices(index, data.shape[:3], BRICK_SIZE, halo)]
+        data = dr.detach(params["data"]).numpy()
+        return np.array(data[brick_slices(index, data.shape[:3], BRICK_SIZE, halo)])
 
     # ------------------------------------------------------------------ Mitsuba medium interface
 

@@ -80,7 +80,7 @@ class MitsubaMedium:
 
     def _extinction_voxels(self) -> np.ndarray:
         """Per voxel (z, y, x), the largest extinction over the channels (numpy)."""
-        values = np.array(self._data())
+        values = dr.detach(self._data()).numpy()           # a view, not a copy
         return values[..., 0] if values.shape[3] == 1 else values.max(axis=3)
 
     def prepare(self) -> None:
@@ -143,7 +143,7 @@ class MitsubaMedium:
             return None
         key, scale = self._data().array.index, self._scale()
         if self._ranges is None or self._ranges[:2] != (key, scale):
-            values = np.array(self._data(), np.float64).mean(axis=3) * scale
+            values = dr.detach(self._data()).numpy().astype(np.float64).mean(axis=3) * scale
             self._ranges = (key, scale, dilated_brick_reduce(values, BRICK_SIZE, np.minimum),
                             dilated_brick_reduce(values, BRICK_SIZE, np.maximum))
         return self._ranges[2:]
@@ -169,5 +169,5 @@ class MitsubaMedium:
     def read_brick(self, index, halo: int = 1):
         if self.volume is None:
             return None
-        data = np.array(self._data())
-        return data[brick_slices(index, data.shape[:3], BRICK_SIZE, halo)]
+        data = dr.detach(self._data()).numpy()
+        return np.array(data[brick_slices(index, data.shape[:3], BRICK_SIZE, halo)])
