@@ -40,14 +40,14 @@ def nonfinite_fill(values: np.ndarray, source: str) -> tuple[float, float] | Non
     values = np.asarray(values)
     if values.dtype.kind != "f":
         return None                             # integer data is always finite
-    bad = ~np.isfinite(values)
-    n_bad = int(np.count_nonzero(bad))
+    # Slab by slab: a mask of the whole volume would cost a byte per voxel
+    n_bad = sum(int(np.count_nonzero(~np.isfinite(slab))) for slab in _slabs(values))
     if n_bad == 0:
         return None
     if n_bad == values.size:
         raise ValueError(f"{source}: all {values.size} voxels are NaN or infinite: expected "
                          "at least one finite value")
-    finite = values[~bad]
+    finite = values[np.isfinite(values)]
     low, high = float(finite.min()), float(finite.max())
     n_nan = int(np.count_nonzero(np.isnan(values)))
     n_pos = int(np.count_nonzero(values == np.inf))
@@ -56,6 +56,14 @@ def nonfinite_fill(values: np.ndarray, source: str) -> tuple[float, float] | Non
                   f"smallest finite value {low:.7g}, +inf as the largest {high:.7g}",
                   stacklevel=3)
     return low, high
+
+
+def _slabs(values: np.ndarray, voxels: int = 1 << 22):
+    """``values`` in pieces of about ``voxels`` elements along its first axis (views)."""
+    flat = values.reshape(values.shape[0], -1) if values.ndim > 1 else values.reshape(-1, 1)
+    step = max(1, voxels // max(flat.shape[1], 1))
+    for i in range(0, flat.shape[0], step):
+        yield flat[i:i + step]
 
 
 def finite_voxels(values: np.ndarray, source: str) -> np.ndarray:
@@ -72,13 +80,12 @@ def finite_voxels(values: np.ndarray, source: str) -> np.ndarray:
 
 def finite_tensor(tensor, source: str):
     """A Dr.Jit tensor with non-finite voxels replaced (keeping its AD graph), or
-    None when every voxel is finite (checked by a Dr.Jit reduction: no copy of the
-    data for clean volumes)."""
+    None when every voxel is finite (checked on a view of the data: no copy, and no
+    mask of the whole volume, for clean volumes)."""
     import drjit as dr
     import mitsuba as mi
 
-    if dr.count(~dr.isfinite(dr.detach(tensor.array)))[0] == 0:
-        return None
+    # A view of the voxels (no copy), checked slab by slab
     fill = nonfinite_fill(dr.detach(tensor).numpy(), source)
     if fill is None:
         return None

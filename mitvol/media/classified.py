@@ -34,14 +34,12 @@ def data_range(volume, plugin: str = "classified") -> tuple[float, float]:
     """
     params = mi.traverse(volume)
     if "data" in params.keys():
-        # Dr.Jit reductions: no host copy of the voxels (a 512³ grid copied in seconds)
-        values = dr.detach(params["data"].array)
-        finite = dr.isfinite(values)
-        if dr.width(values) == 0 or dr.count(finite)[0] == 0:
-            raise ValueError(f"{plugin}: the volume's data is empty or has no finite value")
-        lo = dr.min(dr.select(finite, values, dr.inf))
-        hi = dr.max(dr.select(finite, values, -dr.inf))
-        return float(lo[0]), float(hi[0])
+        # On a view of the voxels: no copy (np.array of a Dr.Jit array copied a 512³
+        # grid in seconds; a Dr.Jit reduction of a masked expression allocates it whole)
+        values = dr.detach(params["data"]).numpy()
+        if values.size == 0 or np.all(np.isnan(values)):
+            raise ValueError(f"{plugin}: the volume's data is empty or all NaN")
+        return float(np.nanmin(values)), float(np.nanmax(values))
     if hasattr(volume, "min"):
         return float(volume.min()), float(volume.max())
     raise ValueError(f"{plugin}: cannot find the data range of {volume.class_name()}: it has no 'data' "
