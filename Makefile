@@ -31,10 +31,11 @@ render: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
-# The property-based differential test (tests/test_fuzz.py) at a long budget: about
-# 10 minutes here. `make test` runs the same file at its small default budget
+# The property-based differential test (tests/test_fuzz.py) at a long budget: 2000
+# examples, 5-10 minutes on this project's two shared cores (`make fuzz FUZZ_EXAMPLES=N`
+# for another). `make test` runs the same file at its small default budget
 # (MITVOL_FUZZ_EXAMPLES=200). Prints how many examples it tried and Hypothesis's statistics.
-FUZZ_EXAMPLES ?= 3000
+FUZZ_EXAMPLES ?= 2000
 fuzz: $(STAMP)
 	MITVOL_FUZZ_EXAMPLES=$(FUZZ_EXAMPLES) $(BIN)/python -m pytest -q -s -p no:cacheprovider \
 	  --hypothesis-show-statistics tests/test_fuzz.py
