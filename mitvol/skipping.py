@@ -48,9 +48,11 @@ def dilated_brick_reduce(data: np.ndarray, brick: int, reduce=np.maximum) -> np.
         if whole * brick < n:
             parts.append(reduce.reduce(moved[whole * brick:], axis=0)[None])
         block = np.concatenate(parts) if len(parts) > 1 else parts[0]
-        lo = np.clip(np.arange(nb) * brick - 1, 0, n - 1)
-        hi = np.clip((np.arange(nb) + 1) * brick, 0, n - 1)
-        block = reduce(reduce(block, moved[lo]), moved[hi])
+        # The footprint's two extra voxels, one slice at a time and in place: indexing
+        # them all at once would copy two more bricks' worth of slices
+        for b in range(nb):
+            for i in (min(max(b * brick - 1, 0), n - 1), min((b + 1) * brick, n - 1)):
+                reduce(block[b], moved[i], out=block[b])
         out = np.moveaxis(block, 0, axis)
     return np.ascontiguousarray(out)
 
