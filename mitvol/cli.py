@@ -24,6 +24,7 @@ import time
 import traceback
 import warnings
 
+from .dask.cli import add_render_many_parser
 from .io.convert import add_convert_parser
 from .io.info import add_info_parser
 from .io.files import check_writable
@@ -269,7 +270,7 @@ def cmd_render(args) -> int:
 
 # ----------------------------------------------------------------- main
 
-PARSERS = [add_render_parser, add_convert_parser, add_info_parser, add_view_parser]
+PARSERS = [add_render_parser, add_convert_parser, add_info_parser, add_view_parser, add_render_many_parser]
 
 
 def build_parser() -> argparse.ArgumentParser:
