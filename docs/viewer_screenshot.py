@@ -5,7 +5,8 @@
 The scene is a copy of scenes/ct_like.xml (the CT-like potted tree) with a
 three-colour transfer function instead of its colour map: leaves green, soil and
 trunk brown, the pot terracotta. The page is driven as a user would: a colour
-picked, the mid-position slider moved, a little orbit with the mouse.
+picked, the mid-position slider moved, a little orbit with the mouse; the window is
+1100×720, so the image fills the 756×652 area beside the panel.
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ def main() -> None:
         with sync_playwright() as p:
             ctx = p.chromium.launch_persistent_context(tempfile.mkdtemp(), executable_path="/usr/bin/chromium",
                                                        headless=True, args=ARGS,
-                                                       viewport={"width": 820, "height": 700})
+                                                       viewport={"width": 1100, "height": 720})
             page = ctx.new_page()
             page.goto(viewer.url)
             page.wait_for_function(wait, timeout=60000)
@@ -65,7 +66,7 @@ def main() -> None:
             page.mouse.up()
             time.sleep(0.3)
             page.wait_for_function(wait, timeout=60000)
-            page.screenshot(path=os.path.join(HERE, "viewer.png"), full_page=True)
+            page.screenshot(path=os.path.join(HERE, "viewer.png"))
             ctx.close()
     finally:
         viewer.stop()

@@ -228,7 +228,7 @@ def test_rendering_inputs_reach_the_scene(page, viewer, scenes):
     assert frame["width"] / frame["height"] == pytest.approx(48 / RES, rel=0.02)
     assert frame["width"] <= area["width"] + 0.5 and frame["height"] <= area["height"] + 0.5
     page.fill("#save-name", "small")
-    page.click("text=PNG")
+    page.click("[data-save='.png']")
     page.wait_for_function("document.getElementById('save-result').textContent.startsWith('saved')")
     assert "saved small.png (beside the scene) at 48×64" == page.inner_text("#save-result")
     assert list(mi.Bitmap(os.path.join(scenes, "small.png")).size()) == [48, RES]
@@ -271,12 +271,12 @@ def test_saved_scene_renders_the_displayed_image(page, viewer, scenes):
     wait_idle(page, n)
     shown = shown_image(page)
     page.fill("#save-name", "from-browser")
-    page.click("text=Scene XML")
+    page.click("[data-save='.xml']")
     page.wait_for_function("document.getElementById('save-result').textContent.startsWith('saved')")
     assert "from-browser.xml" in page.inner_text("#save-result")
     scene = mi.load_file(os.path.join(scenes, "from-browser.xml"))
     np.testing.assert_array_equal(srgb8(mi.render(scene)), shown)
-    page.click("text=PNG")
+    page.click("[data-save='.png']")
     page.wait_for_function("document.getElementById('save-result').textContent.includes('from-browser.png')")
     np.testing.assert_array_equal(np.array(mi.Bitmap(os.path.join(scenes, "from-browser.png"))), shown)
 
@@ -304,16 +304,16 @@ def test_replacing_a_file_asks_first(page, scenes):
     other = os.path.join(scenes, "marschner_lobb.xml")        # another scene beside this one
     before = open(other, "rb").read()
     page.fill("#save-name", "marschner_lobb")
-    asked, result = save_result(page, "text=Scene XML", answer=False)
+    asked, result = save_result(page, "[data-save='.xml']", answer=False)
     assert asked == ["marschner_lobb.xml exists beside the scene. Replace it?"]
     assert result == "not saved: marschner_lobb.xml exists"
     assert open(other, "rb").read() == before
     page.fill("#save-name", "asked-first")
-    asked, result = save_result(page, "text=PNG", answer=False)
+    asked, result = save_result(page, "[data-save='.png']", answer=False)
     assert asked == [] and result.startswith("saved asked-first.png")      # a new name: no question
     path = os.path.join(scenes, "asked-first.png")
     os.utime(path, (0, 0))
-    asked, result = save_result(page, "text=PNG", answer=True)
+    asked, result = save_result(page, "[data-save='.png']", answer=True)
     assert asked == ["asked-first.png exists beside the scene. Replace it?"]
     assert result.startswith("saved asked-first.png")
     assert os.stat(path).st_mtime > 0                                       # replaced
@@ -462,7 +462,7 @@ def test_transfer_function_is_saved_with_the_scene(cpage, classified, scenes):
     wait_idle(cpage, n)
     shown = shown_image(cpage)
     cpage.fill("#save-name", "ml-browser")
-    cpage.click("text=Scene XML")
+    cpage.click("[data-save='.xml']")
     cpage.wait_for_function("document.getElementById('save-result').textContent.startsWith('saved')")
     scene = mi.load_file(os.path.join(scenes, "ml-browser.xml"))
     np.testing.assert_array_equal(srgb8(mi.render(scene)), shown)
@@ -541,7 +541,7 @@ def test_the_refined_image_fills_the_view_and_is_the_saved_scene(chromium, class
         assert shown.shape == (h, w, 3)
         name = f"fill-{window[0]}x{ratio}"
         pg.fill("#save-name", name)
-        pg.click("text=Scene XML")
+        pg.click("[data-save='.xml']")
         pg.wait_for_function("document.getElementById('save-result').textContent.startsWith('saved')")
         scene = mi.load_file(os.path.join(scenes, name + ".xml"))
         assert scene.sensors()[0].sampler().sample_count() == spp
@@ -549,3 +549,195 @@ def test_the_refined_image_fills_the_view_and_is_the_saved_scene(chromium, class
     finally:
         context.close()
     assert errors == []
+
+
+# ---------------------------------------------------------------------- the editor: histogram, points, keys
+
+PAD = 12            # transfer.js: the plot's and the bar's inset, canvas pixels
+BAR_H = 24          # transfer.js: the colour bar's height; the colour points' markers are under it
+
+
+def on_canvas(pg, selector, cx, cy):
+    """The page position of canvas pixel (cx, cy) of ``selector`` (scrolled into the panel's view)."""
+    pg.locator(selector).scroll_into_view_if_needed()
+    box = pg.locator(selector).bounding_box()
+    w, h = pg.evaluate(f"[document.querySelector('{selector}').width, document.querySelector('{selector}').height]")
+    return box["x"] + cx * box["width"] / w, box["y"] + cy * box["height"] / h
+
+
+def canvas_x(pg, selector, u):
+    w = pg.evaluate(f"document.querySelector('{selector}').width")
+    return PAD + u * (w - 2 * PAD)
+
+
+def pixel(pg, selector, x, y):
+    return pg.evaluate(f"Array.from(document.querySelector('{selector}').getContext('2d')"
+                       f".getImageData({x}, {y}, 1, 1).data.slice(0, 3))")
+
+
+def bar_top(pg, x):
+    """The top row of the histogram's bar in canvas column ``x`` (its colour #3d4150)."""
+    return pg.evaluate("""(x) => { const c = document.getElementById('tf-plot');
+        const d = c.getContext('2d').getImageData(x, 0, 1, c.height).data;
+        for (let y = 0; y < c.height; y++) { const i = 4 * y;
+            if (d[i] === 0x3d && d[i + 1] === 0x41 && d[i + 2] === 0x50) return y; }
+        return -1; }""", x)
+
+
+def test_histogram_is_log_by_default_switchable_and_marks_the_percentiles(cpage, classified):
+    info = api(classified, "api/state").json()["transfer"]
+    counts = info["histogram"]
+    assert cpage.is_checked("#tf-log")
+    assert cpage.get_attribute("#tf-plot", "data-scale") == "log"
+    h = cpage.evaluate("document.getElementById('tf-plot').height")
+    span = h - 2 * PAD
+    # A bin away from the opacity ramp (its points lie about u = 0.5), and smaller than the largest.
+    k = min(range(10, 40), key=lambda i: counts[i])
+    x = int(PAD + (k + 0.5) * (cpage.evaluate("document.getElementById('tf-plot').width") - 2 * PAD) / len(counts))
+    log_top = h - PAD - math.log1p(counts[k]) / max(math.log1p(n) for n in counts) * span
+    assert abs(bar_top(cpage, x) - log_top) <= 1.5
+    cpage.uncheck("#tf-log")
+    assert cpage.get_attribute("#tf-plot", "data-scale") == "linear"
+    linear_top = h - PAD - counts[k] / max(counts) * span
+    assert abs(bar_top(cpage, x) - linear_top) <= 1.5 and linear_top > log_top + 5     # lower on a linear scale
+    cpage.check("#tf-log")
+    # Each percentile: a dashed line at its intensity, from the top of the plot.
+    for q, u in info["percentiles"].items():
+        px = round(canvas_x(cpage, "#tf-plot", u))
+        assert pixel(cpage, "#tf-plot", px, PAD + 2) == pytest.approx([0xc9, 0xa2, 0x27], abs=40), q
+    assert "percentiles 1, 5, 50, 95, 99" in cpage.inner_text("#tf-axis")
+
+
+def test_three_colour_points_are_shown_selected_moved_and_recoloured(cpage, classified):
+    tf = cpage.evaluate("window.viewerState().transfer")
+    marker_y = BAR_H + 9
+    for u, name in ((0.0, "low"), (tf["mid_position"], "mid"), (1.0, "high")):   # a marker under each colour
+        got = pixel(cpage, "#tf-bar", round(canvas_x(cpage, "#tf-bar", u)), marker_y)
+        want = cpage.evaluate(f"document.getElementById('tf-{name}').value")
+        assert got == pytest.approx([int(want[i:i + 2], 16) for i in (1, 3, 5)], abs=3), name
+    n = shown_request(cpage)
+    x, y = on_canvas(cpage, "#tf-bar", canvas_x(cpage, "#tf-bar", tf["mid_position"]), marker_y)
+    cpage.mouse.move(x, y)
+    cpage.mouse.down()
+    x1, _ = on_canvas(cpage, "#tf-bar", canvas_x(cpage, "#tf-bar", 0.3), marker_y)
+    for i in range(1, 6):
+        cpage.mouse.move(x + (x1 - x) * i / 5, y)
+        time.sleep(0.03)
+    cpage.mouse.up()
+    n = wait_idle(cpage, n)
+    assert cpage.get_attribute("#mitvol", "data-selected") == "colour:1"
+    mid = server_values(classified)["transfer"]["mid_position"]
+    assert mid == pytest.approx(0.3, abs=0.01)
+    assert float(cpage.input_value("#tf-mid-position")) == pytest.approx(mid, abs=1e-3)
+    # Select the low colour's marker and recolour it with the point's picker.
+    cpage.mouse.click(*on_canvas(cpage, "#tf-bar", canvas_x(cpage, "#tf-bar", 0.0), marker_y))
+    assert cpage.get_attribute("#mitvol", "data-selected") == "colour:0"
+    assert cpage.is_visible("#tf-point-colour")
+    assert cpage.input_value("#tf-point-colour") == cpage.input_value("#tf-low")
+    cpage.fill("#tf-point-colour", "#22aa44")
+    wait_idle(cpage, n)
+    srgb = np.array([0x22, 0xaa, 0x44]) / 255
+    linear = np.where(srgb <= 0.04045, srgb / 12.92, ((srgb + 0.055) / 1.055) ** 2.4)
+    assert server_values(classified)["transfer"]["low"] == pytest.approx(linear.tolist(), abs=1e-6)
+    assert cpage.input_value("#tf-low") == "#22aa44"
+
+
+def test_opacity_points_are_added_and_deleted_by_double_click_and_keys(cpage, classified):
+    pts = cpage.evaluate("window.viewerState().transfer.opacity")
+    n = shown_request(cpage)
+    h = cpage.evaluate("document.getElementById('tf-plot').height")
+    cpage.mouse.dblclick(*on_canvas(cpage, "#tf-plot", canvas_x(cpage, "#tf-plot", 0.2), h / 2))   # an empty spot
+    n = wait_idle(cpage, n)
+    added = server_values(classified)["transfer"]["opacity_positions"]
+    assert len(added) == len(pts) + 1 and any(abs(u - 0.2) < 0.01 for u in added)
+    k = next(i for i, u in enumerate(added) if abs(u - 0.2) < 0.01)
+    assert cpage.get_attribute("#mitvol", "data-selected") == f"opacity:{k}"
+    cpage.keyboard.press("Delete")                          # the selected point
+    n = wait_idle(cpage, n)
+    assert server_values(classified)["transfer"]["opacity_positions"] == pytest.approx([p[0] for p in pts])
+    # Select the peak and add one beside it with "+", then remove it by double-click.
+    peak = max(range(len(pts)), key=lambda i: pts[i][1])
+    y_max = 1.25 * pts[peak][1]
+    cpage.mouse.click(*on_canvas(cpage, "#tf-plot", canvas_x(cpage, "#tf-plot", pts[peak][0]),
+                                 h - PAD - pts[peak][1] / y_max * (h - 2 * PAD)))
+    assert cpage.get_attribute("#mitvol", "data-selected") == f"opacity:{peak}"
+    cpage.keyboard.press("+")
+    n = wait_idle(cpage, n)
+    now = server_values(classified)["transfer"]["opacity_positions"]
+    middle = (pts[peak][0] + pts[peak + 1][0]) / 2
+    assert len(now) == len(pts) + 1 and now[peak + 1] == pytest.approx(middle, abs=1e-6)
+    value = cpage.evaluate("window.viewerState().transfer.opacity")[peak + 1][1]
+    cpage.mouse.dblclick(*on_canvas(cpage, "#tf-plot", canvas_x(cpage, "#tf-plot", middle),
+                                    h - PAD - value / y_max * (h - 2 * PAD)))
+    wait_idle(cpage, n)
+    assert server_values(classified)["transfer"]["opacity_positions"] == pytest.approx([p[0] for p in pts])
+
+
+@pytest.fixture(scope="module")
+def pw_viewer(scenes):
+    v = mitvol.viewer.serve(os.path.join(scenes, "tf_piecewise.xml"), defines={"res": str(RES)},
+                            block=False, quiet=True, state_path=False)
+    yield v
+    v.stop()
+
+
+def test_piecewise_colour_points_are_added_deleted_and_saved(browser, pw_viewer, scenes):
+    pg = browser.new_page()
+    try:
+        pg.goto(pw_viewer.url)
+        n = wait_idle(pg, 0)
+        colour = pg.evaluate("window.viewerState().transfer.colour")
+        marker_y = BAR_H + 9
+        # A double-click under the bar between two points adds one there, coloured as the bar is.
+        u_new = 0.62
+        bar_colour = pixel(pg, "#tf-bar", round(canvas_x(pg, "#tf-bar", u_new)), 10)
+        pg.mouse.dblclick(*on_canvas(pg, "#tf-bar", canvas_x(pg, "#tf-bar", u_new), marker_y))
+        n = wait_idle(pg, n)
+        now = server_values(pw_viewer)["transfer"]["colour"]
+        assert len(now) == len(colour) + 1
+        k = next(i for i, p in enumerate(now) if abs(p[0] - u_new) < 0.01)
+        assert pg.get_attribute("#mitvol", "data-selected") == f"colour:{k}"
+        picked = pg.input_value("#tf-point-colour")
+        assert [int(picked[i:i + 2], 16) for i in (1, 3, 5)] == pytest.approx(bar_colour, abs=2)
+        pg.fill("#tf-point-colour", "#2040ff")
+        n = wait_idle(pg, n)
+        assert server_values(pw_viewer)["transfer"]["colour"][k][1:] == pytest.approx(
+            [((c / 255 + 0.055) / 1.055) ** 2.4 if c / 255 > 0.04045 else c / 255 / 12.92 for c in (0x20, 0x40, 0xff)],
+            abs=1e-6)
+        use_view_size(pg)
+        shown = shown_image(pg)
+        pg.fill("#save-name", "pw-browser")
+        pg.click("[data-save='.xml']")
+        pg.wait_for_function("document.getElementById('save-result').textContent.startsWith('saved')")
+        np.testing.assert_array_equal(srgb8(mi.render(mi.load_file(os.path.join(scenes, "pw-browser.xml")))), shown)
+        # Backspace removes the selected point; a double-click on a marker removes that one.
+        n = shown_request(pg)
+        pg.mouse.click(*on_canvas(pg, "#tf-bar", canvas_x(pg, "#tf-bar", now[k][0]), marker_y))
+        pg.keyboard.press("Backspace")
+        n = wait_idle(pg, n)
+        assert [p[0] for p in server_values(pw_viewer)["transfer"]["colour"]] == pytest.approx([p[0] for p in colour])
+        pg.mouse.dblclick(*on_canvas(pg, "#tf-bar", canvas_x(pg, "#tf-bar", colour[1][0]), marker_y))
+        wait_idle(pg, n)
+        assert len(server_values(pw_viewer)["transfer"]["colour"]) == len(colour) - 1
+    finally:
+        pg.close()
+
+
+def test_keyboard_shortcuts_reset_the_view_and_save(page, viewer, scenes):
+    n = shown_request(page)
+    drag(page, 40, 15)
+    n = wait_idle(page, n)
+    default = api(viewer, "api/state").json()["default"]["camera"]
+    assert server_values(viewer)["sensor"]["origin"] != pytest.approx(default["origin"], abs=1e-3)
+    page.keyboard.press("r")                 # the drag gave the viewer the focus
+    n = wait_idle(page, n)
+    assert server_values(viewer)["sensor"]["origin"] == pytest.approx(default["origin"], abs=1e-6)
+    page.fill("#save-name", "by-key")
+    page.click("#frame")                     # back to the viewer: in the text field "s" is a letter
+    page.keyboard.press("s")
+    page.wait_for_function("document.getElementById('save-result').textContent.startsWith('saved')")
+    assert page.inner_text("#save-result").startswith("saved by-key.png")
+    assert os.path.exists(os.path.join(scenes, "by-key.png"))
+    page.focus("#save-name")
+    page.keyboard.press("r")                 # typing: not a shortcut
+    assert page.input_value("#save-name") == "by-keyr"

@@ -841,3 +841,56 @@ def test_shading_switch_edits_the_scene_and_reloads_it(scenes):
         np.testing.assert_array_equal(decode_png(r.body), plain)
         assert api(v, "api/save", "POST", {"path": "ml-plain.xml"}).status == 200
         assert "blinn_phong" not in open(os.path.join(scenes, "ml-plain.xml")).read()
+
+
+def test_the_histogram_comes_with_the_datas_percentiles(classified):
+    import mitvol.viewer.transfer as transfer
+    info = api(classified, "api/state").json()["transfer"]
+    data = np.fromfile(os.path.join(os.path.dirname(__file__), "..", "scenes", "data",
+                                    "marschner_lobb_41x41x41_uint8.raw"), np.uint8).astype(np.float64)
+    expected = np.percentile(data / 255.0, transfer.PERCENTILES)
+    assert list(info["percentiles"]) == [str(q) for q in transfer.PERCENTILES]
+    assert list(info["percentiles"].values()) == pytest.approx(expected.tolist(), abs=1e-7)
+    assert info["colour_points"] is True
+
+
+@pytest.fixture(scope="module")
+def piecewise(scenes):
+    v = mitvol.viewer.serve(os.path.join(scenes, "tf_piecewise.xml"), defines={"res": "32"},
+                            state_path=False, block=False, quiet=True)
+    yield v
+    v.stop()
+
+
+def test_piecewise_colour_points_are_state_reach_the_plugin_and_are_saved(piecewise, scenes):
+    t = api(piecewise, "api/state").json()["state"]["transfer"]
+    assert t["colour"] == [[0.0, 0.0, 0.0, 0.0], [0.3, 0.8, 0.3, 0.2], [0.5, 0.95, 0.92, 0.85],
+                           [0.75, 1.0, 0.8, 0.1], [1.0, 1.0, 0.95, 0.3]]
+    before = decode_png(render(piecewise).body)
+    colour = [[0.0, 0.0, 0.0, 0.0], [0.4, 0.1, 0.9, 0.2], [0.5, 0.95, 0.92, 0.85], [1.0, 1.0, 0.2, 0.1]]
+    shown = decode_png(render(piecewise, {"transfer": {"colour": colour}}).body)
+    assert not np.array_equal(shown, before)
+    assert values(piecewise)["values"]["transfer"]["colour"] == colour      # read back as float32, shortest digits
+    assert api(piecewise, "api/save", "POST", {"path": "pw-viewed.xml"}).status == 200
+    text = open(os.path.join(scenes, "pw-viewed.xml")).read()
+    assert '<string name="colour" value="0.0 0.0 0.0 0.0, 0.4 0.1 0.9 0.2, 0.5 0.95 0.92 0.85, 1.0 1.0 0.2 0.1" />' in text
+    np.testing.assert_array_equal(srgb8(mi.render(mi.load_file(os.path.join(scenes, "pw-viewed.xml")))), shown)
+
+
+@pytest.mark.parametrize("colour,message", [
+    ([[0.5, 1, 0, 0], [0.2, 0, 1, 0]], "transfer.colour = [[0.5, 1, 0, 0], [0.2, 0, 1, 0]] is invalid: expected "
+                                       "1 to 64 points [u, r, g, b] with u in [0, 1] non-decreasing"),
+    ([[0, 1, 0]], "transfer.colour"),
+    ([[0, 1, 0, -1]], "transfer.colour"),
+    ([], "transfer.colour"),
+    ("red", "transfer.colour"),
+])
+def test_bad_colour_points_are_refused_by_name(piecewise, colour, message):
+    r = render(piecewise, {"transfer": {"colour": colour}})
+    assert r.status == 400 and message in r.json()["error"], r.body
+
+
+def test_a_threecolour_function_has_no_colour_points_to_send(classified):
+    r = render(classified, {"transfer": {"colour": [[0, 1, 1, 1]]}})
+    assert r.status == 400 and r.json()["error"].startswith("transfer.colour = [[0, 1, 1, 1]] is invalid: expected "
+                                                            "one of")

@@ -4,6 +4,7 @@ The ``transfer`` section of a state::
 
     {"kind": "threecolour",                      # fixed by the scene
      "low": [r, g, b], "mid": [r, g, b], "high": [r, g, b], "mid_position": 0.5,   # threecolour only
+     "colour": [[u, r, g, b], ...],              # piecewise only: its colour points
      "opacity": [[u, value], ...],               # control points of the opacity ramp
      "scale": 40.0}                              # the medium's extinction scale
 
@@ -13,7 +14,7 @@ state into the medium's parameters (``mi.traverse(medium)``, so that the medium'
 own ``parameters_changed`` runs: majorant, pre-classified voxels); the transfer
 function keeps them opaque, so a change re-uses the compiled kernel. Only a new
 *number* of opacity points compiles, once per count (it sets the depth of the
-kernel's binary search).
+kernel's binary search); the same holds for a ``piecewise`` function's colour points.
 """
 
 from __future__ import annotations
@@ -35,6 +36,8 @@ MAX_POINTS = 64
 HISTOGRAM_BINS = 128
 #: Samples of the colour bar sent for transfer functions the page cannot evaluate itself.
 COLOUR_BAR_SAMPLES = 128
+#: Percentiles of the data's intensities marked on the histogram.
+PERCENTILES = (1, 5, 50, 95, 99)
 COLOURS = ("low", "mid", "high")
 
 
@@ -83,6 +86,24 @@ def check_opacity(name: str, value, v_max: float) -> list[list[float]]:
     return [[a, b] for a, b in zip(u, v)]
 
 
+def check_colour_points(name: str, value) -> list[list[float]]:
+    """Colour control points ``[[u, r, g, b], ...]``: 1 to MAX_POINTS, ``u`` in [0, 1]
+    non-decreasing with at most two points at one position, linear RGB in [0, 100]."""
+    expected = (f"1 to {MAX_POINTS} points [u, r, g, b] with u in [0, 1] non-decreasing "
+                "(at most two at one u) and r, g, b in [0, 100]")
+    ok = isinstance(value, list) and 1 <= len(value) <= MAX_POINTS and all(
+        isinstance(p, list) and len(p) == 4 and all(
+            not isinstance(x, bool) and isinstance(x, (int, float)) and math.isfinite(x) for x in p)
+        for p in value)
+    if ok:
+        u = [float(p[0]) for p in value]
+        ok = (all(0.0 <= x <= 1.0 for x in u) and all(0.0 <= float(c) <= 100.0 for p in value for c in p[1:])
+              and all(b >= a for a, b in zip(u, u[1:])) and all(c > a for a, c in zip(u, u[2:])))
+    if not ok:
+        raise StateError(name, value, expected)
+    return [[float(x) for x in p] for p in value]
+
+
 def _opaque(value):
     """``value`` in memory rather than as a literal: the plugins' checks read their
     parameters back (``np.array``), and reading a literal compiles a kernel for
@@ -113,7 +134,8 @@ class TransferAdapter:
         self.classifications = (("post", "pre") if "volume.data" in self.params else ("post",)) \
             if self.classification is not None else ()
         self.shading = shading          # None: shading is not available
-        self._histogram = previous._histogram if previous is not None else self._intensity_histogram()
+        self._histogram, self._percentiles = (previous._histogram, previous._percentiles) if previous is not None \
+            else self._intensity_histogram()
 
     # ------------------------------------------------------------------ state
 
@@ -124,6 +146,8 @@ class TransferAdapter:
             for name in COLOURS:
                 state[name] = _floats(p[f"transfer_function.{name}"])
             state["mid_position"] = shortest_float32(dr.slice(p["transfer_function.mid_position"]))
+        if self.kind == "piecewise":
+            state["colour"] = self._colour_points()
         positions = _floats(p["transfer_function.opacity_positions"])
         values = _floats(p["transfer_function.opacity_values"])
         state["opacity"] = [[u, v] for u, v in zip(positions, values)]
@@ -147,6 +171,7 @@ class TransferAdapter:
             raise StateError("transfer", patch, "an object")
         out = copy.deepcopy(base)
         fields = {"kind", "opacity", "scale"} | ({*COLOURS, "mid_position"} if self.kind == "threecolour" else set())
+        fields |= {"colour"} if self.kind == "piecewise" else set()
         fields |= ({"classification"} if self.classifications else set()) | \
             ({"shading"} if self.shading is not None else set())
         for key, value in patch.items():
@@ -165,6 +190,8 @@ class TransferAdapter:
                 out[key] = check_number(name, value, 0.0, 1e6)
             elif key == "opacity":
                 out[key] = check_opacity(name, value, self.value_max)
+            elif key == "colour":
+                out[key] = check_colour_points(name, value)
             elif key == "classification":
                 if value not in self.classifications:
                     raise StateError(name, value, " or ".join(f'"{c}"' for c in self.classifications)
@@ -190,6 +217,9 @@ class TransferAdapter:
                 p[f"transfer_function.{name}"] = _opaque(mi.Color3f(*t[name]))
         if "mid_position" in t and t["mid_position"] != last.get("mid_position"):
             p["transfer_function.mid_position"] = _opaque(mi.Float(t["mid_position"]))
+        if "colour" in t and t["colour"] != last.get("colour"):
+            p["transfer_function.colour_positions"] = mi.Float([c[0] for c in t["colour"]])
+            p["transfer_function.colour_values"] = mi.Float([x for c in t["colour"] for x in c[1:]])
         if t["opacity"] != last.get("opacity"):
             p["transfer_function.opacity_positions"] = mi.Float([u for u, _ in t["opacity"]])
             p["transfer_function.opacity_values"] = mi.Float([v for _, v in t["opacity"]])
@@ -210,6 +240,8 @@ class TransferAdapter:
             for name in COLOURS:
                 out[name] = _floats(p[f"transfer_function.{name}"])
             out["mid_position"] = float(dr.slice(p["transfer_function.mid_position"]))
+        if self.kind == "piecewise":
+            out["colour"] = self._colour_points()
         out["opacity_positions"] = _floats(p["transfer_function.opacity_positions"])
         out["opacity_values"] = _floats(p["transfer_function.opacity_values"])
         out["scale"] = float(dr.slice(p["scale"]))
@@ -222,7 +254,9 @@ class TransferAdapter:
     def info(self) -> dict:
         """What the page needs to build its editor."""
         out = {"kind": self.kind, "unit": self.unit, "value_max": self.value_max, "max_points": MAX_POINTS,
-               "histogram": self._histogram, "classifications": list(self.classifications),
+               "histogram": self._histogram, "percentiles": self._percentiles,
+               "colour_points": self.kind in ("threecolour", "piecewise"),
+               "classifications": list(self.classifications),
                "shading": self.shading is not None,
                "range": [float(dr.slice(self.params["range_min"])), float(dr.slice(self.params["range_max"]))]}
         if self.kind != "threecolour":
@@ -231,16 +265,26 @@ class TransferAdapter:
             out["colour_bar"] = np.array(self.tf.eval_colour(u), np.float64).T.tolist()
         return out
 
+    def _colour_points(self) -> list[list[float]]:
+        p = self.params
+        u = _floats(p["transfer_function.colour_positions"])
+        rgb = _floats(p["transfer_function.colour_values"])
+        return [[x, *rgb[3 * k:3 * k + 3]] for k, x in enumerate(u)]
+
     def _intensity_histogram(self):
-        """Voxel counts over ``u`` in [0, 1] (normalised by the medium's range), or None
-        for a volume without voxels."""
+        """Voxel counts over ``u`` in [0, 1] (normalised by the medium's range) and the
+        percentiles of ``u`` (:data:`PERCENTILES`, keyed by their number as text), or
+        (None, None) for a volume without voxels."""
         if "volume.data" not in self.params:
-            return None
+            return None, None
         data = np.array(self.params["volume.data"].array, np.float32)
         lo, hi = float(dr.slice(self.params["range_min"])), float(dr.slice(self.params["range_max"]))
-        u = (data[np.isfinite(data)] - lo) / (hi - lo)
+        u = (data[np.isfinite(data)].astype(np.float64) - lo) / (hi - lo)
         counts, _ = np.histogram(np.clip(u, 0.0, 1.0), bins=HISTOGRAM_BINS, range=(0.0, 1.0))
-        return counts.tolist()
+        if u.size == 0:
+            return counts.tolist(), None
+        values = np.percentile(u, PERCENTILES)
+        return counts.tolist(), {str(q): float(v) for q, v in zip(PERCENTILES, values)}
 
     # ------------------------------------------------------------------ the saved scene
 
@@ -257,6 +301,8 @@ class TransferAdapter:
                 set_property(tf, "rgb", name, ", ".join(repr(x) for x in t[name]))
         if "mid_position" in t:
             set_property(tf, "float", "mid_position", repr(t["mid_position"]))
+        if "colour" in t:
+            set_property(tf, "string", "colour", ", ".join(" ".join(repr(x) for x in c) for c in t["colour"]))
         set_property(tf, "string", "opacity", ", ".join(f"{u!r} {v!r}" for u, v in t["opacity"]))
         set_property(medium, "float", "scale", repr(t["scale"]))
         if "classification" in t:

@@ -44,7 +44,9 @@ export const httpTransport = {
   },
 };
 
-const viewer = mount(document.getElementById("mitvol"), httpTransport);
+const root = document.getElementById("mitvol");
+const viewer = mount(root, httpTransport);
+root.focus();            // the page is the viewer: its keys work from the start
 // For tests and scripts driving the page.
 window.viewerState = viewer.state;
 window.viewerBusy = viewer.busy;

@@ -24,7 +24,7 @@ import { createTransfer } from "./transfer.js";
 
 const MARKUP = `
   <section class="mv-stage">
-    <div id="frame" class="mv-frame" title="drag: orbit · shift-drag or right-drag: pan · wheel: zoom · r: reset camera · s: save PNG">
+    <div id="frame" class="mv-frame" title="drag: orbit · shift-drag or right-drag: pan · wheel: zoom · keys: r reset camera, s save PNG">
       <img id="view" alt="the rendered volume" draggable="false">
       <div id="save-frame" class="mv-save-frame" hidden title="the saved image"></div>
       <span id="mark" class="mv-mark"></span>
@@ -36,7 +36,7 @@ const MARKUP = `
     <h1 id="scene">mitvol view</h1>
     <fieldset>
       <legend>Camera</legend>
-      <p class="hint">drag to orbit, shift-drag to pan, wheel to zoom</p>
+      <p class="hint">drag to orbit, shift-drag to pan, wheel to zoom; keys: r resets the camera, s saves a PNG</p>
       <button id="reset-camera" type="button" title="r">Reset camera</button>
     </fieldset>
     <fieldset id="transfer" hidden>
@@ -377,15 +377,26 @@ export function mount(root, transport) {
   }
 
   function bindKeys() {
-    // Shortcuts act when the viewer has the focus and no text field does.
+    // Shortcuts act when the viewer has the focus (a click in it gives it) and no
+    // text field does: r resets the camera, s saves the image (PNG, at the saved
+    // size, under the file name shown); the editor's keys act on its selected point.
     root.tabIndex = 0;
+    // JupyterLab and Notebook 7 (Lumino) leave keys inside such an element to it.
+    root.dataset.lmSuppressShortcuts = "true";
     root.addEventListener("keydown", (e) => {
       const t = e.target;
-      if (e.ctrlKey || e.metaKey || e.altKey || (t.tagName === "INPUT" && t.type !== "range" && t.type !== "checkbox")
+      if (e.ctrlKey || e.metaKey || e.altKey || (t.tagName === "INPUT" && !["range", "checkbox", "color"].includes(t.type))
           || t.tagName === "SELECT" || t.tagName === "TEXTAREA") return;
-      if (e.key === "r") { resetCamera(); e.preventDefault(); }
-      else if (e.key === "s") { save(".png"); e.preventDefault(); }
+      let handled = view.info.transfer ? transfer.key(e) : false;
+      if (!handled && e.key === "r") { resetCamera(); handled = true; }
+      else if (!handled && e.key === "s") { save(".png"); handled = true; }
+      if (handled) {
+        e.preventDefault();
+        e.stopPropagation();      // not also a notebook's command-mode shortcut
+      }
     });
+    // A click on the image gives the viewer the focus, for its keys.
+    $("frame").addEventListener("pointerdown", () => root.focus({ preventScroll: true }));
   }
 
   // ---------------------------------------------------------------- start
