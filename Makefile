@@ -50,6 +50,7 @@ bench: $(STAMP)
 	$(BIN)/pip install --quiet -e '.[test,bench]'
 	$(BIN)/python benchmarks/accuracy/run.py
 	$(BIN)/python benchmarks/peer/peer_compare.py
+	$(BIN)/python benchmarks/peer/modes_compare.py
 	$(BIN)/python benchmarks/viewer/viewer_frame_time.py
 	$(BIN)/python benchmarks/data/dicom_load.py
 	$(BIN)/python benchmarks/common/report.py

@@ -162,3 +162,34 @@ def test_convergence_order_leaves_out_the_float32_floor(bench_modules):
     e[-2:] = [1e-6, 1e-6]                   # at the floor
     o = analysis.convergence_order(h, e, voxel=0.02)   # steps of at most two voxels: 0.04, 0.02, 0.01
     assert math.isclose(o["order"], 2.0) and o["points"] == 3 and o["step_range"] == [0.01, 0.04]
+
+
+def test_modes_comparison_quick_run_writes_its_files(tmp_path):
+    """``benchmarks/peer/modes_compare.py --quick`` (issue 15) on two modes: its files,
+    every mode measured, mitvol's average on the exact reference. With VTK installed
+    (the bench extra) VTK's side runs too and its images come close to mitvol's; without
+    it the script is told so (``--no-vtk``) and measures mitvol alone."""
+    import importlib.util
+
+    has_vtk = importlib.util.find_spec("vtk") is not None
+    args = ["--quick", "--modes", "mip,average", "--out", str(tmp_path)] + ([] if has_vtk else ["--no-vtk"])
+    run = subprocess.run([sys.executable, str(BENCH / "peer" / "modes_compare.py"), *args], capture_output=True,
+                         text=True, timeout=120, cwd=ROOT)
+    assert run.returncode == 0, run.stderr[-4000:]
+    for name in ("35-modes.md", "modes.json", "modes_vtk.png"):
+        assert (tmp_path / name).is_file() and (tmp_path / name).stat().st_size > 0, name
+    assert (tmp_path / "modes_vtk.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    res = json.loads((tmp_path / "modes.json").read_text())
+    assert res["quick"] and res["vtk"] == has_vtk
+    assert [r["mode"] for r in res["results"]] == ["mip", "average"]
+    for r in res["results"]:
+        mv = r["mitvol"]
+        assert len(mv["runs_s"]) == 5 and mv["kernels_compiled_first"] > 0 and mv["kernels_compiled_steady"] == 0
+        assert len(r["peers"]) == (1 if has_vtk else 0) and not r["skipped"]
+        for p in r["peers"]:
+            assert len(p["runs_s"]) == 5 and p["mean_abs_diff_away"] < 0.05, p
+    ref = res["results"][1]["reference"]
+    assert ref["rays"] > 100 and ref["max_error"] < 1e-3, ref
+    text = (tmp_path / "35-modes.md").read_text()
+    assert text.startswith("## Rendering modes against VTK") and "`--quick`" in text
+    assert ("VTK was not measured" in text) != has_vtk

@@ -71,6 +71,35 @@ def _libllvm() -> str | None:
     return os.path.basename(path) if path else None
 
 
+def jit_vector() -> dict:
+    """What Dr.Jit's LLVM backend compiles for, read from a tiny kernel's IR: the SIMD
+    width (float32 lanes per vector) and LLVM's ``target-cpu``. Empty off the LLVM
+    backend or when the IR does not say."""
+    import re
+
+    import drjit as dr
+    import mitsuba as mi
+    if not mi.variant() or not mi.variant().startswith("llvm"):
+        return {}
+    dr.kernel_history()                                 # clear
+    with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+        x = dr.arange(mi.Float, 97) * dr.opaque(mi.Float, 2.5) + 1.0
+        dr.eval(x)
+        history = dr.kernel_history()
+    out = {}
+    for k in history:
+        if k["type"] == dr.KernelType.JIT and "ir" in k:
+            ir = k["ir"].getvalue()
+            lanes = sorted({int(n) for n in re.findall(r"<(\d+) x float>", ir)})
+            cpu = re.search(r'"target-cpu"="([^"]*)"', ir)
+            if lanes:
+                out["simd_lanes"] = lanes[-1]
+            if cpu:
+                out["llvm_target_cpu"] = cpu.group(1)
+            break
+    return out
+
+
 def describe() -> dict:
     """The machine and software, and the time now (UTC, ISO 8601)."""
     import drjit as dr
@@ -93,6 +122,8 @@ def describe() -> dict:
         "libllvm": _libllvm(),
         "drjit_threads": dr.thread_count(),
         "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+        "isa": platform.machine(),
+        **jit_vector(),
     }
 
 
@@ -103,6 +134,9 @@ def markdown(m: dict) -> str:
     load = m.get("load_average")
     load = f" Load average when it started: {load[0]:.2f} (the cores are shared)." if load else ""
     simd = f", {m['simd']}" if m.get("simd") else ""
+    if m.get("simd_lanes"):
+        simd += (f" ({m.get('isa', '')} kernels {m['simd_lanes']} float32 lanes wide"
+                 + (f", LLVM target `{m['llvm_target_cpu']}`" if m.get("llvm_target_cpu") else "") + ")")
     return (f"Measured on {m['date'][:10]} on **{m['cpu']}**{simd}, {m['cores']} cores "
             f"({m['drjit_threads']} Dr.Jit threads){mem}, {m['os']} (Linux {m['kernel']}); Python {m['python']}, "
             f"Mitsuba {m['mitsuba']}, Dr.Jit {m['drjit']}{llvm}, variant `{m['variant']}`.{load}")

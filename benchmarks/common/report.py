@@ -12,7 +12,8 @@ directory (``docs/``).
 
 Numbers in use: ``10`` speed against error and ``20`` scaling (the accuracy suite,
 ``benchmarks/accuracy/run.py``, issue 6), ``30`` the peer comparison with VTK and
-``40`` sparse volumes (the peer suite, ``benchmarks/peer/peer_compare.py``, issue 7).
+``40`` sparse volumes (the peer suite, ``benchmarks/peer/peer_compare.py``, issue 7),
+``35`` the rendering modes against VTK (``benchmarks/peer/modes_compare.py``, issue 15).
 Further suites add their own fragments with other numbers and need no change here.
 Any other ``.md`` file in the directory is refused by name, so that nothing lands in
 the report by accident (the report itself may share the directory: a quick run

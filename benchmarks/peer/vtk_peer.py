@@ -25,30 +25,42 @@ from benchmarks.peer.peer import (AMBIENT, CENTRE, COLOURS, DIFFUSE, EYE, FOV, N
 
 
 class VtkPeer:
-    """The peer scene set up once in VTK; :meth:`frame` times one render."""
+    """The peer scene set up once in VTK; :meth:`frame` times one render.
 
-    def __init__(self, data: np.ndarray, shaded: bool, res: int = RES):
+    The defaults are the peer comparison's (the fixed-point caster, composite, the peer
+    transfer function, white background). ``blend`` names a blend mode as VTK's setter
+    does (``"Composite"``, ``"MaximumIntensity"``, ``"MinimumIntensity"``,
+    ``"AverageIntensity"``, ``"Additive"``, ``"IsoSurface"``); ``mapper`` is
+    ``"fixed_point"`` (``vtkFixedPointVolumeRayCastMapper``) or ``"gpu"``
+    (``vtkGPUVolumeRayCastMapper``, on OSMesa's llvmpipe here); ``colours`` and ``opacity``
+    replace the transfer function's points, ``iso_values`` are the GPU mapper's surfaces.
+    """
+
+    def __init__(self, data: np.ndarray, shaded: bool, res: int = RES, *, blend: str = "Composite",
+                 mapper: str = "fixed_point", colours=COLOURS, opacity=OPACITY,
+                 unit_distance: float = UNIT_DISTANCE, background=(1.0, 1.0, 1.0), iso_values=()):
         import vtk
         from vtk.util import numpy_support
 
         self._support = numpy_support
+        nz, ny, nx = data.shape
         image = vtk.vtkImageData()
-        image.SetDimensions(N, N, N)
-        image.SetSpacing(1.0 / N, 1.0 / N, 1.0 / N)
-        image.SetOrigin(0.5 / N, 0.5 / N, 0.5 / N)
+        image.SetDimensions(nx, ny, nz)
+        image.SetSpacing(1.0 / nx, 1.0 / ny, 1.0 / nz)
+        image.SetOrigin(0.5 / nx, 0.5 / ny, 0.5 / nz)
         image.GetPointData().SetScalars(numpy_support.numpy_to_vtk(np.ascontiguousarray(data).ravel(), deep=True))
 
         colour = vtk.vtkColorTransferFunction()
-        for x, rgb in COLOURS:
+        for x, rgb in colours:
             colour.AddRGBPoint(x, *rgb)
-        opacity = vtk.vtkPiecewiseFunction()
-        for x, a in OPACITY:
-            opacity.AddPoint(x, a)
+        opacity_function = vtk.vtkPiecewiseFunction()
+        for x, a in opacity:
+            opacity_function.AddPoint(x, a)
 
         prop = vtk.vtkVolumeProperty()
         prop.SetColor(colour)
-        prop.SetScalarOpacity(opacity)
-        prop.SetScalarOpacityUnitDistance(UNIT_DISTANCE)
+        prop.SetScalarOpacity(opacity_function)
+        prop.SetScalarOpacityUnitDistance(unit_distance)
         prop.SetInterpolationTypeToLinear()
         if shaded:
             prop.ShadeOn()
@@ -56,21 +68,31 @@ class VtkPeer:
             prop.SetDiffuse(DIFFUSE)
             prop.SetSpecular(SPECULAR)
             prop.SetSpecularPower(SHININESS)
+        for i, v in enumerate(iso_values):
+            prop.GetIsoSurfaceValues().SetValue(i, v)
 
-        mapper = vtk.vtkFixedPointVolumeRayCastMapper()
-        mapper.SetInputData(image)
-        mapper.SetAutoAdjustSampleDistances(False)
-        mapper.SetSampleDistance(STEP)
-        mapper.SetInteractiveSampleDistance(STEP)
-        mapper.SetImageSampleDistance(1.0)
-        mapper.SetNumberOfThreads(os.cpu_count() or 1)
+        if mapper == "fixed_point":
+            volume_mapper = vtk.vtkFixedPointVolumeRayCastMapper()
+            volume_mapper.SetNumberOfThreads(os.cpu_count() or 1)
+        elif mapper == "gpu":
+            volume_mapper = vtk.vtkGPUVolumeRayCastMapper()
+        else:
+            raise ValueError(f"VtkPeer: mapper = {mapper!r} is invalid: expected 'fixed_point' or 'gpu'")
+        volume_mapper.SetInputData(image)
+        volume_mapper.SetAutoAdjustSampleDistances(False)
+        volume_mapper.SetSampleDistance(STEP)
+        volume_mapper.SetImageSampleDistance(1.0)
+        if hasattr(volume_mapper, "SetInteractiveSampleDistance"):
+            volume_mapper.SetInteractiveSampleDistance(STEP)
+        getattr(volume_mapper, f"SetBlendModeTo{blend}")()
+        self.mapper = volume_mapper
 
         self.volume = vtk.vtkVolume()
-        self.volume.SetMapper(mapper)
+        self.volume.SetMapper(volume_mapper)
         self.volume.SetProperty(prop)
-        renderer = vtk.vtkRenderer()
+        self.renderer = renderer = vtk.vtkRenderer()
         renderer.AddVolume(self.volume)
-        renderer.SetBackground(1.0, 1.0, 1.0)
+        renderer.SetBackground(*background)
         camera = renderer.GetActiveCamera()
         camera.SetPosition(*EYE)
         camera.SetFocalPoint(*CENTRE)
@@ -81,8 +103,15 @@ class VtkPeer:
         self.window.SetOffScreenRendering(1)
         self.window.AddRenderer(renderer)
         self.window.SetSize(res, res)
-        self.window.Render()                   # warm-up: builds the mapper's tables
+        t0 = time.perf_counter()
+        self.window.Render()                   # warm-up: builds the mapper's tables (GPU: compiles shaders)
+        self.first_frame_s = time.perf_counter() - t0
         self._vtk = vtk
+
+    def set_eye(self, eye) -> None:
+        """Moves the camera to ``eye``, still looking at the cube's centre (no render)."""
+        self.renderer.GetActiveCamera().SetPosition(*eye)
+        self.renderer.ResetCameraClippingRange()
 
     def frame(self) -> float:
         self.volume.Modified()
