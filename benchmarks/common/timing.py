@@ -61,7 +61,8 @@ def time_frame(scene, seed: int = 0, spp: int = 0, integrator=None, update=None)
         "compile_s": sum(k.get("codegen_time", 0.0) + k.get("backend_time", 0.0) for k in compiled) * 1e-3,
         "kernels": len(jit),
         "kernels_compiled": len(compiled),
-        "kernels_from_disk": sum(1 for k in compiled if k.get("cache_disk", False)),
+        # Dr.Jit marks a kernel loaded from its disk cache as a hit (cache_hit and cache_disk)
+        "kernels_from_disk": sum(1 for k in jit if k.get("cache_disk", False)),
         "slowest_kernel_s": slowest.get("execution_time", 0.0) * 1e-3,
         "slowest_kernel_ops": slowest.get("operation_count"),
     }
