@@ -27,3 +27,11 @@ def kernel_history():
             yield kernels
             kernels.extend(dr.kernel_history())
     return record
+
+
+def new_kernels(kernels):
+    """The JIT kernels of a kernel history that the process did not already hold:
+    compiled, or loaded from Dr.Jit's disk cache (which marks them ``cache_hit`` and
+    ``cache_disk``: a kernel a parameter change should not need, whoever compiled it)."""
+    import drjit as dr
+    return [k for k in kernels if k["type"] == dr.KernelType.JIT and (not k["cache_hit"] or k["cache_disk"])]

@@ -16,6 +16,7 @@ from scipy import integrate
 
 import mitvol.transfer as transfer
 from mitvol.io.scene_dict import classified_volume
+from conftest import new_kernels
 
 T = mi.ScalarTransform4f
 SCENES = os.path.join(os.path.dirname(__file__), "..", "scenes")
@@ -353,7 +354,7 @@ def test_edits_between_renders_compile_nothing_new_and_show(kernel_history, clas
             img = rgb(mi.render(sc))
         state.update(change)
         jit = [k for k in kernels if k["type"] == dr.KernelType.JIT]
-        compiled = [k for k in jit if not k["cache_hit"]]
+        compiled = new_kernels(jit)
         assert jit and compiled == [], (f"{values}: {len(compiled)} new kernels of {len(jit)}: " +
                                         "; ".join(f"{k.get('operation_count')} ops, disk {k.get('cache_disk')}"
                                                   for k in compiled))
@@ -458,7 +459,7 @@ def test_skipping_follows_the_transfer_function_and_changes_no_pixel(kernel_hist
         params["volume.interior_medium.transfer_function.opacity_values"] = mi.Float([0.3, 0.3, 0.15, 4, 4])
         params.update()
         a = np.array(mi.render(skipping))
-    assert not [k for k in kernels if k["type"] == dr.KernelType.JIT and not k["cache_hit"]]
+    assert not new_kernels(kernels)
     params = mi.traverse(marching)
     params["volume.interior_medium.transfer_function.opacity_values"] = mi.Float([0.3, 0.3, 0.15, 4, 4])
     params.update()

@@ -2,7 +2,6 @@
 exact chords against float64 geometry, in every mode, without recompiling."""
 
 
-import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
@@ -10,6 +9,7 @@ import pytest
 from mitvol import reference as R
 from raytools import T, march, to_matrix
 from test_modes import BOX, blob, rays, scene
+from conftest import new_kernels
 
 SIGMA = 1.3
 
@@ -111,7 +111,7 @@ def test_editing_the_cut_compiles_nothing(kernel_history):
     params.update()
     with kernel_history() as kernels:
         second = np.array(mi.render(sc, spp=1))
-    assert not [k for k in kernels if k["type"] == dr.KernelType.JIT and not k["cache_hit"]]
+    assert not new_kernels(kernels)
     assert not np.array_equal(first, second)
 
 

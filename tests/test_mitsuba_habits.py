@@ -12,6 +12,7 @@ import pytest
 
 from mitvol.integrators.raymarch import MAX_STEPS_PER_DIAGONAL
 from raytools import T
+from conftest import new_kernels
 
 SIGMA = 1.3
 
@@ -96,7 +97,7 @@ def test_default_step_change_compiles_no_new_kernel(kernel_history):
     with kernel_history() as kernels:
         dr.eval(mi.render(scene, spp=1))
     assert float(dr.slice(params["integrator.step_size"])) == pytest.approx(2.0 * step)
-    assert not [k for k in kernels if k["type"] == dr.KernelType.JIT and not k["cache_hit"]]
+    assert not new_kernels(kernels)
 
 
 # ---------------------------------------------------------------------- properties

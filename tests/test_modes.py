@@ -4,13 +4,13 @@ crossing of a level), skipping bit-identical in every mode, parameters without r
 
 import math
 
-import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
 
 from mitvol import reference as R
 from raytools import T, float32_rays, march, to_matrix
+from conftest import new_kernels
 
 SHAPE = (17, 19, 23)                     # z, y, x: odd, not multiples of 8
 BOX = T().translate([0.1, -0.05, 0.2]).rotate([0, 0, 1], 20).scale([0.9, 0.7, 0.8])
@@ -228,5 +228,5 @@ def test_window_and_iso_edits_compile_nothing(kernel_history):
                 continue
             with kernel_history() as kernels:
                 images.append(np.array(mi.render(sc, spp=1)))
-            assert not [k for k in kernels if k["type"] == dr.KernelType.JIT and not k["cache_hit"]], mode
+            assert not new_kernels(kernels), mode
         assert not np.array_equal(images[0], images[1])

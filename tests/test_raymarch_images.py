@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from raytools import T, interior_pixels
+from conftest import new_kernels
 
 SCENES = os.path.join(os.path.dirname(__file__), "..", "scenes")
 
@@ -185,7 +186,7 @@ def test_changing_parameters_compiles_no_new_kernel(kernel_history):
         with kernel_history() as kernels:
             img = mi.render(scene)
             dr.eval(img)
-        compiled = [k for k in kernels if k["type"] == dr.KernelType.JIT and not k["cache_hit"]]
+        compiled = new_kernels(kernels)
         assert compiled == [], f"{key}: {len(compiled)} new kernels"
         assert not np.array_equal(np.array(img), first)     # the change shows
         first = np.array(img)

@@ -10,6 +10,7 @@ import pytest
 from mitvol.shading.blinn_phong import (ambient_term, blinn_phong, diffuse_term, half_vector,
                                         shading_normal, specular_term)
 from mitvol.shading.lights import SceneLights
+from conftest import new_kernels
 
 
 def _v(*xyz):
@@ -393,7 +394,7 @@ def test_shading_parameters_change_without_a_new_kernel(kernel_history):
             assert np.abs(again - previous).max() > 1e-2          # the change shows
             previous = again
     jit = [k for k in kernels if k["type"] == dr.KernelType.JIT]
-    assert [k for k in jit if not k["cache_hit"]] == []
+    assert new_kernels(jit) == []
     # The same rendering kernel each time (a value baked in as a literal would change its hash)
     assert {k["hash"] for k in jit if k["operation_count"] > 100} == {kernel["hash"]}
 
