@@ -1,0 +1,624 @@
+"""Sort-last rendering of one volume split into bricks, on Dask.
+
+::
+
+    from mitvol.dask.sortlast import Frame, SortLastRenderer, VolumeSource
+
+    source = VolumeSource("scan.ome.zarr")                  # read by the workers themselves
+    renderer = SortLastRenderer(client, source, to_world=box, brick=(64, 64, 64))
+    frame = Frame(origin=(3, -3, 1), target=(0, 0, 0), up=(0, 0, 1), fov=35, width=256, height=256,
+                  transfer_function={"type": "piecewise", ...}, value_range=(0, 255), scale=20)
+    image = renderer.render(frame)                          # (H, W, 3) float32, numpy
+
+**What is exact, and why.** The single-process image marches each ray from its entry
+into the whole box on one step lattice, ``u_k = k·Δt`` from the entry (the last step cut
+at the exit), samples step ``k`` at ``u_k + ξ·Δ_k`` and composites front to back. Here
+every brick worker computes the same entry and exit (the whole box's slab test, from the
+same float32 transform the integrator recovers from the cube's mesh), the same rays and
+the same ``ξ`` per sample (the sensor's sampler, seeded and drawn as
+``ADIntegrator.render`` and ``raymarch`` draw it), and marches only the steps of that
+lattice whose *sample* lies in its brick's core (a voxel-aligned box; ownership is
+``floor`` of the sample's voxel coordinate divided by the brick size, the same float
+operations on every worker, so each step has exactly one owner). Its brick holds its core
+and a one-voxel halo (clamped at the volume's faces, like the whole grid's edge), so a
+trilinear lookup anywhere in the core sees the voxels the whole grid would blend. Each
+brick returns, per sample, its premultiplied colour ``L_b`` and transmittance ``T_b`` over
+its own steps; the bricks a ray crosses hold consecutive runs of its steps (bricks are
+convex), and ``(L_f, T_f) over (L_b, T_b) = (L_f + T_f·L_b, T_f·T_b)`` is associative, so
+compositing them in an order that every ray respects gives the single-process sums up to
+float32 rounding (the tests: 1e-5). Such an order: for a perspective camera, the
+Manhattan distance, in bricks, from the camera's brick cell (the index along each axis
+moves monotonically away from the camera's along every ray). The background is added
+last, ``L + T·L_bg``, and the samples are splatted into the film as ``ADIntegrator``
+splats them.
+
+**Early termination is off** (``opacity_threshold = 1``): a brick cannot know the
+transmittance in front of it without waiting for it. The single-process image to compare
+with is rendered with ``opacity_threshold = 1`` (:func:`single_process_scene`); against a
+threshold ``θ < 1`` the image differs by at most ``(1 − θ)·max(c, L_bg)`` (docs/raymarch.md).
+
+**Where it runs.** Bricks are read by the workers (``load_brick`` tasks: a Zarr store or a
+``.npy`` file that every worker can open), kept resident as Dask futures held by the
+renderer, and rendered where they live; a camera or transfer-function change moves no
+voxel. Each worker keeps the Mitsuba medium of the bricks it rendered (rebuilt from the
+resident voxels only when the transfer function's type changes). Partial images are
+composited by a **reduction tree** of ``over`` tasks on the workers, pairs of neighbours
+in the visibility order, ``ceil(log2 n)`` levels; only the last (one image) reaches the
+client. A brick the transfer function makes empty over its whole value range (known
+from its voxels when it was loaded) is not marched: its task returns None, which the
+tree passes through (no bytes move for it). A lost worker's
+bricks are read again elsewhere from the store (Dask's lineage).
+
+The hook the marcher lacks, and what this module does instead: ``raymarch``'s
+``crop_min``/``crop_max`` cut a volume's *segment* to a box, and the march then restarts
+its lattice at the cut entry (``u_seg`` is the segment's start): a brick rendered through
+the crop box samples at other points than the whole volume does, so its image is not the
+whole image's part. Exact bricks need a ``raymarch`` option that keeps the lattice of the
+uncropped segment and only *masks* the steps whose sample lies outside a box (an
+``owner_box`` in the volume's ``[0, 1]³``, half-open ``[lo, hi)``, plus ``opacity_threshold
+= 1``), and that returns ``T`` beside ``L`` without the background. Until it exists, the
+brick march is :func:`march_brick` here, written on the same pieces as ``raymarch``
+(:func:`mitvol.integrators.segments.segments`, :func:`mitvol.compositing.step_terms`, the
+medium's ``eval_ea``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import threading
+import time
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from ..compositing import step_terms
+
+#: Voxels of halo around each brick: the trilinear footprint.
+HALO = 1
+
+
+# ----------------------------------------------------------------- descriptions (client and workers)
+
+
+@dataclasses.dataclass(frozen=True)
+class VolumeSource:
+    """Where the voxels are, for the workers to read: a Zarr store or OME-Zarr image
+    (``level``, ``channel``, ``time`` as :func:`mitvol.io.zarr_store.open_volume` takes
+    them), or a ``.npy`` file (memory-mapped). The path must be readable on every worker."""
+
+    path: str
+    level: int | None = None
+    channel: int | None = None
+    time: int | None = None
+
+    def open(self):
+        """``(shape (Z, Y, X), dtype, chunks or None, read(zyx slices) -> numpy)``."""
+        if self.path.lower().endswith(".npy"):
+            array = np.load(self.path, mmap_mode="r")
+            if array.ndim != 3:
+                raise ValueError(f"{self.path}: array of shape {array.shape}: expected (z, y, x)")
+            return tuple(array.shape), array.dtype, None, lambda zyx: np.ascontiguousarray(array[zyx])
+        from ..io import zarr_store
+        vol = zarr_store.open_volume(self.path, level=self.level, channel=self.channel, time=self.time)
+        return tuple(vol.shape), vol.dtype, tuple(vol.chunks), vol.read_region
+
+
+@dataclasses.dataclass(frozen=True)
+class Layout:
+    """The bricks of a ``shape`` ``(Z, Y, X)`` volume: ``brick`` voxels ``(bz, by, bx)``
+    each (the last along an axis may be smaller), ``count`` of them along z, y, x."""
+
+    shape: tuple
+    brick: tuple
+
+    @property
+    def count(self) -> tuple:
+        return tuple(-(-n // b) for n, b in zip(self.shape, self.brick))
+
+    def indices(self):
+        nz, ny, nx = self.count
+        return [(z, y, x) for z in range(nz) for y in range(ny) for x in range(nx)]
+
+    def core(self, index) -> tuple:
+        """``(lo, hi)`` voxel indices ``(z, y, x)`` of the brick itself."""
+        lo = tuple(i * b for i, b in zip(index, self.brick))
+        hi = tuple(min((i + 1) * b, n) for i, b, n in zip(index, self.brick, self.shape))
+        return lo, hi
+
+    def region(self, index, halo: int = HALO) -> tuple:
+        """The core and ``halo`` voxels around it, clamped to the volume."""
+        lo, hi = self.core(index)
+        return (tuple(max(v - halo, 0) for v in lo), tuple(min(v + halo, n) for v, n in zip(hi, self.shape)))
+
+
+@dataclasses.dataclass(frozen=True)
+class Frame:
+    """One image: a perspective camera (look-at, ``fov`` in degrees along x), the film
+    (``width``, ``height``, ``spp`` on a box filter), ``seed``; the march (``step_size`` in
+    world units, None: half the smallest voxel as ``raymarch``; ``jitter``); the
+    classification (a transfer function as an ``mi.load_dict`` dictionary of plain values,
+    the intensity ``value_range`` and the extinction ``scale``); a constant environment
+    ``background`` (RGB radiance, None: black)."""
+
+    origin: tuple
+    target: tuple
+    up: tuple
+    fov: float
+    width: int
+    height: int
+    transfer_function: dict
+    value_range: tuple
+    scale: float = 1.0
+    spp: int = 1
+    seed: int = 0
+    step_size: float | None = None
+    jitter: bool = False
+    background: tuple | None = None
+
+    def sensor_dict(self):
+        import mitsuba as mi
+        return {"type": "perspective", "fov": float(self.fov), "fov_axis": "x",
+                "to_world": mi.ScalarTransform4f().look_at(origin=list(self.origin), target=list(self.target),
+                                                           up=list(self.up)),
+                "sampler": {"type": "independent", "sample_count": int(self.spp)},
+                "film": {"type": "hdrfilm", "width": int(self.width), "height": int(self.height),
+                         "rfilter": {"type": "box"}, "pixel_format": "rgb"}}
+
+    def scene_entries(self) -> dict:
+        """The scene without its volume: sensor, and the environment if any."""
+        out = {"sensor": self.sensor_dict()}
+        if self.background is not None:
+            out["background"] = {"type": "constant", "radiance": {"type": "rgb", "value": list(self.background)}}
+        return out
+
+
+def default_step(to_world, shape) -> float:
+    """``raymarch``'s default step: half the smallest voxel extent."""
+    from ..geometry import box_edge_lengths
+    extent = box_edge_lengths(np.asarray(to_world, np.float64))
+    return 0.5 * float(np.min(extent / np.asarray(shape[::-1], np.float64)))
+
+
+def single_process_scene(frame: Frame, data: np.ndarray, to_world) -> dict:
+    """The single-process scene of ``frame`` over the whole ``data`` (z, y, x) in the box
+    ``to_world`` (a cube's), as ``mi.load_dict`` takes it: the image sort-last equals."""
+    from ..io.scene_dict import classified_volume
+    step = frame.step_size if frame.step_size is not None else default_step(to_world, data.shape)
+    scene = {"type": "scene",
+             "integrator": {"type": "raymarch", "step_size": float(step), "jitter": bool(frame.jitter),
+                            "opacity_threshold": 1.0},
+             "volume": classified_volume(data, frame.transfer_function, to_world=np.asarray(to_world, np.float64),
+                                         value_range=frame.value_range, scale=frame.scale)}
+    scene.update(frame.scene_entries())
+    return scene
+
+
+@dataclasses.dataclass
+class Brick:
+    """One brick's voxels as a worker holds them: ``data`` ``(z, y, x)`` of its region
+    (core and halo) in the store's type, ``lo``/``hi`` of that region and of its core,
+    the raw value range over the region (its trilinear footprint)."""
+
+    index: tuple
+    region_lo: tuple
+    region_hi: tuple
+    core_lo: tuple
+    core_hi: tuple
+    shape: tuple                 # the whole volume's (Z, Y, X)
+    data: np.ndarray
+    vmin: float
+    vmax: float
+
+
+@dataclasses.dataclass
+class Partial:
+    """A partial image per sample: premultiplied colour ``L`` ``(n, 3)`` and transmittance
+    ``T`` ``(n,)``, over the bricks ``bricks`` (consecutive in the visibility order)."""
+
+    L: np.ndarray
+    T: np.ndarray
+    bricks: tuple
+    seconds: float = 0.0         # compute time of the bricks and compositing below
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.L.nbytes + self.T.nbytes)
+
+
+# ----------------------------------------------------------------- on the workers
+
+
+_LOCK = threading.Lock()
+_MEDIA: dict = {}                    # (brick key, transfer function type) -> (shape, ea medium, tf dict)
+_FRAMES: dict = {}                   # frame geometry key -> the frame's scene (sensor, rays)
+_BOXES: dict = {}                    # box to_world bytes -> (to_local, to_world recovered)
+LOADS = {"bricks": 0, "bytes": 0}    # what this worker read from the store (diagnostics)
+
+
+def load_brick(source: VolumeSource, layout: Layout, index) -> Brick:
+    """Brick ``index`` of ``layout`` read from ``source`` by this worker (a Dask task)."""
+    shape, _, _, read = source.open()
+    if tuple(shape) != tuple(layout.shape):
+        raise ValueError(f"{source.path}: the volume is {shape}, the layout {layout.shape}: expected the same")
+    lo, hi = layout.region(index)
+    data = read(tuple(slice(a, b) for a, b in zip(lo, hi)))
+    LOADS["bricks"] += 1
+    LOADS["bytes"] += int(data.nbytes)
+    core_lo, core_hi = layout.core(index)
+    values = data.astype(np.float64) if data.dtype.kind == "f" else data
+    return Brick(tuple(index), lo, hi, core_lo, core_hi, tuple(layout.shape), data,
+                 float(np.nanmin(values)), float(np.nanmax(values)))
+
+
+def _box(to_world):
+    """The whole box as ``raymarch`` sees it: the transform recovered from a cube's mesh
+    (:func:`mitvol.geometry.cube_to_world`) and its float32 inverse, made opaque."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from ..geometry import cube_to_world
+    key = np.asarray(to_world, np.float64).tobytes()
+    if key not in _BOXES:
+        cube = mi.load_dict({"type": "cube", "to_world": mi.ScalarTransform4f(np.asarray(to_world, np.float64))})
+        recovered = cube_to_world(cube)
+        to_local = mi.Transform4f(np.linalg.inv(recovered).astype(np.float32))
+        dr.make_opaque(to_local)
+        _BOXES[key] = (to_local, recovered)
+    return _BOXES[key]
+
+
+def _frame_scene(frame: Frame):
+    import mitsuba as mi
+    key = (frame.origin, frame.target, frame.up, frame.fov, frame.width, frame.height, frame.spp,
+           frame.background)
+    if key not in _FRAMES:
+        if len(_FRAMES) > 8:
+            _FRAMES.clear()
+        entries = {"type": "scene", "integrator": {"type": "raymarch", "opacity_threshold": 1.0}}
+        entries.update(frame.scene_entries())
+        _FRAMES[key] = mi.load_dict(entries)
+    return _FRAMES[key]
+
+
+def frame_rays(frame: Frame):
+    """``(scene, sampler, ray, weight, pos, ξ)`` of ``frame``: the rays and per-sample step
+    offsets exactly as ``mi.render`` with ``raymarch`` draws them."""
+    import drjit as dr
+    import mitsuba as mi
+    scene = _frame_scene(frame)
+    integrator, sensor = scene.integrator(), scene.sensors()[0]
+    with dr.suspend_grad():
+        sampler, _ = integrator.prepare(sensor=sensor, seed=frame.seed, spp=frame.spp, aovs=[])
+        ray, weight, pos = integrator.sample_rays(scene, sensor, sampler)
+        ξ = dr.select(mi.Bool(bool(frame.jitter)), sampler.next_1d(mi.Bool(True)), 0.5)
+    return scene, sampler, ray, weight, pos, ξ
+
+
+def _brick_medium(brick: Brick, frame: Frame, to_world):
+    """The classified medium of ``brick`` (a cube over its region), kept per worker; the
+    transfer function's values are written in place when only they change."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from ..io.scene_dict import classified_volume
+    from ..media import as_ea_medium
+    key = (brick.index, brick.region_lo, brick.region_hi, np.asarray(to_world, np.float64).tobytes(),
+           frame.transfer_function.get("type"), tuple(frame.value_range))
+    entry = _MEDIA.get(key)
+    if entry is None or entry[0] is not brick.data:
+        n = np.array(brick.shape[::-1], np.float64)                    # x, y, z voxels
+        lo = -1.0 + 2.0 * np.array(brick.region_lo[::-1], np.float64) / n
+        hi = -1.0 + 2.0 * np.array(brick.region_hi[::-1], np.float64) / n
+        local = np.diag(list((hi - lo) / 2.0) + [1.0])
+        local[:3, 3] = (hi + lo) / 2.0
+        box = np.asarray(to_world, np.float64) @ local
+        shape = mi.load_dict(classified_volume(brick.data, frame.transfer_function, to_world=box,
+                                               value_range=frame.value_range, scale=frame.scale))
+        medium = shape.interior_medium()
+        entry = (brick.data, shape, as_ea_medium(medium), mi.traverse(medium), dict(frame.transfer_function),
+                 frame.scale)
+        _MEDIA[key] = entry
+    data, shape, ea, params, tf, scale = entry
+    if tf != dict(frame.transfer_function) or scale != frame.scale:
+        fresh = mi.load_dict(frame.transfer_function)
+        changed = False
+        fresh_params = mi.traverse(fresh)
+        for k in fresh_params.keys():
+            key_tf = f"transfer_function.{k}"
+            if key_tf in params:
+                params[key_tf] = fresh_params[k]
+                changed = True
+        params["scale"] = float(frame.scale)
+        if changed:
+            params.update()
+            for k in params.keys():
+                if k.startswith("transfer_function.") or k == "scale":
+                    try:
+                        dr.make_opaque(params[k])
+                    except Exception:
+                        pass
+        _MEDIA[key] = (data, shape, ea, params, dict(frame.transfer_function), frame.scale)
+    return ea
+
+
+def brick_is_empty(brick: Brick, frame: Frame) -> bool:
+    """Whether the transfer function gives zero extinction over the brick's whole value
+    range (its trilinear footprint): it adds nothing to any ray."""
+    import mitsuba as mi
+    if frame.scale == 0.0:
+        return True
+    lo, hi = frame.value_range
+    u0 = min(max((brick.vmin - lo) / (hi - lo), 0.0), 1.0)
+    u1 = min(max((brick.vmax - lo) / (hi - lo), 0.0), 1.0)
+    tf = mi.load_dict(frame.transfer_function)
+    return float(tf.max_extinction(u0, u1)) == 0.0
+
+
+class _WholeBox:
+    """The whole volume's boundary as :func:`mitvol.integrators.segments.segments` takes it."""
+
+    def __init__(self, to_local):
+        self.to_local = to_local
+
+    def interval(self, ray, active):
+        from ..geometry import slab_intersect
+        return slab_intersect(self.to_local @ ray.o, self.to_local @ ray.d)
+
+
+def march_brick(medium, to_local, ray, ξ, Δt, shape, brick_size, index, core_lo, core_hi):
+    """Per ray: ``(L, T)`` over the steps of the whole volume's lattice whose sample lies
+    in the brick ``index`` (see the module's docstring). ``shape`` ``(Z, Y, X)``,
+    ``brick_size`` ``(bz, by, bx)``, ``core_lo``/``core_hi`` voxel indices ``(z, y, x)``."""
+    from ..geometry import slab_intersect_box
+    from ..integrators.segments import segments
+    from ..media import EAContext
+
+    active = mi.Bool(True)
+    march, t_begin, o, u0s, u1s, u_end = segments([_WholeBox(to_local)], ray, active, math.inf)
+    n = mi.Vector3f([float(v) for v in shape[::-1]])
+    b = mi.Vector3f([float(v) for v in brick_size[::-1]])
+    mine = mi.Vector3f([float(v) for v in index[::-1]])
+    last = mi.Vector3f([float(-(-s // z) - 1) for s, z in zip(shape[::-1], brick_size[::-1])])
+    # The core, one voxel wider on every side: it only bounds the steps looked at (which
+    # step is the brick's is decided by the sample's voxel, below), so wider is safe.
+    lo = mi.Vector3f([-1.0 + 2.0 * (c - 1) / s for c, s in zip(core_lo[::-1], shape[::-1])])
+    hi = mi.Vector3f([-1.0 + 2.0 * (c + 1) / s for c, s in zip(core_hi[::-1], shape[::-1])])
+    dr.make_opaque(n, b, mine, last, lo, hi)
+
+    # The steps that may sample the core: from a step before its entry to one past its exit
+    o_local, d_local = to_local @ ray.o, to_local @ ray.d
+    te, tx = slab_intersect_box(o_local, d_local, lo, hi)
+    ua, ub = te - t_begin, tx - t_begin
+    inv = 1.0 / Δt
+    k_first = dr.maximum(dr.floor(ua * inv) - 1.0, 0.0)
+    k_stop = dr.minimum(dr.ceil(ub * inv) + 1.0, dr.ceil(u_end * inv) + 1.0)
+    run = march & (te <= tx) & (tx >= t_begin)
+
+    ctx = EAContext(-ray.d, ray.wavelengths, None, None)
+    L = mi.Spectrum(0.0)
+    T = mi.Float(1.0)
+    k = mi.Float(k_first)
+    return _march(medium, to_local, ray, o, ξ, Δt, u_end, n, b, mine, last, ctx, L, T, k, k_stop, run)
+
+
+@dr.syntax
+def _march(medium, to_local, ray, o, ξ, Δt, u_end, n, b, mine, last, ctx, L, T, k, k_stop, run):
+    """The brick's loop over its steps of the lattice (see :func:`march_brick`)."""
+    while run:
+        # Step k of the whole volume's lattice, as raymarch's step_end computes it
+        u = dr.select(k == 0.0, 0.0, dr.minimum(k * Δt, u_end))
+        u_b = dr.minimum((k + 1.0) * Δt, u_end)
+        u_b = dr.select(u_b > u, u_b, u_end)
+        Δ = u_b - u
+        u_s = u + ξ * Δ
+        p = mi.Point3f(o + u_s * ray.d)                   # Point + Vector is a Vector: transformed
+        g = (to_local @ p + 1.0) * 0.5 * n                 # as a point, with the translation
+        owner = dr.clip(dr.floor(g / b), 0.0, last)
+        owned = run & dr.all(owner == mine)
+        if owned:
+            σ, c = medium.eval_ea(p, ctx, owned)
+            Le, T_step = step_terms(T, mi.Float(σ), mi.Spectrum(c), Δ)
+            L += Le
+            T *= T_step
+        k += 1.0
+        run &= (u_b < u_end) & (k < k_stop)
+    return L, T
+
+
+def render_brick(brick: Brick, frame: Frame, to_world, brick_size, step: float, rank: int) -> Partial | None:
+    """The partial image of ``brick`` for ``frame`` (a Dask task), None when the transfer
+    function makes the brick empty. ``rank`` is its place in the visibility order."""
+    import drjit as dr
+    import mitsuba as mi
+    _ensure_variant()
+    with _LOCK:
+        t0 = time.perf_counter()
+        if brick_is_empty(brick, frame):
+            return None
+        to_local, _ = _box(to_world)
+        medium = _brick_medium(brick, frame, to_world)
+        _, _, ray, _, _, ξ = frame_rays(frame)
+        Δt = mi.Float(float(step))
+        dr.make_opaque(Δt)
+        L, T = march_brick(medium, to_local, ray, ξ, Δt, brick.shape, brick_size, brick.index,
+                           brick.core_lo, brick.core_hi)
+        dr.eval(L, T)
+        out = Partial(np.array(L, np.float32).T.copy(), np.array(T, np.float32).copy(), (rank,))
+        out.seconds = time.perf_counter() - t0
+        return out
+
+
+def over(front: Partial | None, back: Partial | None) -> Partial | None:
+    """``front`` composited over ``back`` (front to back): ``(L_f + T_f·L_b, T_f·T_b)``."""
+    if front is None or back is None:
+        return back if front is None else front
+    t0 = time.perf_counter()
+    L = front.L + front.T[:, None] * back.L
+    T = front.T * back.T
+    return Partial(L, T, front.bricks + back.bricks, front.seconds + back.seconds + time.perf_counter() - t0)
+
+
+def finish(partial: Partial | None, frame: Frame) -> np.ndarray:
+    """The image of ``frame`` from the composite of every brick: the background behind
+    it, then the samples splatted into the film as ``ADIntegrator.render`` does."""
+    import drjit as dr
+    import mitsuba as mi
+    from mitsuba.ad.integrators.common import ADIntegrator
+    _ensure_variant()
+    with _LOCK:
+        scene, sampler, ray, weight, pos, _ = frame_rays(frame)
+        integrator, sensor = scene.integrator(), scene.sensors()[0]
+        film = sensor.film()
+        n = dr.width(ray.o)
+        if partial is None:
+            L, T = mi.Spectrum(0.0), mi.Float(1.0)
+        else:
+            L = mi.Spectrum(*[mi.Float(np.ascontiguousarray(partial.L[:, i])) for i in range(3)])
+            T = mi.Float(np.ascontiguousarray(partial.T))
+            if len(partial.T) != n:
+                raise ValueError(f"sort-last: the partial image has {len(partial.T)} samples, the frame {n}")
+        active = mi.Bool(True)
+        L_bg, _ = integrator.background(scene, sampler, ray, None, active)
+        L = L + T * L_bg
+        with dr.suspend_grad():
+            block = film.create_block()
+            block.set_coalesce(block.coalesce() and frame.spp >= 4)
+            ADIntegrator._splat_to_block(block, film, pos, value=L * weight, weight=1.0,
+                                         alpha=dr.select(active, mi.Float(1), mi.Float(0)), aovs=[],
+                                         wavelengths=ray.wavelengths)
+            film.put_block(block)
+            image = film.develop()
+        return np.array(image, np.float32)
+
+
+def _ensure_variant():
+    import mitsuba as mi
+    if mi.variant() is None:
+        import mitvol
+        mi.set_variant(mitvol.DEFAULT_VARIANT)
+
+
+# ----------------------------------------------------------------- the order and the tree
+
+
+def visibility_order(frame: Frame, to_world, layout: Layout) -> list:
+    """The bricks of ``layout`` front to back for ``frame``'s camera: by Manhattan distance,
+    in bricks, from the camera's cell (float64; cells beyond the grid count on)."""
+    m = np.linalg.inv(np.asarray(to_world, np.float64))
+    c = m @ np.append(np.asarray(frame.origin, np.float64), 1.0)
+    g = (c[:3] + 1.0) * 0.5 * np.array(layout.shape[::-1], np.float64)      # x, y, z voxels
+    cell = np.floor(g / np.array(layout.brick[::-1], np.float64))[::-1]     # z, y, x
+    return sorted(layout.indices(), key=lambda i: (float(np.sum(np.abs(np.array(i) - cell))), i))
+
+
+def reduction_tree(client, partials: list):
+    """Composite ``partials`` (futures, front to back) by a tree of ``over`` tasks on the
+    workers: neighbours in pairs, level by level. Returns the root's future and the
+    number of levels."""
+    level, depth = list(partials), 0
+    while len(level) > 1:
+        nxt = [client.submit(over, level[i], level[i + 1], pure=False) for i in range(0, len(level) - 1, 2)]
+        if len(level) % 2:
+            nxt.append(level[-1])
+        level, depth = nxt, depth + 1
+    return level[0], depth
+
+
+@dataclasses.dataclass
+class FrameStats:
+    """What one sort-last frame cost: ``seconds`` (wall, on the client), ``compute`` (the
+    bricks' and the tree's own time, summed), ``bytes_partial`` (the partial images sent
+    into the tree), ``levels`` of the tree, ``bricks`` rendered and ``empty`` left out."""
+
+    seconds: float
+    compute: float
+    bytes_partial: int
+    levels: int
+    bricks: int
+    empty: int
+
+
+class SortLastRenderer:
+    """Bricks of one volume, resident on ``client``'s workers, rendered frame after frame.
+
+    ``brick``: voxels per brick ``(bz, by, bx)`` (or one int); default the Zarr store's
+    chunks (a brick is then exactly the chunks it decodes), else 64. ``to_world``: the
+    volume's box, as a Mitsuba ``cube``'s ``to_world`` (4×4; default identity). Bricks are
+    placed round-robin over the workers when first loaded; a lost worker's are read again
+    elsewhere."""
+
+    def __init__(self, client, source: VolumeSource, to_world=None, brick=None):
+        self.client = client
+        self.source = source
+        self.to_world = np.eye(4) if to_world is None else np.asarray(to_world, np.float64)
+        if self.to_world.shape != (4, 4):
+            raise ValueError(f"sort-last: to_world has shape {self.to_world.shape}: expected 4×4")
+        shape, dtype, chunks, _ = source.open()
+        if brick is None:
+            brick = chunks if chunks is not None else (64, 64, 64)
+        brick = (brick,) * 3 if np.isscalar(brick) else tuple(brick)
+        if len(brick) != 3 or not all(isinstance(v, (int, np.integer)) and v >= 1 for v in brick):
+            raise ValueError(f"sort-last: brick = {brick!r} is invalid: expected three integers >= 1 (bz, by, bx)")
+        self.layout = Layout(tuple(int(v) for v in shape), tuple(int(v) for v in brick))
+        from .batch import MitvolWorker, PLUGIN_NAME, _host
+        workers = sorted(client.scheduler_info()["workers"])
+        hosts = {}
+        for address in workers:
+            hosts[_host(address)] = hosts.get(_host(address), 0) + 1
+        client.register_plugin(MitvolWorker("llvm_ad_rgb" if mi.variant() is None else mi.variant(), None, hosts),
+                               name=PLUGIN_NAME)
+        self.bricks = {}
+        for k, index in enumerate(self.layout.indices()):
+            self.bricks[index] = client.submit(load_brick, source, self.layout, index, pure=False,
+                                               workers=[workers[k % len(workers)]], allow_other_workers=True,
+                                               key=f"mitvol-brick-{'-'.join(map(str, index))}-{id(self):x}")
+        self.last = None
+
+    def render(self, frame: Frame) -> np.ndarray:
+        """The image of ``frame``, ``(H, W, 3)`` float32 (see the module's docstring)."""
+        if not (frame.value_range[1] > frame.value_range[0]):
+            raise ValueError(f"sort-last: value_range = {frame.value_range!r} is invalid: expected (min, max) "
+                             "with min < max, the same for every brick")
+        t0 = time.perf_counter()
+        step = frame.step_size if frame.step_size is not None else default_step(self.to_world, self.layout.shape)
+        order = visibility_order(frame, self.to_world, self.layout)
+        where = self.client.who_has([self.bricks[i] for i in order])
+        partials = []
+        for rank, index in enumerate(order):
+            held = list(where.get(self.bricks[index].key, ()))
+            place = dict(workers=held, allow_other_workers=True) if held else {}
+            partials.append(self.client.submit(render_brick, self.bricks[index], frame, self.to_world,
+                                               self.layout.brick, step, rank, pure=False, **place))
+        root, levels = reduction_tree(self.client, partials)
+        image_future = self.client.submit(finish, root, frame, pure=False)
+        sizes = self.client.gather([self.client.submit(_describe, p, pure=False) for p in partials])
+        top = self.client.submit(_describe, root, pure=False).result()
+        image = image_future.result()
+        self.last = FrameStats(time.perf_counter() - t0, top[1], sum(s[0] for s in sizes), levels,
+                               sum(1 for s in sizes if s[2]), sum(1 for s in sizes if not s[2]))
+        return image
+
+    def close(self):
+        self.client.cancel(list(self.bricks.values()))
+        self.bricks = {}
+
+
+def worker_loads() -> dict:
+    """How many bricks (and bytes) this worker process read (``client.run(worker_loads)``)."""
+    return dict(LOADS)
+
+
+def _describe(p: Partial | None):
+    return (0, 0.0, False) if p is None else (p.nbytes, p.seconds, True)
+
+
+def render_sort_last(client, source: VolumeSource, frame: Frame, to_world=None, brick=None) -> np.ndarray:
+    """One frame of :class:`SortLastRenderer` (bricks loaded, rendered, released)."""
+    renderer = SortLastRenderer(client, source, to_world, brick)
+    try:
+        return renderer.render(frame)
+    finally:
+        renderer.close()

@@ -1,0 +1,170 @@
+"""Sort-last rendering on Dask (issue 17): one volume split into 1, 8 and 64 bricks,
+rendered by the workers that hold them and composited front to back by a reduction tree
+on the workers, equals the single-process image of the whole volume to 1e-5 (float32)
+for cameras outside and inside the volume and cameras that see brick faces edge-on."""
+
+import os
+import signal
+
+import distributed
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from mitvol.dask.sortlast import (Frame, SortLastRenderer, VolumeSource, single_process_scene,
+                                  visibility_order, Layout, worker_loads)
+from mitvol.io import zarr_store
+from mitvol.io.volume_data import VolumeData
+
+TF = {"type": "piecewise", "colour": "0 0.2 0.3 1, 0.5 1 0.8 0.4, 1 1 0.1 0.1",
+      "opacity": "0 0, 0.2 0, 0.5 2, 1 6"}
+#: The box: not centred, not a cube; its local planes x = 0 and z = 0 lie at world x = 0.1, z = -0.05
+BOX = np.array([[0.8, 0, 0, 0.1], [0, 0.6, 0, 0.0], [0, 0, 0.7, -0.05], [0, 0, 0, 1]])
+
+
+@pytest.fixture(scope="module")
+def client():
+    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                       dashboard_address=None, silence_logs=40)
+    c = distributed.Client(cluster)
+    yield c
+    c.close()
+    cluster.close()
+
+
+@pytest.fixture(scope="module")
+def volume(tmp_path_factory):
+    """A 32³ uint8 blob with noise, as a .npy file and as an OME-Zarr store of 16³ chunks."""
+    z, y, x = np.meshgrid(*[np.linspace(-1, 1, 32)] * 3, indexing="ij")
+    data = (255 * np.clip(1.2 - np.sqrt(x ** 2 + 1.5 * y ** 2 + z ** 2), 0, 1)).astype(np.uint8)
+    data = np.clip(data.astype(int) + np.random.default_rng(3).integers(0, 40, data.shape), 0, 255)
+    data = data.astype(np.uint8)
+    folder = tmp_path_factory.mktemp("sortlast")
+    np.save(folder / "v.npy", data)
+    zarr_store.write(str(folder / "v.zarr"), VolumeData(data, (1.0, 1.0, 1.0)), chunks=16)
+    return data, str(folder / "v.npy"), str(folder / "v.zarr")
+
+
+def frame(**kw) -> Frame:
+    base = dict(origin=(2.2, -3.0, 1.4), target=(0, 0, 0), up=(0, 0, 1), fov=35, width=20, height=20,
+                transfer_function=TF, value_range=(0, 255), scale=2.0, background=(0.05, 0.05, 0.08))
+    base.update(kw)
+    return Frame(**base)
+
+
+def single_process(f: Frame, data) -> np.ndarray:
+    return np.array(mi.render(mi.load_dict(single_process_scene(f, data, BOX)), seed=f.seed))
+
+
+CAMERAS = {
+    "outside": dict(),
+    "outside, jittered, 2 spp": dict(origin=(-2.0, 2.5, -1.8), jitter=True, spp=2, seed=5),
+    "inside": dict(origin=(0.05, -0.1, 0.02), target=(1.0, 1.0, 0.3), fov=80),
+    # on the local planes x = 0 and z = 0, looking along them: brick faces seen edge-on
+    "edge-on": dict(origin=(0.1, -3.0, -0.05), target=(0.1, 0.0, -0.05), fov=30),
+}
+
+
+@pytest.mark.parametrize("bricks", [1, 8, 64])
+def test_sort_last_equals_the_single_process_image(client, volume, bricks):
+    data, npy, _ = volume
+    edge = {1: 32, 8: 16, 64: 8}[bricks]
+    renderer = SortLastRenderer(client, VolumeSource(npy), BOX, edge)
+    try:
+        assert len(renderer.bricks) == bricks
+        for name, kw in CAMERAS.items():
+            f = frame(**kw)
+            got = renderer.render(f)
+            want = single_process(f, data)
+            assert got.shape == want.shape == (20, 20, 3)
+            assert np.abs(want - np.array(f.background)).max() > 0.1, name       # the volume is seen
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-5, err_msg=name)
+            stats = renderer.last
+            assert stats.bricks + stats.empty == bricks
+            assert stats.levels == int(np.ceil(np.log2(bricks))), stats        # a tree, not a chain
+    finally:
+        renderer.close()
+
+
+def test_bricks_stay_resident_and_follow_the_zarr_chunks(client, volume):
+    """The bricks are the store's chunks, read once by the workers; a camera and a
+    transfer-function change read nothing again; bricks the transfer function makes
+    empty are left out of the tree and the image is still the single-process one."""
+    data, _, store = volume
+    before = sum(s["bricks"] for s in client.run(worker_loads).values())
+    renderer = SortLastRenderer(client, VolumeSource(store), BOX)
+    try:
+        assert renderer.layout.brick == (16, 16, 16) and len(renderer.bricks) == 8
+        f1 = frame()
+        np.testing.assert_allclose(renderer.render(f1), single_process(f1, data), atol=1e-5)
+        # only the dense core: the outer bricks' values stay below the opacity ramp
+        sparse = dict(TF, opacity="0 0, 0.69 0, 0.8 3, 1 6")
+        f2 = frame(origin=(0.5, -3.5, 2.0), transfer_function=sparse, scale=4.0)
+        img = renderer.render(f2)
+        np.testing.assert_allclose(img, single_process(f2, data), atol=1e-5)
+        loads = sum(s["bricks"] for s in client.run(worker_loads).values()) - before
+        assert loads == 8, loads                      # each brick read once, for both frames
+    finally:
+        renderer.close()
+
+
+def test_empty_bricks_are_left_out(client, volume):
+    data, npy, _ = volume
+    renderer = SortLastRenderer(client, VolumeSource(npy), BOX, 8)
+    try:
+        f = frame(transfer_function=dict(TF, opacity="0 0, 0.75 0, 0.85 3, 1 6"), scale=4.0)
+        np.testing.assert_allclose(renderer.render(f), single_process(f, data), atol=1e-5)
+        assert renderer.last.empty > 0 and renderer.last.bricks > 0, renderer.last
+    finally:
+        renderer.close()
+
+
+def test_a_killed_worker_s_bricks_are_read_again(client, volume):
+    data, npy, _ = volume
+    client.wait_for_workers(2, timeout=60)
+    renderer = SortLastRenderer(client, VolumeSource(npy), BOX, 16)
+    try:
+        f = frame()
+        want = single_process(f, data)
+        np.testing.assert_allclose(renderer.render(f), want, atol=1e-5)
+        pids = client.run(os.getpid)
+        holders = client.who_has(list(renderer.bricks.values()))
+        victim = next(iter(next(iter(holders.values()))))
+        os.kill(pids[victim], signal.SIGKILL)
+        np.testing.assert_allclose(renderer.render(f), want, atol=1e-5)       # recomputed elsewhere
+    finally:
+        renderer.close()
+        client.wait_for_workers(2, timeout=60)
+
+
+def test_visibility_order_is_front_to_back_along_every_ray():
+    """Along any ray from the camera the bricks it crosses come in increasing order."""
+    layout = Layout((32, 32, 32), (8, 8, 8))
+    rng = np.random.default_rng(0)
+    for origin in ((2.2, -3.0, 1.4), (0.05, -0.1, 0.02), (0.1, -3.0, -0.05)):
+        f = frame(origin=origin)
+        rank = {b: i for i, b in enumerate(visibility_order(f, BOX, layout))}
+        inv = np.linalg.inv(BOX)
+        o = (inv @ np.append(origin, 1.0))[:3]
+        for d in rng.normal(size=(200, 3)):
+            d /= np.linalg.norm(d)
+            ts = np.linspace(0, 6, 3000)
+            pts = o + ts[:, None] * (inv[:3, :3] @ d)
+            inside = np.all(np.abs(pts) < 1, axis=1)
+            cells = np.floor((pts[inside] + 1) * 16 / 8).astype(int)[:, ::-1]
+            seq = [rank[tuple(c)] for c in cells]
+            assert seq == sorted(seq)
+
+
+def test_bad_input_is_refused_in_one_line(client, volume):
+    data, npy, _ = volume
+    with pytest.raises(ValueError, match=r"^sort-last: brick = \(8, 0, 8\) is invalid"):
+        SortLastRenderer(client, VolumeSource(npy), BOX, (8, 0, 8))
+    with pytest.raises(ValueError, match=r"^sort-last: to_world has shape \(3, 3\)"):
+        SortLastRenderer(client, VolumeSource(npy), np.eye(3), 16)
+    renderer = SortLastRenderer(client, VolumeSource(npy), BOX, 32)
+    try:
+        with pytest.raises(ValueError, match=r"^sort-last: value_range = \(5, 5\) is invalid"):
+            renderer.render(frame(value_range=(5, 5)))
+    finally:
+        renderer.close()
