@@ -127,3 +127,27 @@ def test_dilated_reduce_on_awkward_shapes(shape):
             sl = tuple(slice(max(b * BRICK_SIZE - 1, 0), min((b + 1) * BRICK_SIZE + 1, n)) for b, n in zip(idx, shape))
             want[idx] = pick(data[sl])
         np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("offset, size", [(300.0, 1.0), (1000.0, 1.0), (1000.0, 1000.0)])
+def test_a_box_far_from_the_origin_keeps_its_skipping(offset, size):
+    # The check that the grid fills its box allowed 1e-4 of the data's size, which
+    # float32 lookups at coordinates near 1000 exceed: skipping switched off there
+    # (right images, slower). It now allows the few ulps the lookup's position may move.
+    box = T().translate([offset, -0.5 * offset, 0.25 * offset]).rotate(AXIS, 25).scale(size)
+    data = shell((23, 19, 17))
+    images = []
+    for skip in (False, True):
+        sc = mi.load_dict({
+            "type": "scene", "integrator": {"type": "raymarch", "jitter": False, "skip_empty": skip},
+            "sensor": {"type": "perspective", "fov": 40,
+                       "to_world": T().look_at((np.array([offset, -0.5 * offset, 0.25 * offset])
+                                                + size * np.array([2.4, 1.7, 2.1])).tolist(),
+                                               [offset, -0.5 * offset, 0.25 * offset], [0, 0, 1]),
+                       "film": {"type": "hdrfilm", "width": 24, "height": 24, "rfilter": {"type": "box"}}},
+            "box": {"type": "cube", "to_world": box, "bsdf": {"type": "null"}, "interior": _heterogeneous(data / size, box)},
+            "env": {"type": "constant", "radiance": 1.0}})
+        images.append(np.array(mi.render(sc, seed=0)))
+        assert (sc.integrator()._volumes[0].bricks is not None) == skip
+    np.testing.assert_array_equal(images[0], images[1])
+    assert images[0].min() < 0.9
