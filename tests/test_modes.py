@@ -92,7 +92,7 @@ def test_skipping_is_bit_identical_in_every_mode(mode, shape):
         o, d = rays(200)
         L, aovs = march(sc, o, d)
         images.append(np.concatenate([L, aovs[0][:, None]], axis=1))
-        bricks = sc.integrator()._mode_bricks
+        bricks = sc.integrator().modes.bricks
         assert (bricks is not None) == skip
         if skip:
             assert bricks.fraction < 1.0                      # some bricks are left out

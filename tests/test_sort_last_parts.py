@@ -60,6 +60,6 @@ def test_parts_composited_front_to_back_equal_the_whole(cuts, jitter):
 def test_bad_parts_are_refused():
     with pytest.raises(Exception, match="own box .* is invalid"):
         mi.load_dict({"type": "raymarch", "own_min": [0.5, 0, 0], "own_max": [0.5, 1, 1]})
-    with pytest.raises(Exception, match='need mode = "composite"'):
+    with pytest.raises(Exception, match='need one box volume and mode = "composite"'):
         sc = _scene({"mode": "mip", "own_min": [0, 0, 0], "own_max": [0.5, 1, 1]})
         march(sc, *rays(4))

@@ -50,10 +50,14 @@ import mitsuba as mi
 import numpy as np
 
 from ..compositing import step_opacity
+from ..geometry import box_edge_lengths
 from ..skipping import BrickGrid, leap
 from .segments import colour_to_spectrum, sample_media, segments, step_end
 
 MODES = ("composite", "mip", "minip", "average", "attenuated_mip", "additive", "iso")
+
+#: Iso-surfaces a scene may give: iso_value and iso_value_1 … iso_value_3.
+MAX_ISO_SURFACES = 4
 
 #: Bisection steps refining an iso-surface crossing: 2^-24 of a step, float32's resolution.
 ISO_BISECTIONS = 24
@@ -229,3 +233,85 @@ def value_range(medium, box_to_world) -> tuple[float, float]:
         return 0.0, 1.0
     lo, hi = float(np.min(ranges[0])), float(np.max(ranges[1]))
     return (lo, hi) if hi > lo else (lo, lo + 1.0)
+
+
+class ModeSettings:
+    """``raymarch``'s ``mode`` (structural) and its parameters (opaque Dr.Jit values in
+    ``mi.traverse``: editing them compiles nothing), with what each render derives
+    from them (:meth:`prepare`): the window where not set, the mode's bricks, the
+    iso-levels in the medium's value units."""
+
+    def __init__(self, props):
+        self.mode = check_mode(str(props.get("mode", "composite")))
+        window = [props.get("window_min", None), props.get("window_max", None)]
+        self.auto_window = [w is None for w in window]
+        self.window_min = mi.Float(0.0 if window[0] is None else float(window[0]))
+        self.window_max = mi.Float(1.0 if window[1] is None else float(window[1]))
+        self.attenuation = mi.Float(float(props.get("attenuation", 0.05)))
+        if self.mode == "iso" and "iso_value" not in props:
+            raise ValueError('raymarch: mode = "iso" needs iso_value: the level of the surface, in the data\'s units')
+        self.surfaces = []                  # (names, [level, colour, opacity]) per iso-surface
+        for i in range(MAX_ISO_SURFACES):
+            names = tuple(f"iso_{kind}{'' if i == 0 else f'_{i}'}" for kind in ("value", "colour", "opacity"))
+            if i > 0 and names[0] not in props:
+                continue
+            colour = props.get(names[1], None)
+            self.surfaces.append((names, [mi.Float(float(props.get(names[0], 0.0))),
+                                          mi.Color3f(1.0) if colour is None else mi.Color3f(colour),
+                                          mi.Float(float(props.get(names[2], 1.0)))]))
+        self.bricks, self.iso, self.voxel = None, [], 1.0
+        self._check()
+
+    def _values(self):
+        return [self.window_min, self.window_max, self.attenuation] + [v for _, vs in self.surfaces for v in vs]
+
+    def _check(self):
+        lo, hi = float(dr.slice(self.window_min)), float(dr.slice(self.window_max))
+        if not all(self.auto_window) and not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+            raise ValueError(f"raymarch: window [{lo:.7g}, {hi:.7g}] is invalid: expected finite "
+                             "window_min < window_max")
+        a = float(dr.slice(self.attenuation))
+        if not (math.isfinite(a) and a >= 0.0):
+            raise ValueError(f"raymarch: attenuation = {a} is invalid: expected a finite value >= 0")
+        for (value, _, opacity), (v, _, o) in self.surfaces:
+            o, v = float(dr.slice(o)), float(dr.slice(v))
+            if not 0.0 <= o <= 1.0:
+                raise ValueError(f"raymarch: {opacity} = {o} is invalid: expected a value in [0, 1]")
+            if not math.isfinite(v):
+                raise ValueError(f"raymarch: {value} = {v} is invalid: expected a finite value")
+        dr.make_opaque(*self._values())
+
+    def traverse(self, cb):
+        if self.mode == "composite":
+            return
+        for name in ("window_min", "window_max", "attenuation"):
+            cb.put(name, getattr(self, name), mi.ParamFlags.NonDifferentiable)
+        for names, values in self.surfaces:
+            for name, value in zip(names, values):
+                cb.put(name, value, mi.ParamFlags.NonDifferentiable)
+
+    def parameters_changed(self, keys):
+        for k, name in enumerate(("window_min", "window_max")):
+            if name in keys:
+                self.auto_window[k] = False     # the user's from now on
+        self._check()
+
+    def prepare(self, volumes, skip_empty: bool):
+        if len(volumes) != 1:
+            raise ValueError(f'raymarch: mode = "{self.mode}" renders one volume: the scene has {len(volumes)}')
+        v = volumes[0]
+        lo, hi = value_range(v.medium, v.to_world)
+        for k, (variable, value) in enumerate(((self.window_min, lo), (self.window_max, hi))):
+            if self.auto_window[k] and float(dr.slice(variable)) != value:
+                mi.set_property(variable, mi.Float(value))      # in place: traversed handles stay live
+        self._check()
+        window = (float(dr.slice(self.window_min)), float(dr.slice(self.window_max)))
+        self.bricks = mode_bricks(self.mode, v.medium, v.to_world, window) if skip_empty else None
+        self.iso = []
+        for _, (value, colour, opacity) in self.surfaces:
+            level = mi.Float(v.medium.value_of_data(float(dr.slice(value))))
+            dr.make_opaque(level)
+            self.iso.append((level, colour, opacity))
+        res = v.medium.voxel_resolution()
+        if res is not None and v.to_world is not None:
+            self.voxel = float(np.min(box_edge_lengths(v.to_world) / np.asarray(res, np.float64)))

@@ -4,19 +4,18 @@ import math
 
 import drjit as dr
 import mitsuba as mi
-import numpy as np
 
 from mitsuba.ad.integrators.common import ADIntegrator, RBIntegrator
 
 from ..compositing import step_terms
-from ..geometry import box_edge_lengths, cube_to_world
+from ..geometry import cube_to_world
 from ..media import EAContext
 from ..properties import refuse_unread
 from ..shading.lights import SceneLights
 from ..skipping import leap
 from .aovs import AOV_CHANNELS, aov_names, aov_values, parse_aovs
 from .segment_integration import check_segment_medium, march_segments
-from .modes import check_mode, march_iso, march_projection, mode_bricks, value_range
+from .modes import ModeSettings, march_iso, march_projection
 from .segments import (Clipping, colour_to_spectrum, distance_to_hit, is_null, owned, sample_media, scene_volumes,
                        segments, step_end)
 
@@ -25,14 +24,8 @@ from .segments import (Clipping, colour_to_spectrum, distance_to_hit, is_null, o
 #: step of 1e-9 would hang the render for hours, uninterruptibly inside one kernel).
 MAX_STEPS_PER_DIAGONAL = 100_000
 
-#: Clipping planes a scene may give (``clip_point_i``, ``clip_normal_i``), as 3D Slicer.
-MAX_CLIP_PLANES = 6
-
 #: Ways to integrate a composite step (see the ``integration`` parameter).
 INTEGRATIONS = ("midpoint", "segments")
-
-#: Iso-surfaces a scene may give: iso_value and iso_value_1 … iso_value_3.
-MAX_ISO_SURFACES = 4
 
 #: Properties ``raymarch`` takes. ``max_depth`` and ``rr_depth`` are read and
 #: ignored (an emission–absorption march has no bounces), so that one scene file
@@ -201,14 +194,15 @@ class RayMarchIntegrator(RBIntegrator):
             self.nested = value
 
         self.skip_empty = bool(props.get("skip_empty", True))   # structural: set at load time
-        self._mode_properties(props)
+        self.modes = ModeSettings(props)        # mode, window, iso-surfaces
+        self.mode = self.modes.mode
         self.integration = str(props.get("integration", "midpoint"))
         if self.integration not in INTEGRATIONS:
             raise ValueError(f'raymarch: integration = "{self.integration}" is invalid: expected one of '
                              f'{", ".join(INTEGRATIONS)}')
         if self.integration == "segments" and self.mode != "composite":
             raise ValueError(f'raymarch: integration = "segments" integrates mode = "composite", not "{self.mode}"')
-        self._clipping_properties(props)
+        self.cuts = Clipping.from_props(props)   # crop box, clipping planes, sort-last part
         refuse_unread(props, "raymarch", PROPERTIES)   # hide_emitters, max_depth, rr_depth: read by the base
 
         self._volumes = None
@@ -218,104 +212,6 @@ class RayMarchIntegrator(RBIntegrator):
         dr.make_opaque(self.step_size, self.opacity_threshold, self.jitter)
 
     # ------------------------------------------------------------------ parameters
-
-    def _mode_properties(self, props):
-        """``mode`` (structural) and its parameters (opaque: editing them compiles nothing)."""
-        self.mode = check_mode(str(props.get("mode", "composite")))
-        window = [props.get("window_min", None), props.get("window_max", None)]
-        self.auto_window = [w is None for w in window]
-        self.window_min = mi.Float(0.0 if window[0] is None else float(window[0]))
-        self.window_max = mi.Float(1.0 if window[1] is None else float(window[1]))
-        self.attenuation = mi.Float(float(props.get("attenuation", 0.05)))
-        iso = props.get("iso_value", None)
-        if self.mode == "iso" and iso is None:
-            raise ValueError('raymarch: mode = "iso" needs iso_value: the level of the surface, in the data\'s units')
-        self.iso_value = mi.Float(0.0 if iso is None else float(iso))
-        colour = props.get("iso_colour", None)
-        self.iso_colour = mi.Color3f(1.0) if colour is None else mi.Color3f(colour)
-        self.iso_opacity = mi.Float(float(props.get("iso_opacity", 1.0)))
-        self.iso_surfaces = [("iso_value", "iso_colour", "iso_opacity")]
-        for i in range(1, MAX_ISO_SURFACES):
-            names = (f"iso_value_{i}", f"iso_colour_{i}", f"iso_opacity_{i}")
-            if names[0] not in props:
-                continue
-            colour = props.get(names[1], None)
-            setattr(self, names[0], mi.Float(float(props[names[0]])))
-            setattr(self, names[1], mi.Color3f(1.0) if colour is None else mi.Color3f(colour))
-            setattr(self, names[2], mi.Float(float(props.get(names[2], 1.0))))
-            self.iso_surfaces.append(names)
-        self._check_mode_values()
-        dr.make_opaque(self.window_min, self.window_max, self.attenuation, *self._iso_values())
-
-    def _clipping_properties(self, props):
-        """The crop box and clipping planes: which exist is structural, their values opaque."""
-        crop = [props.get(name, None) for name in ("crop_min", "crop_max")]
-        self.crop_min = self.crop_max = None
-        if any(c is not None for c in crop):
-            lo = [0.0, 0.0, 0.0] if crop[0] is None else list(crop[0])
-            hi = [1.0, 1.0, 1.0] if crop[1] is None else list(crop[1])
-            self.crop_min, self.crop_max = mi.Vector3f(lo), mi.Vector3f(hi)
-        own = [props.get(name, None) for name in ("own_min", "own_max")]
-        self._own = None
-        if any(c is not None for c in own):
-            lo = np.array([0.0, 0.0, 0.0] if own[0] is None else list(own[0]), np.float64)
-            hi = np.array([1.0, 1.0, 1.0] if own[1] is None else list(own[1]), np.float64)
-            if not (np.all(0.0 <= lo) and np.all(lo < hi) and np.all(hi <= 1.0)):
-                raise ValueError(f"raymarch: own box [{lo.tolist()}, {hi.tolist()}] is invalid: expected "
-                                 "0 <= own_min < own_max <= 1 on every axis (the volume's [0, 1]³)")
-            self._own = (mi.Vector3f(lo.tolist()), mi.Vector3f(hi.tolist()))
-            dr.make_opaque(*self._own)
-        self.clip_planes = []
-        for i in range(MAX_CLIP_PLANES):
-            point, normal = props.get(f"clip_point_{i}", None), props.get(f"clip_normal_{i}", None)
-            if (point is None) != (normal is None):
-                raise ValueError(f"raymarch: clip_point_{i} and clip_normal_{i} go together: "
-                                 f"expected both or neither")
-            if point is not None:
-                self.clip_planes.append((mi.Point3f(list(point)), mi.Vector3f(list(normal))))
-        self._check_clipping()
-
-    def _clipping_values(self):
-        values = [self.crop_min, self.crop_max] if self.crop_min is not None else []
-        return values + [x for plane in self.clip_planes for x in plane]
-
-    def _check_clipping(self):
-        if self.crop_min is not None:
-            lo = np.array(self.crop_min, np.float64).ravel()
-            hi = np.array(self.crop_max, np.float64).ravel()
-            if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(0.0 <= lo)
-                    and np.all(lo < hi) and np.all(hi <= 1.0)):
-                raise ValueError(f"raymarch: crop box [{lo.tolist()}, {hi.tolist()}] is invalid: expected "
-                                 "0 <= crop_min < crop_max <= 1 on every axis (the volume's [0, 1]³)")
-        for i, (point, normal) in enumerate(self.clip_planes):
-            n = np.array(normal, np.float64).ravel()
-            if not (np.all(np.isfinite(n)) and np.linalg.norm(n) > 0.0
-                    and np.all(np.isfinite(np.array(point, np.float64)))):
-                raise ValueError(f"raymarch: clip plane {i} (point {np.array(point).ravel().tolist()}, normal "
-                                 f"{n.tolist()}) is invalid: expected a finite point and a non-zero normal")
-        dr.make_opaque(*self._clipping_values())
-        self._clipping = (Clipping((self.crop_min, self.crop_max) if self.crop_min is not None else None,
-                                   self.clip_planes)
-                          if self._clipping_values() else None)
-
-    def _iso_values(self):
-        return [getattr(self, name) for names in self.iso_surfaces for name in names]
-
-    def _check_mode_values(self):
-        lo, hi = float(dr.slice(self.window_min)), float(dr.slice(self.window_max))
-        if not all(self.auto_window) and not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-            raise ValueError(f"raymarch: window [{lo:.7g}, {hi:.7g}] is invalid: expected finite "
-                             "window_min < window_max")
-        a = float(dr.slice(self.attenuation))
-        if not (math.isfinite(a) and a >= 0.0):
-            raise ValueError(f"raymarch: attenuation = {a} is invalid: expected a finite value >= 0")
-        for value, _, opacity in self.iso_surfaces:
-            o = float(dr.slice(getattr(self, opacity)))
-            if not 0.0 <= o <= 1.0:
-                raise ValueError(f"raymarch: {opacity} = {o} is invalid: expected a value in [0, 1]")
-            v = float(dr.slice(getattr(self, value)))
-            if not math.isfinite(v):
-                raise ValueError(f"raymarch: {value} = {v} is invalid: expected a finite value")
 
     @staticmethod
     def _check_step(step):
@@ -342,15 +238,8 @@ class RayMarchIntegrator(RBIntegrator):
         cb.put("step_size", self.step_size, mi.ParamFlags.NonDifferentiable)
         cb.put("opacity_threshold", self.opacity_threshold, mi.ParamFlags.NonDifferentiable)
         cb.put("jitter", self.jitter, mi.ParamFlags.NonDifferentiable)
-        if self.mode != "composite":
-            for name in ("window_min", "window_max", "attenuation") + tuple(n for ns in self.iso_surfaces for n in ns):
-                cb.put(name, getattr(self, name), mi.ParamFlags.NonDifferentiable)
-        if self.crop_min is not None:
-            cb.put("crop_min", self.crop_min, mi.ParamFlags.NonDifferentiable)
-            cb.put("crop_max", self.crop_max, mi.ParamFlags.NonDifferentiable)
-        for i, (point, normal) in enumerate(self.clip_planes):
-            cb.put(f"clip_point_{i}", point, mi.ParamFlags.NonDifferentiable)
-            cb.put(f"clip_normal_{i}", normal, mi.ParamFlags.NonDifferentiable)
+        self.modes.traverse(cb)
+        self.cuts.traverse(cb)
 
     def parameters_changed(self, keys):
         if "step_size" in keys:
@@ -360,15 +249,11 @@ class RayMarchIntegrator(RBIntegrator):
             self.auto_step = False
         if "opacity_threshold" in keys:
             self._check_threshold(float(dr.slice(self.opacity_threshold)))
-        for k, name in enumerate(("window_min", "window_max")):
-            if name in keys:
-                self.auto_window[k] = False
-        self._check_mode_values()
-        self._check_clipping()
+        self.modes.parameters_changed(keys)
+        self.cuts.parameters_changed(keys)
         # Values written by params.update() are literals: make them opaque, or every
         # new value would compile a new kernel.
-        dr.make_opaque(self.step_size, self.opacity_threshold, self.jitter, self.window_min, self.window_max,
-                       self.attenuation, *self._iso_values())
+        dr.make_opaque(self.step_size, self.opacity_threshold, self.jitter)
 
     def aov_names(self):
         return aov_names(self.aovs)
@@ -396,39 +281,11 @@ class RayMarchIntegrator(RBIntegrator):
         self._has_surfaces = any(not is_null(s) for s in scene.shapes())
         if self.integration == "segments":
             check_segment_medium(volumes)
-        if self._own is not None and (len(volumes) != 1 or volumes[0].to_world is None):
-            raise ValueError("raymarch: own_min/own_max (sort-last parts) need one box volume: "
-                             f"the scene has {len(volumes)}")
+        self.cuts.check_scene(volumes, self.mode)
         self._volumes = volumes
         self._lights = SceneLights(scene)    # Python-side: traced only by a medium that shades
         if self.mode != "composite":
-            self._prepare_mode(volumes)
-
-    def _prepare_mode(self, volumes):
-        """The window (resolved in place where not set), the mode's bricks and the
-        iso-level in the medium's value units."""
-        if len(volumes) != 1:
-            raise ValueError(f'raymarch: mode = "{self.mode}" renders one volume: the scene has {len(volumes)}')
-        if self._own is not None:
-            raise ValueError(f'raymarch: own_min/own_max (sort-last parts) need mode = "composite", not "{self.mode}"')
-        v = volumes[0]
-        lo, hi = value_range(v.medium, v.to_world)
-        for k, (name, value) in enumerate((("window_min", lo), ("window_max", hi))):
-            if self.auto_window[k] and float(dr.slice(getattr(self, name))) != value:
-                mi.set_property(getattr(self, name), mi.Float(value))
-        dr.make_opaque(self.window_min, self.window_max)
-        self._check_mode_values()
-        window = (float(dr.slice(self.window_min)), float(dr.slice(self.window_max)))
-        self._mode_bricks = mode_bricks(self.mode, v.medium, v.to_world, window) if self.skip_empty else None
-        self._iso = []
-        for value, colour, opacity in self.iso_surfaces:
-            level = mi.Float(v.medium.value_of_data(float(dr.slice(getattr(self, value)))))
-            dr.make_opaque(level)
-            self._iso.append((level, getattr(self, colour), getattr(self, opacity)))
-        res = v.medium.voxel_resolution()
-        extent = box_edge_lengths(v.to_world) if v.to_world is not None else None
-        self._voxel = (float(np.min(extent / np.asarray(res, np.float64)))
-                       if res is not None and extent is not None else 1.0)
+            self.modes.prepare(volumes, self.skip_empty)
 
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         self.prepare_scene(scene)
@@ -549,7 +406,7 @@ class RayMarchIntegrator(RBIntegrator):
         # -------- Segments: each volume's [t_enter, t_exit] clipped to [0, t_surface]
 
         # Marched in u = t - t_begin from the origin o re-based at the first entry
-        march, t_begin, o, u0s, u1s, u_end = segments(volumes, ray, active, t_surface, self._clipping)
+        march, t_begin, o, u0s, u1s, u_end = segments(volumes, ray, active, t_surface, self.cuts.active)
 
         # --------------------- Configure loop state ----------------------
 
@@ -593,8 +450,8 @@ class RayMarchIntegrator(RBIntegrator):
 
             p = o + u_s * ray.d
             sampled = march & ~skip
-            if dr.hint(self._own is not None, mode="scalar"):
-                sampled &= owned(volumes[0], self._own, p)   # sort-last: this part's steps only
+            if dr.hint(self.cuts.own is not None, mode="scalar"):
+                sampled &= owned(volumes[0], self.cuts.own, p)   # sort-last: this part's steps only
             T_step = mi.Float(1.0) if grey else mi.Spectrum(1.0)
             if dr.hint(primal, mode="scalar"):
                 if sampled:        # a symbolic branch: packets leaping through empty space pass it by
@@ -653,7 +510,7 @@ class RayMarchIntegrator(RBIntegrator):
         ctx = EAContext(-ray.d, ray.wavelengths, scene, self._lights)
         if self.integration == "segments":
             L_v, T, o, u_end, t_begin, u = march_segments(volume, ray, self.step_size, t_surface, active,
-                                                          self.opacity_threshold, self._clipping)
+                                                          self.opacity_threshold, self.cuts.active)
             L = L_v + T * L_bg
             alpha = dr.select(opaque, 1.0, 1.0 - T)
             aovs = aov_values(self.aovs, u_end > 0.0, t_begin, o, o + u * ray.d, T, mi.UInt32(0))
@@ -661,15 +518,16 @@ class RayMarchIntegrator(RBIntegrator):
                 aovs.append(alpha)
             return L, active, aovs, L
         if self.mode == "iso":
-            L_iso, T, t_hit, hit = march_iso(volume, ray, ξ, self.step_size, t_surface, active, self._iso, ctx,
-                                             self.opacity_threshold, self._clipping)
+            L_iso, T, t_hit, hit = march_iso(volume, ray, ξ, self.step_size, t_surface, active, self.modes.iso, ctx,
+                                             self.opacity_threshold, self.cuts.active)
             L = L_iso + T * L_bg
             alpha = dr.select(opaque, 1.0, 1.0 - T)
             depth = dr.select(hit, t_hit, 0.0)
         else:
+            m = self.modes
             w, L_sum, A, entered = march_projection(
-                self.mode, volume, ray, ξ, self.step_size, t_surface, active, ctx, self._mode_bricks,
-                self.window_min, self.window_max, self.attenuation, self._voxel, self._clipping)
+                self.mode, volume, ray, ξ, self.step_size, t_surface, active, ctx, m.bricks,
+                m.window_min, m.window_max, m.attenuation, m.voxel, self.cuts.active)
             if self.mode == "additive":
                 a = dr.minimum(A, 1.0)
                 L = L_sum + (1.0 - a) * L_bg

@@ -120,15 +120,89 @@ def scene_volumes(scene, cube_to_world, boundaries: dict, wrappers: dict, skip: 
     return volumes
 
 
+#: Clipping planes a scene may give (``clip_point_i``, ``clip_normal_i``), as 3D Slicer.
+MAX_CLIP_PLANES = 6
+
+
+def _unit_box(props, names, what):
+    """``(lo, hi)`` in a volume's [0, 1]³ from two optional vector properties, or None."""
+    given = [props.get(name, None) for name in names]
+    if all(g is None for g in given):
+        return None
+    lo = [0.0, 0.0, 0.0] if given[0] is None else list(given[0])
+    hi = [1.0, 1.0, 1.0] if given[1] is None else list(given[1])
+    box = (mi.Vector3f(lo), mi.Vector3f(hi))
+    _check_unit_box(box, what, names)
+    return box
+
+
+def _check_unit_box(box, what, names):
+    lo, hi = (np.array(v, np.float64).ravel() for v in box)
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(0.0 <= lo)
+            and np.all(lo < hi) and np.all(hi <= 1.0)):
+        raise ValueError(f"raymarch: {what} [{lo.tolist()}, {hi.tolist()}] is invalid: expected 0 <= {names[0]} "
+                         f"< {names[1]} <= 1 on every axis (the volume's [0, 1]³)")
+
+
 class Clipping:
     """A crop box in each volume's own ``[0, 1]³`` frame and clipping planes in the
     world (a plane keeps the side its normal points to), applied to every volume's
-    segment. Values are Dr.Jit variables made opaque (edited without recompiling);
-    which of them exist is structural."""
+    segment; and the part of a volume a sort-last render owns (``own``: which steps it
+    samples, on the whole volume's lattice). Values are Dr.Jit variables made opaque
+    (edited without recompiling); which of them exist is structural."""
 
-    def __init__(self, crop=None, planes=()):
+    def __init__(self, crop=None, planes=(), own=None):
         self.crop = crop                  # (lo, hi) as mi.Vector3f in [0, 1]³, or None
         self.planes = list(planes)        # [(point, normal)] as mi.Point3f / mi.Vector3f
+        self.own = own                    # (lo, hi) as mi.Vector3f in [0, 1]³, or None
+        self._check()
+
+    @classmethod
+    def from_props(cls, props) -> "Clipping":
+        planes = []
+        for i in range(MAX_CLIP_PLANES):
+            point, normal = props.get(f"clip_point_{i}", None), props.get(f"clip_normal_{i}", None)
+            if (point is None) != (normal is None):
+                raise ValueError(f"raymarch: clip_point_{i} and clip_normal_{i} go together: "
+                                 "expected both or neither")
+            if point is not None:
+                planes.append((mi.Point3f(list(point)), mi.Vector3f(list(normal))))
+        return cls(_unit_box(props, ("crop_min", "crop_max"), "crop box"), planes,
+                   _unit_box(props, ("own_min", "own_max"), "own box"))
+
+    @property
+    def active(self):
+        """Itself where it cuts segments, else None (the march then traces nothing for it)."""
+        return self if (self.crop is not None or self.planes) else None
+
+    def _check(self):
+        if self.crop is not None:
+            _check_unit_box(self.crop, "crop box", ("crop_min", "crop_max"))
+        for i, (point, normal) in enumerate(self.planes):
+            n = np.array(normal, np.float64).ravel()
+            if not (np.all(np.isfinite(n)) and np.linalg.norm(n) > 0.0
+                    and np.all(np.isfinite(np.array(point, np.float64)))):
+                raise ValueError(f"raymarch: clip plane {i} (point {np.array(point).ravel().tolist()}, normal "
+                                 f"{n.tolist()}) is invalid: expected a finite point and a non-zero normal")
+        values = list(self.crop or ()) + [x for plane in self.planes for x in plane] + list(self.own or ())
+        if values:
+            dr.make_opaque(*values)
+
+    def traverse(self, cb):
+        if self.crop is not None:
+            cb.put("crop_min", self.crop[0], mi.ParamFlags.NonDifferentiable)
+            cb.put("crop_max", self.crop[1], mi.ParamFlags.NonDifferentiable)
+        for i, (point, normal) in enumerate(self.planes):
+            cb.put(f"clip_point_{i}", point, mi.ParamFlags.NonDifferentiable)
+            cb.put(f"clip_normal_{i}", normal, mi.ParamFlags.NonDifferentiable)
+
+    def parameters_changed(self, keys):
+        self._check()
+
+    def check_scene(self, volumes, mode: str):
+        if self.own is not None and (len(volumes) != 1 or volumes[0].to_world is None or mode != "composite"):
+            raise ValueError(f'raymarch: own_min/own_max (sort-last parts) need one box volume and mode = '
+                             f'"composite": the scene has {len(volumes)} volume(s), mode = "{mode}"')
 
     def cut(self, volume, ray, t0, t1):
         """``[t0, t1]`` of ``ray`` through ``volume`` cut by the crop box and planes."""
