@@ -222,6 +222,7 @@ class Partial:
     T: np.ndarray
     bricks: tuple
     seconds: float = 0.0         # compute time of the bricks and compositing below
+    composite: float = 0.0       # of which compositing (the over tasks)
 
     @property
     def nbytes(self) -> int:
@@ -458,7 +459,9 @@ def over(front: Partial | None, back: Partial | None) -> Partial | None:
     t0 = time.perf_counter()
     L = front.L + front.T[:, None] * back.L
     T = front.T * back.T
-    return Partial(L, T, front.bricks + back.bricks, front.seconds + back.seconds + time.perf_counter() - t0)
+    dt = time.perf_counter() - t0
+    return Partial(L, T, front.bricks + back.bricks, front.seconds + back.seconds + dt,
+                   front.composite + back.composite + dt)
 
 
 def finish(partial: Partial | None, frame: Frame) -> np.ndarray:
@@ -530,11 +533,13 @@ def reduction_tree(client, partials: list):
 @dataclasses.dataclass
 class FrameStats:
     """What one sort-last frame cost: ``seconds`` (wall, on the client), ``compute`` (the
-    bricks' and the tree's own time, summed), ``bytes_partial`` (the partial images sent
+    bricks' and the tree's own time, summed over workers), ``composite`` (the tree's part
+    of it), ``bytes_partial`` (the partial images sent
     into the tree), ``levels`` of the tree, ``bricks`` rendered and ``empty`` left out."""
 
     seconds: float
     compute: float
+    composite: float
     bytes_partial: int
     levels: int
     bricks: int
@@ -597,7 +602,7 @@ class SortLastRenderer:
         sizes = self.client.gather([self.client.submit(_describe, p, pure=False) for p in partials])
         top = self.client.submit(_describe, root, pure=False).result()
         image = image_future.result()
-        self.last = FrameStats(time.perf_counter() - t0, top[1], sum(s[0] for s in sizes), levels,
+        self.last = FrameStats(time.perf_counter() - t0, top[1], top[3], sum(s[0] for s in sizes), levels,
                                sum(1 for s in sizes if s[2]), sum(1 for s in sizes if not s[2]))
         return image
 
@@ -612,7 +617,7 @@ def worker_loads() -> dict:
 
 
 def _describe(p: Partial | None):
-    return (0, 0.0, False) if p is None else (p.nbytes, p.seconds, True)
+    return (0, 0.0, False, 0.0) if p is None else (p.nbytes, p.seconds, True, p.composite)
 
 
 def render_sort_last(client, source: VolumeSource, frame: Frame, to_world=None, brick=None) -> np.ndarray:
