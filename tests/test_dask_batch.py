@@ -179,7 +179,7 @@ def test_a_worker_killed_mid_batch_loses_no_frame_and_writes_none_twice(client, 
         if killed:
             return
         # The other worker: still busy with its first job (loading the scene, compiling)
-        victims = [a for a in pids if a != result.worker]
+        victims = [a for a in pids if a != result.worker] + [result.worker]
         processing = client.processing()
         victim = next((a for a in victims if processing.get(a)), victims[0])
         killed.update(address=victim, pid=pids[victim], tasks=list(processing.get(victim, ())))
