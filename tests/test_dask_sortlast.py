@@ -5,6 +5,8 @@ for cameras outside and inside the volume and cameras that see brick faces edge-
 
 import os
 import signal
+import threading
+import time
 
 import distributed
 import mitsuba as mi
@@ -132,6 +134,37 @@ def test_a_killed_worker_s_bricks_are_read_again(client, volume):
         victim = next(iter(next(iter(holders.values()))))
         os.kill(pids[victim], signal.SIGKILL)
         np.testing.assert_allclose(renderer.render(f), want, atol=1e-5)       # recomputed elsewhere
+    finally:
+        renderer.close()
+        client.wait_for_workers(2, timeout=60)
+
+
+def test_a_worker_killed_in_the_middle_of_a_frame(client, volume):
+    """The worker is killed while it marches bricks of the frame: its bricks and partial
+    images are recomputed elsewhere and the frame is still the single-process image."""
+    data, npy, _ = volume
+    client.wait_for_workers(2, timeout=60)
+    renderer = SortLastRenderer(client, VolumeSource(npy), BOX, 8)
+    try:
+        f = frame(width=48, height=48)
+        want = single_process(f, data)
+        renderer.render(frame())                     # bricks read, kernels traced
+        pids = client.run(os.getpid)
+        out = {}
+        worker = threading.Thread(target=lambda: out.update(image=renderer.render(f)))
+        worker.start()
+        victim = None
+        deadline = time.monotonic() + 60
+        while victim is None and worker.is_alive() and time.monotonic() < deadline:
+            for address, keys in client.processing().items():
+                if any(str(k).startswith("render_brick") for k in keys):
+                    victim = address
+                    break
+            time.sleep(0.001)
+        assert victim is not None, "no brick was being rendered: the test did not test"
+        os.kill(pids[victim], signal.SIGKILL)
+        worker.join(300)
+        np.testing.assert_allclose(out["image"], want, atol=1e-5)
     finally:
         renderer.close()
         client.wait_for_workers(2, timeout=60)
