@@ -83,6 +83,23 @@ def supports(variant: str | None) -> bool:
             and "_ad_" in variant and variant.split("_")[-1] in ("rgb", "mono"))
 
 
+def show(scene_or_file, **kwargs):
+    """The interactive viewer inline in a Jupyter notebook (``pip install
+    'mitvol[notebook]'``); see :func:`mitvol.viewer.widget.show`. Sets the default
+    variant first if none that mitvol supports is active."""
+    if not supports(mi.variant()):
+        mi.set_variant(DEFAULT_VARIANT)
+    from .notebook import show as _show
+    return _show(scene_or_file, **kwargs)
+
+
+def show_image(image) -> None:
+    """Show what ``mi.render`` returns (or an ``mi.Bitmap``, a numpy array) inline in
+    a notebook, as sRGB; see :func:`mitvol.notebook.png_bytes`."""
+    from .notebook import show_image as _show_image
+    _show_image(image)
+
+
 def __getattr__(name):
     # The Python API's builders, importable once a variant is set (their plugins'
     # classes derive from the active variant's Mitsuba types).

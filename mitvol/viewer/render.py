@@ -93,10 +93,29 @@ class Ticket:
         self._done = threading.Event()
         self._result = None
         self._error = None
+        self._callbacks = []
+        self._lock = threading.Lock()
 
     def finish(self, result=None, error: BaseException | None = None) -> None:
-        self._result, self._error = result, error
-        self._done.set()
+        with self._lock:
+            self._result, self._error = result, error
+            self._done.set()
+            callbacks, self._callbacks = self._callbacks, []
+        for fn in callbacks:
+            fn(self)
+
+    def then(self, fn) -> None:
+        """Call ``fn(ticket)`` once it is finished (at once if it is; else in the thread
+        that finishes it): for transports that answer without a waiting thread."""
+        with self._lock:
+            if not self._done.is_set():
+                self._callbacks.append(fn)
+                return
+        fn(self)
+
+    def outcome(self):
+        """(result, error) of a finished ticket."""
+        return self._result, self._error
 
     def wait(self, timeout: float | None = None):
         if not self._done.wait(timeout):
@@ -132,21 +151,31 @@ class RenderService:
     timed with ``time.perf_counter``).
     """
 
-    def __init__(self, scene_path: str, defines: dict[str, str] | None = None,
+    def __init__(self, scene_path: str | None, defines: dict[str, str] | None = None,
                  state_path: str | None = None, transfer_factory=None,
-                 refinement: RefinementController | None = None):
+                 refinement: RefinementController | None = None, scene=None, folder: str | None = None):
+        """``scene_path``: the scene file; or None and ``scene``, a loaded ``mi.Scene``
+        (a notebook's: the viewer then drives that scene, saves images into ``folder``,
+        default the working folder, and has no scene file to save or to load anew)."""
         self.refinement = refinement if refinement is not None else RefinementController()
-        self.scene_path = os.path.abspath(scene_path)
-        self.folder = os.path.dirname(self.scene_path)
-        self.document = SceneDocument(scene_path, defines)      # messages name the path as given
-        self._given_path = scene_path
-        try:
-            self._load(self.scene_path, defines)
-        except RuntimeError as e:
-            # Mitsuba's loader speaks in RuntimeErrors, some over several lines.
-            given = "".join(f" -D {k}={v}" for k, v in (defines or {}).items())
-            raise ValueError(f"scene_path = {scene_path!r}{' with' + given if given else ''} does not load: "
-                             f"{one_line(str(e))}") from None
+        if scene is not None:
+            self.scene_path, self.document = None, None
+            self.folder = os.path.abspath(folder or os.getcwd())
+            self.scene_name = self._given_path = "the scene object"
+            self._adopt(scene)
+        else:
+            self.scene_path = os.path.abspath(scene_path)
+            self.folder = os.path.dirname(self.scene_path)
+            self.scene_name = os.path.basename(self.scene_path)
+            self.document = SceneDocument(scene_path, defines)      # messages name the path as given
+            self._given_path = scene_path
+            try:
+                self._load(self.scene_path, defines)
+            except RuntimeError as e:
+                # Mitsuba's loader speaks in RuntimeErrors, some over several lines.
+                given = "".join(f" -D {k}={v}" for k, v in (defines or {}).items())
+                raise ValueError(f"scene_path = {scene_path!r}{' with' + given if given else ''} does not load: "
+                                 f"{one_line(str(e))}") from None
         lo, hi = _volume_bbox(self.scene)
         self.extent = float(np.linalg.norm(hi - lo)) or 1.0
         self._transfer_factory = transfer_factory
@@ -172,11 +201,17 @@ class RenderService:
 
     def _load(self, path: str, defines: dict[str, str] | None) -> None:
         """Load the scene file at ``path`` and find what the viewer edits in it."""
-        self.scene = mi.load_file(path, **(defines or {}))
+        self._adopt(mi.load_file(path, **(defines or {})))
+
+    def _adopt(self, scene) -> None:
+        """Find what the viewer edits in ``scene``."""
+        if not isinstance(scene, mi.Scene) or not scene.sensors():
+            raise ValueError(f"scene = {type(scene).__name__} is invalid: expected an mi.Scene with a sensor")
+        self.scene = scene
         self.sensor = self.scene.sensors()[0]
         self.sensor_params = mi.traverse(self.sensor)
         if "to_world" not in self.sensor_params:
-            raise ValueError(f"scene {self.scene_path!r}: its sensor has no to_world: the viewer cannot move it")
+            raise ValueError(f"scene {self._given_path!r}: its sensor has no to_world: the viewer cannot move it")
         integrator = self.scene.integrator()
         if hasattr(integrator, "prepare_scene"):
             # Resolves raymarch's default step size (in place) now, not at the first
@@ -246,6 +281,26 @@ class RenderService:
             self._cond.notify()
         return ticket
 
+    def set_state(self, state: dict) -> None:
+        """Make ``state`` (validated) the current one without rendering it (a
+        notebook's code changed it; the front end renders it at its own size)."""
+        with self._cond:
+            self._check_running()
+            self.state = state
+
+    def submit_call(self, state: dict, fn) -> Ticket:
+        """Queue ``fn(self, state)`` to run in the worker, where every Mitsuba call of
+        the scene runs; never dropped. For code that reads the scene (a notebook's
+        ``view.scene``, ``view.params``, ``view.image()``)."""
+        with self._cond:
+            self._check_running()
+            self._seq += 1
+            ticket = Ticket(self._seq, "call", state, path=None)
+            ticket.fn = fn
+            self._jobs.append(ticket)
+            self._cond.notify()
+        return ticket
+
     def submit_save(self, state: dict, kind: str, path: str, overwrite: bool = False) -> Ticket:
         """Queue a save (``kind``: "image" or "scene") of ``state`` to ``path``; never
         dropped. Unless ``overwrite``, an existing ``path`` fails it with FileExistsError."""
@@ -274,6 +329,13 @@ class RenderService:
             t.finish(error=ServiceStopped("the viewer stopped before this request was rendered"))
         self._worker.join(timeout)
         self.state_file.save(self.state)      # never raises: a failure was reported once
+        if not self._worker.is_alive():
+            # The renderer is released: the scene, its parameters and the medium's
+            # arrays go with the last references to them (a notebook keeps the
+            # stopped service as long as its view object lives).
+            self.scene = self.sensor = self.sensor_params = self.integrator_params = None
+            if self.transfer is not None:
+                self.transfer.release()
 
     # ------------------------------------------------------------------ the worker
 
@@ -292,6 +354,8 @@ class RenderService:
                     result = self.render(ticket.state, ticket.preview, ticket.seq, ticket.view, ticket.level)
                     if not result.preview:
                         self.state_file.save(ticket.state)
+                elif ticket.kind == "call":
+                    result = ticket.fn(self, ticket.state)
                 else:
                     result = self._save(ticket)
                 self._good_state = ticket.state

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import ipaddress
 import os
-import re
 import secrets
 import socket
 import threading
@@ -40,17 +39,15 @@ from flask import Flask, jsonify, request, send_from_directory
 from werkzeug.exceptions import HTTPException, RequestEntityTooLarge
 from werkzeug.serving import WSGIRequestHandler, make_server
 
-from .refine import DEFAULT_BUDGET_MS, LEVELS, RefinementController
+from .api import RequestError, SaveRequest, frame_meta, state_info, submit_render
+from .refine import DEFAULT_BUDGET_MS, RefinementController
 from .render import RenderService, ServiceStopped, Superseded
-from .state import Schema, StateError, default_state_path, integer, shown_value
+from .state import StateError, default_state_path, shown_value
 
 STATIC = os.path.join(os.path.dirname(__file__), "static")
 
 #: Longest a request waits for its render before it is answered 504.
 RENDER_TIMEOUT_S = 300.0
-
-#: What a saved file may be, by extension.
-SAVE_KINDS = {".png": "image", ".exr": "image", ".xml": "scene"}
 
 #: Longest request body, in bytes: a state is a few kilobytes.
 MAX_BODY = 1 << 20
@@ -58,66 +55,11 @@ MAX_BODY = 1 << 20
 #: transfer, opacity, a point); deeper bodies are not states, and Python's json and
 #: copy would hit the interpreter's recursion limit on them.
 MAX_JSON_DEPTH = 16
-#: Longest name of each part of a saved path, in bytes: the file system allows 255,
-#: and the atomic writer's temporary name adds a prefix and a suffix to it.
-MAX_NAME_BYTES = 200
 
 #: The header that carries the session's token (the page sends it on every request).
 TOKEN_HEADER = "X-Mitvol-Token"
 #: Methods that change nothing: no Origin check.
 SAFE_METHODS = {"GET", "HEAD", "OPTIONS"}
-_CONTROL = re.compile(r"[\x00-\x1f\x7f]")
-
-
-class RequestError(Exception):
-    """A refused request: ``status``, a message for the user and, where one value is
-    at fault, the ``parameter`` that holds it."""
-
-    def __init__(self, message: str, status: int = 400, parameter: str | None = None, **fields):
-        super().__init__(message)
-        self.status = status
-        self.parameter = parameter
-        self.fields = fields
-
-
-def _path_refused(value, problem: str, expected: str, status: int = 400, **fields) -> RequestError:
-    return RequestError(f"path = {shown_value(value)} is {problem}; expected {expected}", status, "path", **fields)
-
-
-def output_path(value, folder: str, scene_path: str) -> str:
-    """The absolute path to save to, from ``value`` relative to the scene's ``folder``.
-
-    Refuses anything that would write outside that folder (``..``, absolute paths
-    elsewhere, symbolic links out of it), a missing sub-folder, an unknown
-    extension, names the file system cannot hold, a folder, and the scene file
-    itself. Whether an existing file may be replaced is the caller's decision."""
-    expected = f"a file name inside the scene's folder {folder} ending in {', '.join(SAVE_KINDS)}"
-    if not isinstance(value, str) or not value.strip() or len(value) > 1024:
-        raise _path_refused(value, "invalid", expected)
-    if _CONTROL.search(value):
-        raise _path_refused(value, "invalid: it holds a control character (a newline, a tab, NUL)", expected)
-    if any(len(part.encode("utf-8", "surrogateescape")) > MAX_NAME_BYTES for part in re.split(r"[/\\]", value)):
-        raise _path_refused(value, f"invalid: a name in it is longer than {MAX_NAME_BYTES} bytes", expected)
-    folder = os.path.realpath(folder)
-    full = os.path.realpath(os.path.join(folder, value))
-    if os.path.commonpath([folder, full]) != folder or full == folder:
-        raise _path_refused(value, "invalid: it lies outside the scene's folder", expected)
-    if os.path.isdir(full):
-        raise _path_refused(value, "invalid: it is a folder", expected)
-    if os.path.splitext(full)[1].lower() not in SAVE_KINDS:
-        raise _path_refused(value, "invalid: unknown extension", expected)
-    if not os.path.isdir(os.path.dirname(full)):
-        raise _path_refused(value, "invalid: its folder does not exist", expected)
-    if full == os.path.realpath(scene_path):
-        raise _path_refused(value, "invalid: it is the scene being viewed", "another name")
-    if os.path.lexists(full) and not os.path.isfile(full):
-        raise _path_refused(value, "invalid: it exists and is not a regular file", expected)
-    return full
-
-
-def _exists_refused(value) -> RequestError:
-    return _path_refused(value, "refused: the file exists", 'another name, or "overwrite": true to replace it',
-                         409, exists=True)
 
 
 def _json_depth(value) -> int:
@@ -131,29 +73,6 @@ def _json_depth(value) -> int:
                 break
             stack.extend((x, depth + 1) for x in (v.values() if isinstance(v, dict) else v))
     return deepest
-
-
-def render_options(data: dict) -> tuple[bool, tuple[int, int] | None, int | None]:
-    """``preview``, ``view`` and ``level`` of a render request, checked.
-
-    ``view``: the size the image is shown at, in device pixels (the page's image
-    area), within the viewer's image limits; ``level``: a refinement level to render
-    at instead of the controller's choice (benchmarks, tests, scripts)."""
-    preview = data.get("preview", False)
-    if not isinstance(preview, bool):
-        raise StateError("preview", preview, "true or false")
-    view = data.get("view")
-    if view is not None:
-        if not isinstance(view, dict) or set(view) != {"width", "height"}:
-            raise StateError("view", view, 'an object {"width": w, "height": h} (device pixels)')
-        side = integer(8, Schema.MAX_SIDE)
-        view = (side("view.width", view["width"]), side("view.height", view["height"]))
-        if view[0] * view[1] > Schema.MAX_PIXELS:
-            raise StateError("view.width × view.height", view[0] * view[1], f"at most {Schema.MAX_PIXELS} pixels")
-    level = data.get("level")
-    if level is not None:
-        level = integer(0, len(LEVELS) - 1)("level", level)
-    return preview, view, level
 
 
 def _is_loopback_host(host: str | None) -> bool:
@@ -199,12 +118,6 @@ def create_app(service: RenderService, token: str) -> Flask:
         if _json_depth(data) > MAX_JSON_DEPTH:
             raise StateError("body", raw[:100].decode("utf-8", "replace"), expected)
         return data
-
-    def merged_state(data: dict, allowed: set[str]) -> dict:
-        for key in data:
-            if key not in allowed:
-                raise RequestError(f"{key} is not a parameter of this request: expected one of {sorted(allowed)}")
-        return service.schema.validate(data.get("state", {}), service.state)
 
     @app.before_request
     def only_loopback_hosts():
@@ -273,22 +186,11 @@ def create_app(service: RenderService, token: str) -> Flask:
 
     @app.get("/api/state")
     def get_state():
-        info = {"state": service.state, "default": service.default_state,
-                "limits": service.schema.limits(),
-                "scene": os.path.basename(service.scene_path),
-                "folder": service.folder, "marches": service.marches, "extent": service.extent,
-                "refine": service.refinement.info()}
-        info["state_file"] = {"path": service.state_file.path, "error": service.state_file.error}
-        if service.transfer is not None:
-            info["transfer"] = service.transfer.info()
-        return jsonify(info)
+        return jsonify(state_info(service))
 
     @app.post("/api/render")
     def render():
-        data = body()
-        state = merged_state(data, {"state", "preview", "view", "level"})
-        preview, view, level = render_options(data)
-        ticket = service.submit_render(state, preview, view, level)
+        ticket = submit_render(service, body())
         try:
             frame = ticket.wait(RENDER_TIMEOUT_S)
         except Superseded as e:
@@ -297,46 +199,24 @@ def create_app(service: RenderService, token: str) -> Flask:
             raise RequestError(str(e), 503)
         except TimeoutError as e:
             raise RequestError(str(e), 504)
+        meta = frame_meta(frame)
         response = app.response_class(frame.png(), mimetype="image/png")
         response.headers.update({
             "Cache-Control": "no-store",
-            "X-Request": str(frame.seq),
-            "X-Render-Ms": f"{frame.render_ms:.1f}",
-            "X-Image-Size": f"{frame.width}x{frame.height}",
-            "X-Preview": "1" if frame.preview else "0",
-            "X-Level": str(frame.level),
-            "X-Spp": str(frame.plan.spp),
-            "X-Step-Size": repr(frame.plan.step_size),
-            "X-Kernels-Compiled": str(frame.compiled),
+            "X-Request": str(meta["request"]),
+            "X-Render-Ms": f"{meta['render_ms']:.1f}",
+            "X-Image-Size": meta["size"],
+            "X-Preview": "1" if meta["preview"] else "0",
+            "X-Level": str(meta["level"]),
+            "X-Spp": str(meta["spp"]),
+            "X-Step-Size": repr(meta["step"]),
+            "X-Kernels-Compiled": str(meta["compiled"]),
         })
         return response
 
     @app.post("/api/save")
     def save():
-        data = body()
-        state = merged_state(data, {"state", "path", "overwrite"})
-        value = data.get("path")
-        path = output_path(value, service.folder, service.scene_path)
-        overwrite = data.get("overwrite", False)
-        if not isinstance(overwrite, bool):
-            raise StateError("overwrite", overwrite, "true or false")
-        # Another scene or image of the folder is the user's work: replaced only when
-        # asked (the page asks the user first). Checked here for a quick answer and
-        # again by the worker just before it writes, since saves queue.
-        if not overwrite and os.path.lexists(path):
-            raise _exists_refused(value)
-        kind = SAVE_KINDS[os.path.splitext(path)[1].lower()]
-        try:
-            result = service.submit_save(state, kind, path, overwrite).wait(RENDER_TIMEOUT_S)
-        except ServiceStopped as e:
-            raise RequestError(str(e), 503)
-        except FileExistsError:
-            raise _exists_refused(value) from None
-        except OSError as e:
-            raise _path_refused(value, f"not written: {e.strerror or e}", "a folder the viewer may write to",
-                                500) from None
-        result["relative"] = os.path.relpath(path, service.folder)
-        return jsonify(result)
+        return jsonify(SaveRequest(service, body()).result(RENDER_TIMEOUT_S))
 
     @app.get("/api/values")
     def values():

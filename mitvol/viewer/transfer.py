@@ -120,7 +120,8 @@ class TransferAdapter:
     """Reads, checks and writes the transfer function of the scene's classified medium
     (the first one, if the scene has several)."""
 
-    def __init__(self, medium, shading: bool | None, previous: "TransferAdapter | None" = None):
+    def __init__(self, medium, shading: bool | None, previous: "TransferAdapter | None" = None,
+                 fixed: bool = False):
         self.medium = medium
         self.tf = medium.transfer_function
         self.kind = getattr(self.tf, "plugin", self.tf.class_name())
@@ -131,8 +132,10 @@ class TransferAdapter:
         self._applied = None
         # Fixed when the scene loads; switching them loads it anew (RenderService._reload).
         self.classification = getattr(medium, "classification", None)
-        self.classifications = (("post", "pre") if "volume.data" in self.params else ("post",)) \
-            if self.classification is not None else ()
+        # ``fixed``: no scene file to load anew (a scene object): the order stays.
+        self.classifications = (((self.classification,) if fixed else
+                                 ("post", "pre") if "volume.data" in self.params else ("post",))
+                                if self.classification is not None else ())
         self.shading = shading          # None: shading is not available
         self._histogram, self._percentiles = (previous._histogram, previous._percentiles) if previous is not None \
             else self._intensity_histogram()
@@ -227,6 +230,10 @@ class TransferAdapter:
             p["scale"] = _opaque(mi.Float(t["scale"]))
         p.update()
         self._applied = copy.deepcopy(t)
+
+    def release(self) -> None:
+        """Drop the references to the plugins (the viewer stopped)."""
+        self.medium = self.tf = self.params = None
 
     def invalidate(self) -> None:
         """Forget what was written: the next :meth:`apply` writes every parameter."""
@@ -330,6 +337,9 @@ def factory_for(service, previous: TransferAdapter | None = None, shading: bool 
     for shape in service.scene.shapes():
         medium = shape.interior_medium()
         if medium is not None and hasattr(medium, "transfer_function") and hasattr(medium.transfer_function, "opacity"):
+            if service.document is None:
+                # A scene object: nothing to load anew, so shading cannot be switched.
+                return TransferAdapter(medium, None, previous, fixed=True)
             if shading is None:
                 element = next((el for el in service.document.tree.getroot().iter("medium")
                                 if el.get("type") == "classified"), None)

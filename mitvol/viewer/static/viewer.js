@@ -421,6 +421,7 @@ export function mount(root, transport) {
     $("step").min = L.step_size[0];
     $("step").max = L.step_size[1];
     for (const el of root.querySelectorAll(".marching")) el.hidden = !view.info.marches;
+    root.querySelector("[data-save='.xml']").hidden = view.info.saves_xml === false;   // a scene object has no file
     if (view.info.transfer) {
       $("transfer").hidden = false;
       transfer.build($("transfer-controls"), view.info.transfer, () => view.state, (preview) => requestRender(preview));
