@@ -1,5 +1,6 @@
 # Set-up and the two everyday commands (see README.md):
-#   make render   renders a shipped scene to out/heterogeneous_box.png
+#   make render   renders the README's picture (the MRI and the CT-like scan through presets)
+#                 to out/first_run.png, and the three-colour transfer function to out/tf_three_colour.png
 #   make test     runs the whole test suite
 # Both install what they need on a fresh machine first (Debian's libllvm19 for
 # Dr.Jit's CPU backend, then a virtual environment with the pinned packages).
@@ -26,7 +27,8 @@ $(STAMP): pyproject.toml
 
 render: $(STAMP)
 	@mkdir -p out
-	$(BIN)/mitvol render scenes/heterogeneous_box.xml -o out/heterogeneous_box.png
+	$(BIN)/python docs/first_run.py -o out/first_run.png
+	$(BIN)/mitvol render scenes/tf_three_colour.xml -o out/tf_three_colour.png
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -21,6 +21,9 @@ DICOM                          becomes
 enhanced multi-frame           the same, per frame, from the functional groups (per-frame, else
                                shared): ``PlanePositionSequence``, ``PlaneOrientationSequence``,
                                ``PixelMeasuresSequence``, ``PixelValueTransformationSequence``
+``WindowCenter/WindowWidth``   kept in ``metadata`` (the first window of the most slices; enhanced:
+                               ``FrameVOILUTSequence``), in rescaled units: the ``ct-window`` preset's
+                               window (:func:`mitvol.transfer.presets.window_of`)
 =============================  ===================================================================
 
 LPS (DICOM's patient frame) becomes RAS by negating x and y
@@ -209,6 +212,7 @@ class _Frame:
     slope: float
     intercept: float
     thickness: float | None             # SpacingBetweenSlices, else SliceThickness (a lone slice)
+    window: tuple[float, float] | None = None   # the first (WindowCenter, WindowWidth), rescaled units
 
     @property
     def name(self) -> str:
@@ -320,6 +324,25 @@ def _thickness(ds):
         if math.isfinite(t) and t > 0:
             return t
     return None
+
+
+def _window(ds):
+    """The first ``(WindowCenter, WindowWidth)`` of ``ds`` (several windows are listed
+    in order, the first the default), or None. In rescaled units (HU for CT: the VOI
+    window applies after the rescale, PS3.3 C.11.2.1.2). A window that is not a pair of
+    numbers with a width > 0 is display advice that cannot be used, not a broken
+    volume: it is left out, and the voxels are read as ever."""
+    if ds is None:
+        return None
+
+    def first(value):           # pydicom: a DSfloat (a float) for one value, a MultiValue for several
+        return float(value if isinstance(value, (str, bytes, int, float)) else value[0])
+
+    try:
+        c, w = first(ds.get("WindowCenter")), first(ds.get("WindowWidth"))
+    except (TypeError, ValueError, IndexError):
+        return None
+    return (c, w) if math.isfinite(c) and math.isfinite(w) and w > 0 else None
 
 
 def _group(ds, per_frame, keyword):
@@ -562,7 +585,7 @@ def _file_frames(path: str, named: bool) -> list[_Frame] | None:
         spacing = _pixel_spacing(_get(ds, "PixelSpacing", where, "the spacing between rows and between "
                                       "columns, in mm", "(0028,0030)"), where)
         slope, intercept = _rescale(ds, where)
-        return [_Frame(file, 0, position, row, col, spacing, slope, intercept, _thickness(ds))]
+        return [_Frame(file, 0, position, row, col, spacing, slope, intercept, _thickness(ds), _window(ds))]
     if per_frame is not None and len(per_frame) != frames:
         raise ValueError(f"{where}: PerFrameFunctionalGroupsSequence holds {len(per_frame)} item(s), but "
                          f"NumberOfFrames = {frames}: expected one item per frame")
@@ -589,7 +612,8 @@ def _file_frames(path: str, named: bool) -> list[_Frame] | None:
         spacing = _pixel_spacing(measures.PixelSpacing, name)
         slope, intercept = _rescale(values if values is not None else ds, name)
         out.append(_Frame(file, f, position, row, col, spacing, slope, intercept,
-                          _thickness(measures) or _thickness(ds)))
+                          _thickness(measures) or _thickness(ds),
+                          _window(_group(ds, item, "FrameVOILUTSequence")) or _window(ds)))
     return out
 
 
@@ -971,7 +995,17 @@ def read(path, series=None, resample=False, progress=None) -> VolumeData:
     if geo.resample:
         data = _resampled(geo, data)
     origin, axes = _placement(geo)
-    return VolumeData(data, geo.spacing, origin, axes, source=source)
+    return VolumeData(data, geo.spacing, origin, axes, source=source, metadata=_series_window(geo.frames))
+
+
+def _series_window(frames) -> dict:
+    """``{"WindowCenter": c, "WindowWidth": w}``: the window most slices state (ties: the
+    first along the normal; slices of one series nearly always agree), or ``{}``."""
+    windows = [fr.window for fr in frames if fr.window is not None]
+    if not windows:
+        return {}
+    best = max(dict.fromkeys(windows), key=windows.count)    # dict.fromkeys: first-seen order
+    return {"WindowCenter": best[0], "WindowWidth": best[1]}
 
 
 def write(path, volume: VolumeData, progress=None) -> None:

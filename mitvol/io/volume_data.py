@@ -183,6 +183,8 @@ class VolumeData(_Placed):
     x, y and z index axes (NRRD's ``space directions`` normalised), or None for the
     world axes.
     ``source``: where it was read from, for messages.
+    ``metadata``: what else the file states that mitvol keeps, by the file's own tag
+    names (a DICOM series: ``WindowCenter``, ``WindowWidth``); empty for most formats.
 
     Placement in a scene (:mod:`mitvol.io.placement`) centres the box at the world
     origin by default and uses ``origin``/``axes`` only when asked to.
@@ -193,8 +195,10 @@ class VolumeData(_Placed):
     origin: tuple[float, float, float] | None = None
     axes: np.ndarray | None = None
     source: str = "<array>"
+    metadata: dict = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
+        object.__setattr__(self, "metadata", dict(self.metadata))    # the caller's dict stays theirs
         data = self.data
         if not isinstance(data, np.ndarray) or data.ndim not in (3, 4):
             raise ValueError(f"{self.source}: volume data must be a numpy array of shape (Z, Y, X) "

@@ -14,6 +14,7 @@ from ..io.finite import finite_tensor
 from ..shading.blinn_phong import headlight
 from ..shading.gradient import gradient
 from ..skipping import BRICK_SIZE, BrickGrid, brick_slices, dilated_brick_reduce
+from ..transfer import presets
 from .classification import CLASSIFICATIONS, normalise
 
 #: volpath needs a majorant that no sample exceeds; float32 rounding in the kernel can
@@ -83,6 +84,23 @@ class ClassifiedMedium(mi.Medium):
        - ``post``: interpolate the intensity, then classify (default); ``pre``:
          classify every voxel, then interpolate colour and extinction (grid
          volumes only).
+     * - preset
+       - |string|
+       - A named transfer function in data units (:mod:`mitvol.transfer.presets`:
+         ``ct-bone``, ``ct-soft-tissue``, ``ct-lung``, ``ct-muscle``, ``ct-angio-mip``,
+         ``ct-window``, ``mr-default``, ``mr-t1-brain``): sets the transfer function,
+         fixes the range (the data's own unless given) and sets the scale and the
+         shading the preset implies where they are not given. Refused together with a
+         ``transfer_function``. (Default: none)
+     * - window_center, window_width
+       - |float|
+       - ``ct-window`` only: the window, in the preset's units (a DICOM series'
+         ``WindowCenter``/``WindowWidth``). (Default: the data's range)
+     * - rescale_slope, rescale_intercept
+       - |float|
+       - With a preset: the preset's units of the data's values,
+         ``x = slope·v + intercept`` (DICOM's rescale: ``1, -1024`` for 12-bit CT
+         stored with an offset). (Default: 1, 0: the data is in the preset's units)
      * - shading
        - |texture|
        - Optional ``blinn_phong`` shading (see :mod:`mitvol.shading`): each sample's
@@ -152,6 +170,7 @@ class ClassifiedMedium(mi.Medium):
         self._replace_nonfinite()
 
         self.transfer_function = props.get("transfer_function", None)
+        self.preset, preset_options = self._read_preset(props)
         if self.transfer_function is None:
             self.transfer_function = mi.load_dict({"type": "piecewise", "colour": "0 1 1 1"})
         for method in ("eval_colour", "eval_extinction", "max_extinction"):
@@ -177,6 +196,8 @@ class ClassifiedMedium(mi.Medium):
         # None: follow the data's own min/max (also after the data changes)
         self._user_range = [props.get("range_min", None), props.get("range_max", None)]
         self._cached_data_range = None
+        if self.preset is not None:
+            self._apply_preset(preset_options, explicit_scale="scale" in props)
         self.range_min = mi.Float(0.0)
         self.range_max = mi.Float(1.0)
         self.majorant = mi.Float(0.0)
@@ -206,6 +227,62 @@ class ClassifiedMedium(mi.Medium):
                 continue
             raise ValueError(f'{self.plugin}: unknown nested object "{key}" ({value.class_name()}): '
                              f"expected one of {self.NESTED_OBJECTS}")
+
+    #: Properties only a preset reads (refused without one).
+    PRESET_OPTIONS = ("window_center", "window_width", "rescale_slope", "rescale_intercept")
+
+    def _read_preset(self, props):
+        """``(name or None, options)``; a preset with an explicit transfer function, or a
+        preset's option without a preset, is refused by name."""
+        options = {}
+        for key in self.PRESET_OPTIONS:
+            if key in props:
+                try:
+                    options[key] = float(props[key])
+                except (TypeError, ValueError):
+                    raise ValueError(f"{self.plugin}: {key} = {props[key]!r} is invalid: expected a number") from None
+        if "preset" not in props:
+            if options:
+                raise ValueError(f"{self.plugin}: {', '.join(options)} given without a preset: expected "
+                                 '<string name="preset" value="..."/> (these are read by presets only)')
+            return None, options
+        name = str(props["preset"])
+        presets.get(name, self.plugin)                     # an unknown name: refused now, by name
+        if self.transfer_function is not None:
+            kind = getattr(self.transfer_function, "plugin", None) or self.transfer_function.class_name()
+            raise ValueError(f'{self.plugin}: preset = "{name}" and a transfer_function ({kind}) are both '
+                             "given: expected one (the preset sets the transfer function; edit its points "
+                             "through mi.traverse after loading)")
+        window = [k for k in ("window_center", "window_width") if k in options]
+        if len(window) == 1:
+            missing = ({"window_center", "window_width"} - set(window)).pop()
+            raise ValueError(f"{self.plugin}: {window[0]} is given without {missing}: expected both "
+                             "(the window's center and width, in the preset's units)")
+        return presets.get(name).name, options
+
+    def _apply_preset(self, options, explicit_scale: bool):
+        """The preset's transfer function, range, scale and shading, where not given.
+
+        The preset's points are data values: they are converted to ``u`` once, here, for
+        the range in use, which the preset then fixes (as a given range would be), so
+        that a data edit does not move them. Its alphas are per voxel: the voxel's edge
+        is the bounding box's extent over the voxel count, the smallest of the three."""
+        lo, hi, _, _ = self._resolve_range()
+        bbox = self.volume.bbox()
+        extent = np.array(bbox.max - bbox.min, np.float64).ravel()
+        voxel = float(np.min(extent / np.maximum(np.asarray(self.voxel_resolution(), np.float64), 1.0)))
+        window = None
+        if "window_center" in options:
+            window = (options["window_center"], options["window_width"])
+        entries = presets.build(self.preset, (lo, hi), voxel,
+                                (options.get("rescale_slope", 1.0), options.get("rescale_intercept", 0.0)),
+                                window, plugin=self.plugin)
+        self.transfer_function = mi.load_dict(entries["transfer_function"])
+        self._user_range = [lo, hi]
+        if not explicit_scale:
+            self.scale = mi.Float(entries["scale"])
+        if self.shading is None and "shading" in entries:
+            self.shading = mi.load_dict(entries["shading"])
 
     def _replace_nonfinite(self):
         """Non-finite voxels of the volume's data replaced in place (see
@@ -463,7 +540,8 @@ class ClassifiedMedium(mi.Medium):
         self._update()
 
     def to_string(self):
-        return (f"ClassifiedMedium[classification={self.classification}, scale={self.scale}, "
+        preset = "" if self.preset is None else f"preset={self.preset}, "
+        return (f"ClassifiedMedium[{preset}classification={self.classification}, scale={self.scale}, "
                 f"range=[{self.range_min}, {self.range_max}], majorant={self.majorant},\n"
                 f"  volume={self.volume},\n  transfer_function={self.transfer_function},\n"
                 f"  shading={self.shading}]")

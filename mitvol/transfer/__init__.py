@@ -26,6 +26,10 @@ From Python::
                                    opacity=[(0, 0), (0.4, 0), (1, 10)])
     tf = mitvol.transfer.ColourMap("viridis", opacity=[(0, 0), (1, 4)])
 
+Presets (:mod:`mitvol.transfer.presets`): named transfer functions in data units (CT in
+Hounsfield units, MR), with the shading each implies, for the ``classified`` medium's
+``preset`` or as dictionaries (``presets.build``).
+
 Each returns the plugin object, which can be nested in a scene dictionary or
 evaluated directly (``tf.eval_colour(u)``); a bad value raises ``ValueError``.
 The plugin modules define their classes against the active variant and are
@@ -36,6 +40,8 @@ only when a function is called.
 from __future__ import annotations
 
 import numpy as np
+
+from . import presets  # noqa: F401  (numpy only: no variant needed)
 
 
 def _opacity_items(opacity, opacity_unit, unit_distance, plugin) -> dict:
