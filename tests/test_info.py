@@ -102,3 +102,16 @@ def test_errors_are_one_line(tmp_path, capsys, args, part):
     assert main(["info", *(a.replace("{tmp}", str(tmp_path)) for a in args)]) == 1
     err = capsys.readouterr().err
     assert err.startswith("mitvol: info: ") and err.count("\n") == 1 and part in err, err
+
+
+def test_info_prints_a_dicom_series_window(tmp_path):
+    from test_presets import write_windowed_series
+
+    write_windowed_series(tmp_path / "ct", "40", "400")
+    from mitvol.cli import main
+    import contextlib
+    import io as _io
+    out = _io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert main(["info", str(tmp_path / "ct")]) == 0
+    assert "window: centre 40, width 400 (from the file)" in out.getvalue()

@@ -135,6 +135,11 @@ def cmd_info(args) -> int:
             if not args.header_only:
                 volume = load(args.input, format=fmt, **options)
                 print("\n".join(describe_values(volume.data)))
+                metadata = getattr(volume, "metadata", {}) or {}
+                if "WindowCenter" in metadata and "WindowWidth" in metadata:
+                    # The scanner's own window (DICOM): what the ct-window preset takes
+                    print(f"window: centre {_number(metadata['WindowCenter'])}, width "
+                          f"{_number(metadata['WindowWidth'])} (from the file)")
     except (ValueError, TypeError, FileNotFoundError, ImportError, MemoryError) as e:
         raise SystemExit(f"mitvol info: {' '.join(str(e).split())}") from None
     finally:
