@@ -49,17 +49,16 @@ from its voxels when it was loaded) is not marched: its task returns None, which
 tree passes through (no bytes move for it). A lost worker's
 bricks are read again elsewhere from the store (Dask's lineage).
 
-The hook the marcher lacks, and what this module does instead: ``raymarch``'s
-``crop_min``/``crop_max`` cut a volume's *segment* to a box, and the march then restarts
-its lattice at the cut entry (``u_seg`` is the segment's start): a brick rendered through
-the crop box samples at other points than the whole volume does, so its image is not the
-whole image's part. Exact bricks need a ``raymarch`` option that keeps the lattice of the
-uncropped segment and only *masks* the steps whose sample lies outside a box (an
-``owner_box`` in the volume's ``[0, 1]³``, half-open ``[lo, hi)``, plus ``opacity_threshold
-= 1``), and that returns ``T`` beside ``L`` without the background. Until it exists, the
-brick march is :func:`march_brick` here, written on the same pieces as ``raymarch``
-(:func:`mitvol.integrators.segments.segments`, :func:`mitvol.compositing.step_terms`, the
-medium's ``eval_ea``).
+The marcher: ``raymarch``'s ``crop_min``/``crop_max`` cut a volume's *segment* to a box,
+and the march then restarts its lattice at the cut entry (``u_seg`` is the segment's
+start): a brick rendered through the crop box samples at other points than the whole volume
+does, so its image is not the whole image's part. Exact bricks need the uncropped lattice
+with the steps *masked* by an owner box (half-open ``[lo, hi)`` in the volume's ``[0, 1]³``),
+``opacity_threshold = 1``, and ``T`` beside ``L`` without the background: ``raymarch`` has
+since gained that as ``own_min``/``own_max``. :func:`march_brick` predates it, is written on
+the same pieces as ``raymarch`` (:func:`mitvol.integrators.segments.segments`,
+:func:`mitvol.compositing.step_terms`, the medium's ``eval_ea``), and marches only the steps
+from just before its core to just after it (an owner box walks the whole ray).
 """
 
 from __future__ import annotations
