@@ -383,14 +383,27 @@ class ClassifiedMedium(mi.Medium):
     def _shade(self, σ, c, p, ctx, active, v=None):
         """The shaded colour where ``σ > 0``, ``c`` elsewhere. A symbolic branch, so
         that packets with nothing to shade skip the gradient (six lookups on a grid):
-        measured 3x faster on a 64³ grid whose box is mostly clear."""
+        measured 3x faster on a 64³ grid whose box is mostly clear.
+
+        Not while differentiating (the replay of ``raymarch``): there a select. Dr.Jit
+        1.5 gets derivatives of width-1 variables read inside a symbolic ``if`` inside
+        a symbolic loop wrong (forward mode: multiplied, here 130x; reverse mode: zero,
+        or the process aborts with ``jit_var(r0): unknown variable!``). Reproduced
+        without Mitsuba: ``k`` of width 1 with gradients, in a loop of 3,
+        ``c = x; if x > 4: c = c * k; out += dr.forward_to(c)`` gives 12x instead of 3x.
+        """
         shaded = active & (σ > 0.0)
+        if dr.hint(dr.grad_enabled(σ, c, self.shading.coefficients()), mode="scalar"):
+            return dr.select(shaded, self._shaded_colour(σ, c, p, ctx, shaded, v), c)
         if shaded:
-            Δu = self.range_max - self.range_min
-            scheme = self.shading.gradient if v is not None else "central"
-            g = gradient(self.volume, p, shaded, scheme=scheme, value=v)
-            c = self.shading.shade(c, g / Δu, p, ctx, shaded)
+            c = self._shaded_colour(σ, c, p, ctx, shaded, v)
         return c
+
+    def _shaded_colour(self, σ, c, p, ctx, shaded, v):
+        Δu = self.range_max - self.range_min
+        scheme = self.shading.gradient if v is not None else "central"
+        g = gradient(self.volume, p, shaded, scheme=scheme, value=v)
+        return self.shading.shade(c, g / Δu, p, ctx, shaded)
 
     def voxel_resolution(self):
         return tuple(int(n) for n in self.volume.resolution())
@@ -518,11 +531,15 @@ class ClassifiedMedium(mi.Medium):
     def traverse(self, cb):
         cb.put("volume", self.volume, mi.ParamFlags.Differentiable)
         cb.put("transfer_function", self.transfer_function, mi.ParamFlags.Differentiable)
-        cb.put("scale", self.scale, mi.ParamFlags.NonDifferentiable)
+        # The kernel reads scale as a Dr.Jit value; only volpath's majorant and the
+        # skipping bricks read it in numpy, and the adjoint pass marches every step
+        cb.put("scale", self.scale, mi.ParamFlags.Differentiable)
         cb.put("range_min", self.range_min, mi.ParamFlags.NonDifferentiable)
         cb.put("range_max", self.range_max, mi.ParamFlags.NonDifferentiable)
         if self.shading is not None:
-            cb.put("shading", self.shading, mi.ParamFlags.NonDifferentiable)
+            # Mitsuba ORs an object's flags into its children's: Differentiable here
+            # lets the shading flag its own coefficients
+            cb.put("shading", self.shading, mi.ParamFlags.Differentiable)
 
     def parameters_changed(self, keys):
         # An edited range is the user's from now on, both ends as mi.traverse() shows them

@@ -141,7 +141,8 @@ class BlinnPhongShading(mi.Texture):
     a texture it refuses.
 
     All coefficients are in ``mi.traverse`` and can change between renders without
-    a new kernel.
+    a new kernel; ``k_a``, ``k_d``, ``k_s`` and ``shininess`` are differentiable
+    (``gradient_threshold`` is not: it only decides which samples are shaded).
 
     .. tabs::
 
@@ -182,9 +183,14 @@ class BlinnPhongShading(mi.Texture):
         # would compile a new kernel.
         dr.make_opaque(*[getattr(self, name) for name in self.PARAMETERS])
 
+    #: The coefficients a fit may move: the shaded colour is linear in k_a, k_d, k_s
+    #: and smooth in the shininess. The threshold only decides which samples are shaded.
+    DIFFERENTIABLE = ("k_a", "k_d", "k_s", "shininess")
+
     def traverse(self, cb):
         for name in self.PARAMETERS:
-            cb.put(name, getattr(self, name), mi.ParamFlags.NonDifferentiable)
+            flag = mi.ParamFlags.Differentiable if name in self.DIFFERENTIABLE else mi.ParamFlags.NonDifferentiable
+            cb.put(name, getattr(self, name), flag)
 
     def parameters_changed(self, keys):
         for name in self.PARAMETERS:
@@ -193,6 +199,10 @@ class BlinnPhongShading(mi.Texture):
         self._make_opaque()
 
     # ------------------------------------------------------------------ shading
+
+    def coefficients(self):
+        """``(k_a, k_d, k_s, shininess)``: the differentiable coefficients."""
+        return tuple(getattr(self, name) for name in self.DIFFERENTIABLE)
 
     def shade(self, c, gradient, p, ctx, active=True):
         """Shaded colour of samples at world points ``p`` with classified colour ``c``

@@ -114,7 +114,9 @@ class OpacityFunction:
     # ------------------------------------------------------------------ parameters
 
     def traverse(self, cb):
-        cb.put("opacity_positions", self.positions, mi.ParamFlags.NonDifferentiable)
+        # Positions are differentiable: σ(u) is piecewise linear in them too. Not across a
+        # jump (two points at one position), whose movement a sampled march cannot see.
+        cb.put("opacity_positions", self.positions, mi.ParamFlags.Differentiable)
         cb.put("opacity_values", self.values, mi.ParamFlags.Differentiable)
         cb.put("unit_distance", self.unit_distance, mi.ParamFlags.NonDifferentiable)
 

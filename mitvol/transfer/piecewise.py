@@ -71,7 +71,8 @@ class PiecewiseTransfer(TransferFunction):
 
     def traverse(self, cb):
         super().traverse(cb)
-        cb.put("colour_positions", self.colour_positions, mi.ParamFlags.NonDifferentiable)
+        # As the opacity positions: differentiable except across a jump
+        cb.put("colour_positions", self.colour_positions, mi.ParamFlags.Differentiable)
         cb.put("colour_values", self.colour_values, mi.ParamFlags.Differentiable)
 
     def parameters_changed(self, keys):

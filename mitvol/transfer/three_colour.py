@@ -105,7 +105,8 @@ class ThreeColourTransfer(TransferFunction):
         super().traverse(cb)
         for name in DEFAULTS:
             cb.put(name, getattr(self, name), mi.ParamFlags.Differentiable)
-        cb.put("mid_position", self.mid_position, mi.ParamFlags.NonDifferentiable)
+        # Differentiable: c(u) is continuous and piecewise smooth in m (for 0 < m < 1)
+        cb.put("mid_position", self.mid_position, mi.ParamFlags.Differentiable)
 
     def parameters_changed(self, keys):
         super().parameters_changed(keys)
