@@ -44,10 +44,11 @@ from .integral import EAResult, integrate
 from .lattice import grid_interpolate
 from .media import ClassifiedMedium, GridMedium, HomogeneousMedium, ImplicitMedium
 from .projections import crossing_count, first_crossing, project
+from .shading import BlinnPhong, DirectionalLight, integrate_shaded
 
 __all__ = [
     "TransferFunction", "HomogeneousMedium", "GridMedium", "ClassifiedMedium", "ImplicitMedium",
     "EAResult", "integrate", "box_chord", "grid_interpolate", "default_grid_to_world",
     "look_at", "x_fov", "perspective_rays", "pixel_rays", "gauss_pixel_offsets", "translate", "scale",
-    "project", "first_crossing", "crossing_count",
+    "project", "first_crossing", "crossing_count", "BlinnPhong", "DirectionalLight", "integrate_shaded",
 ]
