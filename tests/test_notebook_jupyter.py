@@ -7,6 +7,7 @@ same key (which would turn the cell into a raw one)."""
 
 from __future__ import annotations
 
+import json
 import os
 import secrets
 import shutil
@@ -40,7 +41,8 @@ def jupyter(tmp_path_factory):
     shutil.copytree(SCENES, root / "scenes", ignore=shutil.ignore_patterns("*.view.json"))
     nb = new_notebook(cells=[new_code_cell(SHOW), new_code_cell(CAMERA)],
                       metadata={"kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}})
-    nbformat.write(nb, root / "show.ipynb")
+    for name in ("lab", "nb7"):     # one notebook per app: none starts with the other's saved prompts
+        nbformat.write(nb, root / f"show-{name}.ipynb")
     port, token = free_port(), secrets.token_urlsafe(16)
     home = root / ".jupyter-home"
     env = dict(os.environ, JUPYTER_CONFIG_DIR=str(home / "config"), JUPYTER_DATA_DIR=str(home / "data"),
@@ -84,14 +86,36 @@ def chromium():
         b.close()
 
 
-def run_cell(pg, index: int, count: int):
-    """Run cell ``index`` and wait for its prompt to show execution ``count``."""
-    pg.locator(".jp-Notebook .jp-Cell").nth(index).locator(".jp-InputArea-editor").click()
-    pg.keyboard.press("Shift+Enter")
-    pg.wait_for_function(
-        """([i, n]) => { const c = document.querySelectorAll('.jp-Notebook .jp-Cell')[i];
-                         return c && c.querySelector('.jp-InputPrompt').textContent.includes('[' + n + ']'); }""",
-        arg=[index, count], timeout=180000)
+PROMPT = """([i, marks]) => { const c = document.querySelectorAll('.jp-Notebook .jp-Cell')[i];
+                              const p = c && c.querySelector('.jp-InputPrompt').textContent;
+                              return !!p && marks.some((m) => p.includes(m)); }"""
+
+
+def run_cell(pg, index: int, count: int, tries: int = 1):
+    """Run cell ``index`` and wait for its prompt to show execution ``count``. With
+    ``tries``, press again where the run did not start (a notebook whose kernel
+    connection is not up yet drops the key)."""
+    for attempt in range(tries):
+        pg.locator(".jp-Notebook .jp-Cell").nth(index).locator(".jp-InputArea-editor").click()
+        pg.keyboard.press("Shift+Enter")
+        try:
+            pg.wait_for_function(PROMPT, arg=[index, ["[*]", f"[{count}]"]], timeout=10000)
+            break
+        except Exception:
+            if attempt == tries - 1:
+                raise
+    pg.wait_for_function(PROMPT, arg=[index, [f"[{count}]"]], timeout=180000)
+
+
+def wait_for_kernel(base: str, token: str, name: str) -> None:
+    """Until the notebook's session has a kernel that is idle (started, not busy)."""
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        sessions = json.loads(urllib.request.urlopen(f"{base}api/sessions?token={token}").read())
+        if any(s.get("path", "").endswith(name) and s["kernel"]["execution_state"] == "idle" for s in sessions):
+            return
+        time.sleep(0.5)
+    raise TimeoutError(f"no idle kernel for {name} within 120 s")
 
 
 def kernel_camera(pg, count: int) -> str:
@@ -104,11 +128,12 @@ REFINED = """() => { const r = document.querySelector('.mitvol-widget');
                             && r.querySelector('#view').dataset.preview === '0'; }"""
 
 
-@pytest.mark.parametrize("app,path", [("JupyterLab 4", "lab/tree/show.ipynb"), ("Notebook 7", "notebooks/show.ipynb")])
+@pytest.mark.parametrize("app,path", [("JupyterLab 4", "lab/tree/show-lab.ipynb"),
+                                      ("Notebook 7", "notebooks/show-nb7.ipynb")])
 def test_mitvol_show_inline_in_jupyter(jupyter, chromium, app, path):
     base, token = jupyter
     # Each app starts the notebook's kernel anew: the kernels of the other are shut down.
-    for kernel in __import__("json").loads(urllib.request.urlopen(f"{base}api/kernels?token={token}").read()):
+    for kernel in json.loads(urllib.request.urlopen(f"{base}api/kernels?token={token}").read()):
         req = urllib.request.Request(f"{base}api/kernels/{kernel['id']}?token={token}", method="DELETE")
         urllib.request.urlopen(req).read()
     context = chromium.new_context(viewport={"width": 1280, "height": 900})
@@ -118,7 +143,8 @@ def test_mitvol_show_inline_in_jupyter(jupyter, chromium, app, path):
     try:
         pg.goto(f"{base}{path}?token={token}")
         pg.wait_for_selector(".jp-Notebook .jp-Cell .jp-InputArea-editor", timeout=120000)
-        run_cell(pg, 0, 1)
+        wait_for_kernel(base, token, path.rsplit("/", 1)[1])
+        run_cell(pg, 0, 1, tries=6)
         pg.wait_for_function(REFINED, timeout=180000)
         frame = pg.locator(".mitvol-widget #frame").bounding_box()
         w, h = map(int, pg.get_attribute(".mitvol-widget #frame", "data-view-size").split("x"))
