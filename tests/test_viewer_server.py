@@ -640,6 +640,8 @@ def run_view(*args):
     (["{scene}", "-D", "res=0"], "its film is 0×0 pixels at 4 samples per pixel (check its -D values); "
                                  "expected at least one pixel a side"),
     (["{scene}", "--variant", "scalar_rgb"], "--variant 'scalar_rgb' is invalid: expected a JIT variant"),
+    (["{scene}", "--budget-ms", "0"], "mitvol: view: --budget-ms 0 is invalid: expected a positive number of "
+                                      "milliseconds"),
 ])
 def test_command_line_view_refuses_bad_input_in_one_line(scenes, args, message):
     readme = os.path.join(os.path.dirname(scenes), "README.md")

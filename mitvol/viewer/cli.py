@@ -5,6 +5,7 @@ Kept apart from the server so that ``mitvol render`` does not import Flask.
 
 from __future__ import annotations
 
+import math
 import os
 
 
@@ -50,6 +51,9 @@ def cmd_view(args) -> int:
         except Exception as e:
             reason = " ".join(str(e).split())
             raise SystemExit(f"mitvol view: --variant {args.variant!r} is not available: {reason}")
+    if args.budget_ms is not None and not (math.isfinite(args.budget_ms) and args.budget_ms > 0):
+        raise SystemExit(f"mitvol view: --budget-ms {args.budget_ms:g} is invalid: expected a positive number "
+                         "of milliseconds")
     state = False if args.no_state else (args.state or True)
     try:
         extra = {} if args.budget_ms is None else {"budget_ms": args.budget_ms}
