@@ -5,7 +5,7 @@ From the command line::
 
     mitvol view scenes/heterogeneous_box.xml
 
-From a script or a notebook::
+From a script::
 
     import mitvol.viewer
     viewer = mitvol.viewer.serve("scenes/heterogeneous_box.xml", block=False)
@@ -17,10 +17,17 @@ The server answers API requests only with this session's token (in the URL it
 prints; scripts send it as the ``X-Mitvol-Token`` header) and refuses
 state-changing requests from another page's ``Origin``.
 
-Modules: :mod:`.server` (the Flask application and :class:`Viewer`), :mod:`.render`
-(the render worker: newest request wins), :mod:`.state` (validation and the state
-file), :mod:`.scenexml` (saving the scene as XML), :mod:`.camera`, :mod:`.transfer`
-(the transfer function's part of the state), ``static/`` (the page).
+In a notebook, ``mitvol.show(scene_or_file)`` shows the same viewer inline over
+Jupyter's comm channel (:mod:`.widget`).
+
+Modules: :mod:`.server` (the Flask application and :class:`Viewer`), :mod:`.widget`
+(the notebook widget and its ``View``), :mod:`.api` (the requests both answer),
+:mod:`.render` (the render worker: newest request wins), :mod:`.refine` (progressive
+refinement: levels and the frame-time controller), :mod:`.state` (validation and the
+state file), :mod:`.scenexml` (saving the scene as XML), :mod:`.camera`,
+:mod:`.transfer` (the transfer function's part of the state), :mod:`.assets` (the
+front end as one module for the widget), ``static/`` (the front end: ``viewer.js``
+and what it imports; ``page.js`` over HTTP, ``widget.js`` over the comm channel).
 """
 
 from __future__ import annotations
