@@ -35,3 +35,15 @@ def new_kernels(kernels):
     ``cache_disk``: a kernel a parameter change should not need, whoever compiled it)."""
     import drjit as dr
     return [k for k in kernels if k["type"] == dr.KernelType.JIT and (not k["cache_hit"] or k["cache_disk"])]
+
+
+@pytest.fixture(scope="module")
+def chromium():
+    """Debian's Chromium driven by Playwright, headless, one per test module."""
+    from playwright.sync_api import sync_playwright
+
+    from viewer_tools import launch_chromium
+    with sync_playwright() as p:
+        browser = launch_chromium(p)
+        yield browser
+        browser.close()

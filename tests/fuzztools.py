@@ -251,7 +251,7 @@ class Built:
 
 
 def build(case: Case) -> Built:
-    from mitvol.media.classified import classified_volume
+    from mitvol.io.scene_dict import classified_volume
     from mitvol.transfer import Piecewise
 
     box32 = box_matrix(case.box)

@@ -19,7 +19,7 @@ import time
 import mitsuba as mi
 import numpy as np
 import pytest
-from viewer_tools import copy_scenes, launch_chromium, shown_image, srgb8
+from viewer_tools import copy_scenes, shown_image, srgb8
 
 from mitvol.viewer.assets import widget_css, widget_esm
 from mitvol.viewer.widget import View, ViewerWidget, handle_message, show
@@ -92,13 +92,6 @@ def scenes(tmp_path_factory):
     return copy_scenes(tmp_path_factory.mktemp("frontend"))
 
 
-@pytest.fixture(scope="module")
-def chromium():
-    from playwright.sync_api import sync_playwright
-    with sync_playwright() as p:
-        b = launch_chromium(p)
-        yield b
-        b.close()
 
 
 @pytest.fixture

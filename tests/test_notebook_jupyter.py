@@ -20,7 +20,7 @@ import urllib.request
 import nbformat
 import pytest
 from nbformat.v4 import new_code_cell, new_notebook
-from viewer_tools import SCENES, launch_chromium, shown_image
+from viewer_tools import SCENES, shown_image
 
 SHOW = ('import mitsuba as mi\nmi.set_variant("llvm_ad_rgb")\nimport mitvol\n'
         'view = mitvol.show("scenes/marschner_lobb.xml", defines={"res": "48"}, height=380)')
@@ -77,13 +77,6 @@ def jupyter(tmp_path_factory):
         log.close()
 
 
-@pytest.fixture(scope="module")
-def chromium():
-    from playwright.sync_api import sync_playwright
-    with sync_playwright() as p:
-        b = launch_chromium(p)
-        yield b
-        b.close()
 
 
 PROMPT = """([i, marks]) => { const c = document.querySelectorAll('.jp-Notebook .jp-Cell')[i];

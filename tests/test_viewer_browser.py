@@ -14,7 +14,7 @@ import time
 import mitsuba as mi
 import numpy as np
 import pytest
-from viewer_tools import api, copy_scenes, launch_chromium, shown_image, srgb8
+from viewer_tools import api, copy_scenes, shown_image, srgb8
 
 import mitvol.viewer
 from mitvol.viewer.refine import LEVELS
@@ -37,13 +37,6 @@ def viewer(scenes):
     v.stop()
 
 
-@pytest.fixture(scope="module")
-def chromium():
-    from playwright.sync_api import sync_playwright
-    with sync_playwright() as p:
-        b = launch_chromium(p)
-        yield b
-        b.close()
 
 
 @pytest.fixture(scope="module")

@@ -565,7 +565,3 @@ class ClassifiedMedium(mi.Medium):
 
 
 mi.register_medium("classified", lambda props: ClassifiedMedium(props))
-
-
-# The scene builder moved to mitvol.io.scene_dict; kept importable from here until callers move.
-from ..io.scene_dict import classified_volume  # noqa: E402,F401
