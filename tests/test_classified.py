@@ -286,6 +286,28 @@ def test_volpath_transmittance_agrees_within_monte_carlo_error():
     assert abs(chi2.mean() - 1.0) < 5.0 * math.sqrt(2.0 / moderate.sum()), f"chi2/N = {chi2.mean():.3f}"
 
 
+def test_a_medium_whose_constructor_raised_leaves_volpath_as_it_was():
+    """``super().__init__`` registers the medium with Dr.Jit before its parameters are
+    checked, and volpath's vcall over media traces every registered medium: one whose
+    constructor raised, still referenced by the traceback kept here, must not break
+    (or change) a later volpath render of another medium."""
+    volume = classified_volume(np.linspace(0, 200, 5 ** 3).reshape(5, 5, 5).astype(np.uint8),
+                               transfer.Piecewise(colour=[(0.0, (0.0, 0.0, 0.0))],
+                                                  opacity=[(0.0, 0.0), (1.0, 3.0)]), to_world=BOX)
+    vp = scene(volume, perspective(res=8, sampler="independent", spp=4),
+               integrator={"type": "volpath", "max_depth": 64}, background=(1, 1, 1))
+    before = rgb(mi.render(vp, seed=3))
+    p = mi.Properties("classified")
+    p["volume"] = mi.load_dict(medium_dict()["volume"])
+    p["classification"] = "both"
+    from mitvol.media.classified import ClassifiedMedium
+    with pytest.raises(ValueError, match='classification = "both" is invalid') as failed:
+        ClassifiedMedium(p)
+    after = rgb(mi.render(vp, seed=3))
+    assert failed.value is not None                  # the half-built medium is alive until here
+    assert before.min() < 0.9 and np.array_equal(before, after)
+
+
 # ---------------------------------------------------------------------- editing between renders
 
 

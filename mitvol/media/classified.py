@@ -155,6 +155,12 @@ class ClassifiedMedium(mi.Medium):
             </medium>
     """
 
+    #: False until the constructor has finished. ``super().__init__`` registers the
+    #: medium with Dr.Jit, and every later vcall over media (``volpath``'s) traces every
+    #: registered medium, so one whose constructor raised, still alive in a traceback,
+    #: must trace as an empty medium rather than fail on attributes it never got.
+    _constructed = False
+
     def __init__(self, props: mi.Properties):
         super().__init__(props)
         self.plugin = props.plugin_name() or "classified"
@@ -210,6 +216,7 @@ class ClassifiedMedium(mi.Medium):
         self.m_is_homogeneous = False
         self.m_has_spectral_extinction = False
         self._update()
+        self._constructed = True
 
     # ------------------------------------------------------------------ set-up at the edges
 
@@ -515,14 +522,21 @@ class ClassifiedMedium(mi.Medium):
     # ------------------------------------------------------------------ Mitsuba medium interface
 
     def get_majorant(self, mei, active=True):
+        if not self._constructed:                   # see _constructed: an empty medium
+            return mi.UnpolarizedSpectrum(0.0)
         return mi.UnpolarizedSpectrum(self.majorant)
 
     def get_scattering_coefficients(self, mei, active=True):
+        if not self._constructed:
+            zero = mi.UnpolarizedSpectrum(0.0)
+            return zero, zero, zero
         σt = mi.UnpolarizedSpectrum(self.extinction(mei.p, active))
         σn = mi.UnpolarizedSpectrum(self.majorant) - σt
         return mi.UnpolarizedSpectrum(0.0), σn, σt
 
     def intersect_aabb(self, ray):
+        if not self._constructed:
+            return mi.Bool(False), mi.Float(dr.inf), mi.Float(-dr.inf)
         bbox = self.volume.bbox()
         return mi.BoundingBox3f(bbox.min, bbox.max).ray_intersect(ray)
 
