@@ -36,8 +36,10 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..integrators.raymarch import RayMarchIntegrator
 from ..io.images import write_image_atomic
 from .camera import camera_from_sensor, look_at_transform
+from .modes import ModeAdapter
 from .refine import LEVELS, Plan, RefinementController, level_plan
 from .scenexml import SceneDocument
 from .state import Schema, StateFile
@@ -61,7 +63,7 @@ class Frame:
         self.preview = plan.preview
         self.level = plan.level
         self.render_ms = render_ms
-        self.compiled = compiled      # JIT kernels compiled (not found in Dr.Jit's cache)
+        self.compiled = compiled      # JIT kernels new to the process (compiled, or from the disk cache)
 
     @property
     def height(self) -> int:
@@ -178,13 +180,18 @@ class RenderService:
                                  f"{one_line(str(e))}") from None
         lo, hi = _volume_bbox(self.scene)
         self.extent = float(np.linalg.norm(hi - lo)) or 1.0
+        self.center = 0.5 * (lo + hi)
         self._transfer_factory = transfer_factory
         self.transfer = transfer_factory(self) if transfer_factory is not None else None
-        # Through self: a structural change replaces the adapter (see _reload).
+        self.modes = ModeAdapter(self) if self.raymarches else None
+        # Through self: a structural change replaces the adapters (see _reload).
         sections = {"transfer": lambda patch, base: self.transfer.validate(patch, base)} \
             if self.transfer is not None else {}
+        if self.modes is not None:
+            sections["mode"] = lambda patch, base: self.modes.validate_mode(patch, base)
+            sections["clip"] = lambda patch, base: self.modes.validate_clip(patch, base)
         self.schema = Schema(self.extent, sections)
-        self.default_state = self._scene_state(0.5 * (lo + hi))
+        self.default_state = self._scene_state(self.center)
         self.state_file = StateFile(state_path)
         self.state = self.state_file.load(self.schema, self.default_state)
         self._good_state = self.state
@@ -219,18 +226,39 @@ class RenderService:
             integrator.prepare_scene(self.scene)
         self.integrator_params = mi.traverse(integrator)
         self.marches = "step_size" in self.integrator_params
+        # raymarch's modes and cuts (other integrators have neither). By name: mitvol
+        # reloads its plugin modules when the variant changes, which makes new classes.
+        self.raymarches = (type(integrator).__module__, type(integrator).__name__) == \
+            (RayMarchIntegrator.__module__, RayMarchIntegrator.__name__)
 
     def _reload(self, state: dict) -> None:
         """Load the scene anew as ``state`` describes it: for what is fixed when a
-        scene loads (the classification order, shading). Compiles new kernels (once
-        per combination: Dr.Jit's cache keeps them)."""
+        scene loads (the classification order, shading, the mode, which cuts exist).
+        Compiles new kernels (once per combination: Dr.Jit's cache keeps them)."""
         with tempfile.TemporaryDirectory(prefix="mitvol-view-") as tmp:
             path = os.path.join(tmp, os.path.basename(self.scene_path))
-            self.document.write_scene(path, state["camera"], state["render"],
-                                      lambda root: self.transfer.edit_xml(root, state["transfer"]))
+            self.document.write_scene(path, state["camera"], state["render"], self._xml_edit(state, viewer=True))
             self._load(path, None)
-        self.transfer = self._transfer_factory(self, previous=self.transfer,
-                                               shading=state["transfer"].get("shading"))
+        if self.transfer is not None:
+            self.transfer = self._transfer_factory(self, previous=self.transfer,
+                                                   shading=state["transfer"].get("shading"))
+        if self.modes is not None:
+            self.modes = ModeAdapter(self, previous=self.modes)
+
+    def _xml_edit(self, state: dict, viewer: bool):
+        """The edit of the scene document for ``state``: the transfer function, the mode
+        and the cuts (``viewer``: the viewer's own copy, see :mod:`.modes`)."""
+        def edit(root):
+            if self.transfer is not None:
+                self.transfer.edit_xml(root, state["transfer"])
+            if self.modes is not None:
+                self.modes.edit_xml(root, state, viewer)
+        return edit
+
+    def _structure(self, state: dict | None = None) -> tuple:
+        """What of ``state`` (default: the loaded scene) is fixed when the scene loads."""
+        return (None if self.transfer is None else self.transfer.structure(state and state["transfer"]),
+                None if self.modes is None else self.modes.structure(state))
 
     # ------------------------------------------------------------------ the scene's own state
 
@@ -259,6 +287,8 @@ class RenderService:
         }
         if self.transfer is not None:
             state["transfer"] = self.transfer.default_state()
+        if self.modes is not None:
+            state.update(self.modes.default_state())
         return self.schema.validate({}, state)
 
     # ------------------------------------------------------------------ requests (any thread)
@@ -334,6 +364,7 @@ class RenderService:
             # arrays go with the last references to them (a notebook keeps the
             # stopped service as long as its view object lives).
             self.scene = self.sensor = self.sensor_params = self.integrator_params = None
+            self.modes = None
             if self.transfer is not None:
                 self.transfer.release()
 
@@ -373,6 +404,8 @@ class RenderService:
                 self.state = self._good_state
         if self.transfer is not None:
             self.transfer.invalidate()
+        if self.modes is not None:
+            self.modes.invalidate()
 
     def render(self, state: dict, preview: bool = False, seq: int = 0, view: tuple[int, int] | None = None,
                level: int | None = None) -> Frame:
@@ -389,7 +422,10 @@ class RenderService:
                 dr.eval(image)
                 dr.sync_thread()
             history = dr.kernel_history()
-        compiled = sum(1 for k in history if k["type"] == dr.KernelType.JIT and not k["cache_hit"])
+        # Kernels new to the process: compiled, or loaded from Dr.Jit's disk cache (a
+        # kernel an edit should not need, whichever process compiled it first).
+        compiled = sum(1 for k in history if k["type"] == dr.KernelType.JIT
+                       and (not k["cache_hit"] or k["cache_disk"]))
         self.refinement.record(key, plan, timed.ms, compiled)
         self.stats["renders"] += 1
         self.stats["compiled"] += compiled
@@ -419,7 +455,7 @@ class RenderService:
 
     def apply(self, state: dict, plan: Plan) -> None:
         """Write ``state`` into the scene's parameters, as opaque values, for the frame ``plan``."""
-        if self.transfer is not None and self.transfer.structure(state["transfer"]) != self.transfer.structure():
+        if self.document is not None and self._structure(state) != self._structure():
             self._reload(state)
         cam = state["camera"]
         p = self.sensor_params
@@ -438,6 +474,8 @@ class RenderService:
             q.update()
         if self.transfer is not None:
             self.transfer.apply(state["transfer"])
+        if self.modes is not None:
+            self.modes.apply(state)
 
     def _save(self, ticket: Ticket) -> dict:
         state, path = ticket.state, ticket.path
@@ -450,8 +488,7 @@ class RenderService:
             write_image_atomic(self.sensor.film().bitmap(), path)
             result = {"path": path, "width": frame.width, "height": frame.height}
         else:
-            edit = None if self.transfer is None else (lambda root: self.transfer.edit_xml(root, state["transfer"]))
-            self.document.write_scene(path, state["camera"], state["render"], edit)
+            self.document.write_scene(path, state["camera"], state["render"], self._xml_edit(state, viewer=False))
             result = {"path": path}
         self.stats["saves"] += 1
         self.state_file.save(state)
@@ -472,4 +509,6 @@ class RenderService:
                                  "jitter": bool(dr.slice(self.integrator_params["jitter"]))}
         if self.transfer is not None:
             out["transfer"] = self.transfer.values()
+        if self.modes is not None:
+            out["modes"] = self.modes.values()
         return out
