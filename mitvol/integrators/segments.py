@@ -75,6 +75,8 @@ class Volume:
             extent = np.array(bb.max - bb.min, np.float64).ravel()
             self.diagonal = float(np.linalg.norm(extent))
         self.bricks = medium.brick_grid(to_world) if skip and to_world is not None else None
+        # Where the medium's grid fills the box, the medium may read its voxels itself
+        self.to_grid = medium.grid_frame(to_world) if to_world is not None else None
         self.grey = medium.grey
         res = medium.voxel_resolution()
         self.default_step = (math.inf if res is None else
@@ -280,8 +282,8 @@ def step_end(u, u_seg, k, Δt, u_end, u0s, u1s):
     return u_b, u_event, in_any
 
 
-def _sample(medium, p, ctx, active, grey):
-    σ, c = medium.eval_ea(p, ctx, active)
+def _sample(volume, p, ctx, active, grey):
+    σ, c = volume.medium.eval_ea(p, ctx.in_grid(volume.to_grid), active)
     return (mi.Float(σ) if grey else mi.Spectrum(σ)), colour_to_spectrum(c)
 
 
@@ -290,13 +292,13 @@ def sample_media(volumes, u0s, u1s, p, u, ctx, active, grey):
     extinctions add, the colours mix weighted by extinction. With ``grey`` the
     extinction is one ``Float`` for all channels."""
     if len(volumes) == 1:
-        σ, c = _sample(volumes[0].medium, p, ctx, active, grey)
+        σ, c = _sample(volumes[0], p, ctx, active, grey)
         return dr.select(active, σ, 0.0), c
     σ = mi.Float(0.0) if grey else mi.Spectrum(0.0)
     σc = mi.Spectrum(0.0)
     for v, u0, u1 in zip(volumes, u0s, u1s):
         inside = active & (u0 <= u) & (u < u1)
-        σ_v, c_v = _sample(v.medium, p, ctx, inside, grey)
+        σ_v, c_v = _sample(v, p, ctx, inside, grey)
         σ_v = dr.select(inside, σ_v, 0.0)
         σ += σ_v
         σc += σ_v * c_v

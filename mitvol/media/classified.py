@@ -12,7 +12,7 @@ import numpy as np
 from ..geometry import grid_follows_box
 from ..io.finite import finite_tensor
 from ..shading.blinn_phong import headlight
-from ..shading.gradient import gradient
+from ..shading.gradient import box_to_index, gradient, grid_gradient
 from ..skipping import BRICK_SIZE, BrickGrid, brick_slices, dilated_brick_reduce
 from ..transfer import presets
 from .classification import CLASSIFICATIONS, normalise
@@ -211,6 +211,7 @@ class ClassifiedMedium(mi.Medium):
         self._bricks = {}                   # box to_world bytes -> BrickGrid or None, until an update
         self._ranges = None                 # (data version, brick min, brick max)
         self._fills = {}                    # box to_world bytes -> whether the grid fills that box
+        self._frames = {}                   # (box to_world bytes, resolution) -> grid_frame
         self.order = CLASSIFICATIONS[self.classification](self)
 
         self.m_is_homogeneous = False
@@ -409,7 +410,12 @@ class ClassifiedMedium(mi.Medium):
     def _shaded_colour(self, σ, c, p, ctx, shaded, v):
         Δu = self.range_max - self.range_min
         scheme = self.shading.gradient if v is not None else "central"
-        g = gradient(self.volume, p, shaded, scheme=scheme, value=v)
+        if ctx.to_grid is not None and scheme == "central":
+            # The same central differences, from the 27 voxels around p read once
+            data = mi.traverse(self.volume)["data"]
+            g = grid_gradient(data.array, self.voxel_resolution(), ctx.to_grid, p, shaded)
+        else:
+            g = gradient(self.volume, p, shaded, scheme=scheme, value=v)
         return self.shading.shade(c, g / Δu, p, ctx, shaded)
 
     def voxel_resolution(self):
@@ -438,6 +444,18 @@ class ClassifiedMedium(mi.Medium):
                 occupied = self.order.occupancy()
             self._bricks[key] = BrickGrid(occupied, shape)
         return self._bricks[key]
+
+    def grid_frame(self, box_to_world):
+        """World → voxel coordinates of the grid, where it fills the box (its placement
+        is fixed: one opaque matrix per box, so that moving the box compiles nothing)."""
+        if not self._fills_box(box_to_world):
+            return None
+        res = self.voxel_resolution()                 # a data edit may change it, not the placement
+        key = (np.asarray(box_to_world, np.float64).tobytes(), res)
+        if key not in self._frames:
+            self._frames[key] = mi.Matrix4f(box_to_index(box_to_world, res).astype(np.float32))
+            dr.make_opaque(self._frames[key])
+        return self._frames[key]
 
     def _fills_box(self, box_to_world) -> bool:
         """Whether the grid's voxels fill the box (its placement is fixed: checked once)."""

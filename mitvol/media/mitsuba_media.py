@@ -166,6 +166,9 @@ class MitsubaMedium:
     def segment_table(self):
         return None                              # linear in its value: no breakpoints
 
+    def grid_frame(self, box_to_world):
+        return None                              # sampled through Mitsuba's lookups only
+
     def read_brick(self, index, halo: int = 1):
         if self.volume is None:
             return None

@@ -42,6 +42,10 @@ member                          what
 ``segment_table()``             the classification at its breakpoints as Dr.Jit arrays
                                 ``(s, σ, c)`` (a jump: the breakpoint twice), or None for a
                                 medium linear in its value
+``grid_frame(box_to_world)``    the map (``Matrix4f``, opaque) from world points to voxel
+                                coordinates of the medium's grid where the grid fills the
+                                box, else None: the marcher hands it back in ``ctx.to_grid``
+                                while sampling that box, so the medium may read voxels itself
 ``read_brick(index, halo)``     numpy voxels of brick ``index = (bz, by, bx)`` of
                                 ``BRICK_SIZE³`` with ``halo`` voxels around it (clamped to
                                 the grid), the raw data: a piece for distributed rendering
@@ -62,15 +66,23 @@ class EAContext:
 
     ``wo``: unit direction from the sample towards the ray origin (the viewer);
     ``wavelengths``: the ray's wavelengths; ``scene``: the scene being rendered;
-    ``lights``: the scene's lights as prepared once per render by the integrator.
+    ``lights``: the scene's lights as prepared once per render by the integrator;
+    ``to_grid``: the medium's own ``grid_frame`` for the box being sampled, or None.
     Built at trace time: a medium that ignores it compiles to the same kernel.
     """
 
-    def __init__(self, wo, wavelengths, scene=None, lights=None):
+    def __init__(self, wo, wavelengths, scene=None, lights=None, to_grid=None):
         self.wo = wo
         self.wavelengths = wavelengths
         self.scene = scene
         self.lights = lights
+        self.to_grid = to_grid
+
+    def in_grid(self, to_grid) -> "EAContext":
+        """The same context while sampling a volume whose grid frame is ``to_grid``."""
+        if to_grid is self.to_grid:
+            return self
+        return EAContext(self.wo, self.wavelengths, self.scene, self.lights, to_grid)
 
 
 @runtime_checkable
@@ -103,6 +115,8 @@ class EAMedium(Protocol):
     def classify_value(self, s, active=True): ...
 
     def segment_table(self): ...
+
+    def grid_frame(self, box_to_world): ...
 
     def read_brick(self, index, halo: int = 1): ...
 
