@@ -491,6 +491,55 @@ def test_shading_checkbox(cpage, classified):
     np.testing.assert_array_equal(shown_image(cpage), before)
 
 
+def test_mode_crop_and_plane_controls_change_the_image_and_the_state(cpage, classified, scenes):
+    before = shown_image(cpage)
+    n = shown_request(cpage)
+    assert cpage.is_hidden("#mode-window")                     # composite: no window
+    cpage.select_option("#mode", "mip")
+    n = wait_idle(cpage, n)
+    assert cpage.evaluate("window.viewerState().mode.name") == "mip"
+    assert server_values(classified)["modes"]["mode"] == "mip"
+    assert cpage.is_visible("#mode-window") and cpage.is_hidden("#mode-iso")
+    mip = shown_image(cpage)
+    assert not np.array_equal(mip, before)
+    cpage.fill("#crop-max-x", "0.5")                           # typed: the refined frame follows
+    cpage.press("#crop-max-x", "Enter")
+    n = wait_idle(cpage, n)
+    assert cpage.evaluate("window.viewerState().clip.crop_max") == [0.5, 1, 1]
+    assert server_values(classified)["modes"]["crop_max"] == [0.5, 1.0, 1.0]
+    cropped = shown_image(cpage)
+    assert not np.array_equal(cropped, mip)
+    # min >= max is refused by name, and the page goes back to what the server accepted
+    cpage.fill("#crop-min-x", "0.7")
+    cpage.press("#crop-min-x", "Enter")
+    cpage.wait_for_selector("#error:not([hidden])")
+    assert "clip.crop_min = [0.7, 0.0, 0.0] is invalid: expected clip.crop_min < clip.crop_max" \
+        in cpage.text_content("#error")
+    assert cpage.input_value("#crop-min-x") == "0"
+    assert cpage.evaluate("window.viewerState().clip.crop_min") == [0, 0, 0]
+    cpage.check("#plane")
+    n = wait_idle(cpage, n)
+    assert server_values(classified)["modes"]["plane_normal"] == [1.0, 0.0, 0.0]
+    assert not np.array_equal(shown_image(cpage), cropped)
+    cpage.click("#plane-flip")
+    n = wait_idle(cpage, n)
+    assert server_values(classified)["modes"]["plane_normal"] == [-1.0, 0.0, 0.0]
+    cpage.click("#size-view")                                   # the view is the saved image
+    n = wait_idle(cpage, n)
+    shown = shown_image(cpage)
+    cpage.fill("#save-name", "ml-cut")
+    cpage.click("[data-save='.xml']")
+    cpage.wait_for_function("document.getElementById('save-result').textContent.startsWith('saved')")
+    saved = mi.render(mi.load_file(os.path.join(scenes, "ml-cut.xml")))
+    np.testing.assert_array_equal(srgb8(saved), shown)
+    cpage.uncheck("#plane")                                     # back as it was, for the other tests
+    cpage.click("#crop-reset")
+    cpage.select_option("#mode", "composite")
+    cpage.click("#size-scene")
+    wait_idle(cpage, n)
+    np.testing.assert_array_equal(shown_image(cpage), before)
+
+
 # ---------------------------------------------------------------------- the view fills the window
 
 @pytest.mark.parametrize("window,ratio", [((760, 460), 1), ((560, 400), 2)], ids=["760x460", "560x400@2x"])

@@ -122,6 +122,8 @@ def state_info(service: RenderService) -> dict:
     info["state_file"] = {"path": service.state_file.path, "error": service.state_file.error}
     if service.transfer is not None:
         info["transfer"] = service.transfer.info()
+    if service.modes is not None:
+        info["modes"] = service.modes.info()
     return info
 
 

@@ -20,6 +20,7 @@
 //   render(body) -> {status: 200, meta, blob} | {status, error}   (409: superseded)
 //   save(body)   -> {status, json}
 import { Camera } from "./camera.js";
+import { createModes } from "./modes.js";
 import { createTransfer } from "./transfer.js";
 
 const MARKUP = `
@@ -42,6 +43,14 @@ const MARKUP = `
     <fieldset id="transfer" hidden>
       <legend>Transfer function</legend>
       <div id="transfer-controls"></div>
+    </fieldset>
+    <fieldset id="modes" hidden>
+      <legend>Mode</legend>
+      <div id="mode-controls"></div>
+    </fieldset>
+    <fieldset id="cuts" hidden>
+      <legend>Crop and clip</legend>
+      <div id="cut-controls"></div>
     </fieldset>
     <fieldset>
       <legend>Rendering</legend>
@@ -107,6 +116,7 @@ export function mount(root, transport) {
     objectUrl: null,
   };
   const transfer = createTransfer(root);
+  const modes = createModes(root);
 
   // ---------------------------------------------------------------- requests
 
@@ -220,6 +230,7 @@ export function mount(root, transport) {
     $("step-slider").value = stepScale.toSlider(r.step_size);
     $("jitter").checked = r.jitter;
     if (view.state.transfer && view.info.transfer) transfer.sync(view.state.transfer);
+    if (view.state.mode && view.info.modes) modes.sync();
     drawSaveFrame();
   }
 
@@ -425,6 +436,13 @@ export function mount(root, transport) {
     if (view.info.transfer) {
       $("transfer").hidden = false;
       transfer.build($("transfer-controls"), view.info.transfer, () => view.state, (preview) => requestRender(preview));
+    }
+    if (view.info.modes) {
+      $("modes").hidden = false;
+      $("cuts").hidden = false;
+      modes.build($("mode-controls"), $("cut-controls"), view.info.modes, () => view.state,
+                  (preview) => requestRender(preview));
+      $("cuts").hidden = $("cut-controls").hidden;
     }
     syncInputs();
     bindInputs();
