@@ -43,6 +43,7 @@ from mitvol.volumes.procedural import ct_like, marschner_lobb  # noqa: E402
 
 from benchmarks.common import machine  # noqa: E402
 from benchmarks.common.timing import time_frame, time_render  # noqa: E402
+from benchmarks.common.width import force_vector_width, vector_width  # noqa: E402
 from benchmarks.peer.peer import AMBIENT, DIFFUSE, N, SHININESS, SPECULAR  # noqa: E402
 from benchmarks.peer.peer_mitvol import peer_scene  # noqa: E402
 
@@ -81,6 +82,23 @@ def compare_with_vtk(data, shaded: bool, runs: int, res: int, gradient: str = "c
             "first_frame_s": first["wall_s"], "mean_abs_diff": float(diff.mean()),
             "rmse": float(np.sqrt((diff**2).mean())), "p99_abs_diff": float(np.quantile(diff, 0.99)),
             "image": image, "vtk_image": ref}
+
+
+def compare_all(data, runs, res) -> list[dict]:
+    """The peer comparison: unshaded, shaded with central and with forward differences."""
+    return [compare_with_vtk(data, False, runs, res),
+            compare_with_vtk(data, True, runs, res, "central"),
+            compare_with_vtk(data, True, runs, res, "forward")]
+
+
+def compare_at_width(width: int, quick: bool) -> dict:
+    """The peer comparison in a fresh process whose kernels are ``width`` lanes wide
+    (:mod:`benchmarks.common.width`): a process compiles for one target."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "peer.json")
+        subprocess.run([sys.executable, __file__, "--vector-width", str(width), "--peer-only", path]
+                       + (["--quick"] if quick else []), check=True)
+        return json.loads(Path(path).read_text())
 
 
 def profile(scene) -> dict:
@@ -210,6 +228,11 @@ def peer_label(r: dict) -> str:
 def fragment_peer(res: dict) -> str:
     m = machine.markdown(res["machine"])
     lines = ["## mitvol against VTK's fixed-point ray caster", "", m, "",
+             *([f"The second table runs mitvol's kernels 8 float32 lanes wide on the same CPU "
+                f"(`jit_llvm_set_target`, AVX2 target `haswell`; see `benchmarks/common/width.py`): it stands in "
+                "for an 8-wide AVX2 CPU and is not the same as one (other gather throughput, caches and "
+                "clocks). VTK's caster is scalar code and runs the same in both.", ""]
+               if res.get("peer_width8") else []),
              f"The peer scene ({res['res']}×{res['res']}, a 256³ Marschner–Lobb volume filling the unit cube, "
              "eye (2.2, 1.8, 2.6), 35° field of view, trilinear, step 1/512 of the side, blue → white → red, "
              "opacity 0 up to 0.3 then linear to 0.8 at 1.0 per voxel of distance, early termination at 0.99), "
@@ -218,9 +241,17 @@ def fragment_peer(res: dict) -> str:
              "process, frames alternating. Times are medians over "
              f"{res['runs']} frames; the speed-up is the median of the per-frame ratios.", "",
              "| | mitvol | VTK | speed-up | mean abs. difference | RMSE |", "|---|---|---|---|---|---|"]
-    for r in res["peer"]:
-        lines.append(f"| {peer_label(r)} | {r['mitvol_s'] * 1e3:.0f} ms | "
-                     f"{r['vtk_s'] * 1e3:.0f} ms | **{r['speedup']:.2f}×** | {r['mean_abs_diff']:.4f} | {r['rmse']:.4f} |")
+    tables = [(res["machine"].get("simd_lanes"), res["peer"])]
+    if res.get("peer_width8"):
+        tables.append((8, res["peer_width8"]["peer"]))
+    for k, (lanes, rows) in enumerate(tables):
+        if k:
+            lines += ["", f"At {lanes} lanes (forced, same CPU, same run):", "",
+                      "| | mitvol | VTK | speed-up | mean abs. difference | RMSE |", "|---|---|---|---|---|---|"]
+        for r in rows:
+            lines.append(f"| {peer_label(r)}, {lanes} lanes | {r['mitvol_s'] * 1e3:.0f} ms | "
+                         f"{r['vtk_s'] * 1e3:.0f} ms | **{r['speedup']:.2f}×** | {r['mean_abs_diff']:.4f} | "
+                         f"{r['rmse']:.4f} |")
     lines += ["", "Shading uses the gradient of the interpolated intensity: by central differences (six lookups "
               "per shaded sample, mitvol's default: mean normal error 0.3° on a sampled ball) or forward "
               "differences (`<string name=\"gradient\" value=\"forward\"/>`, three lookups: 2.4°); VTK "
@@ -313,20 +344,33 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="small images, few runs (a smoke run)")
     ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks"), help="where results and fragments go")
     ap.add_argument("--no-vtk", action="store_true", help="skip the VTK comparison")
+    ap.add_argument("--widths", default="native,8",
+                    help="comma-separated SIMD widths of the peer comparison: native and/or 8")
+    ap.add_argument("--vector-width", type=int, help=argparse.SUPPRESS)     # the child process's width
+    ap.add_argument("--peer-only", metavar="JSON", help=argparse.SUPPRESS)  # the child writes its rows here
     args = ap.parse_args(argv)
+    res_px, runs = (128, 3) if args.quick else (512, 9)
+    data = marschner_lobb(N)
+    if args.peer_only:
+        lanes = force_vector_width(args.vector_width)
+        rows = compare_all(data, runs, res_px)
+        for r in rows:
+            r.pop("image"), r.pop("vtk_image")
+        Path(args.peer_only).write_text(json.dumps({"machine": machine.describe(), "lanes": lanes, "peer": rows}))
+        return 0
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    res_px, runs = (128, 3) if args.quick else (512, 9)
 
-    data = marschner_lobb(N)
     ct = ct_like(256)
     results = {"machine": machine.describe(), "res": res_px, "runs": runs,
                "empty_voxels": float((ct == 0).mean())}
     steps = tqdm(total=6, desc="issue-7 benchmarks")
+    widths = args.widths.split(",")
     if not args.no_vtk:
-        results["peer"] = [compare_with_vtk(data, False, runs, res_px),
-                           compare_with_vtk(data, True, runs, res_px, "central"),
-                           compare_with_vtk(data, True, runs, res_px, "forward")]
+        if "native" in widths:
+            results["peer"] = compare_all(data, runs, res_px)
+        if "8" in widths and vector_width() != 8:
+            results["peer_width8"] = compare_at_width(8, args.quick)
     steps.update()
     results["profile"] = profile(peer_scene(data, res=res_px))
     steps.update()
@@ -348,9 +392,11 @@ def main(argv=None) -> int:
     for r in results.get("peer", []):
         r.pop("image"), r.pop("vtk_image")
     (out / "peer.json").write_text(json.dumps(results, indent=1))
-    for r in results.get("peer", []):
-        print(f"peer {peer_label(r)}: mitvol {r['mitvol_s'] * 1e3:.0f} ms, "
-              f"VTK {r['vtk_s'] * 1e3:.0f} ms, speed-up {r['speedup']:.2f}x")
+    for lanes, rows in ((results["machine"].get("simd_lanes"), results.get("peer", [])),
+                        (8, results.get("peer_width8", {}).get("peer", []))):
+        for r in rows:
+            print(f"peer {peer_label(r)}, {lanes} lanes: mitvol {r['mitvol_s'] * 1e3:.0f} ms, "
+                  f"VTK {r['vtk_s'] * 1e3:.0f} ms, speed-up {r['speedup']:.2f}x")
     print("sparse:", [(round(r["occupied_fraction"], 3), round(r["skip_s"] * 1e3, 1)) for r in results["sparse"]["rows"]])
     return 0
 

@@ -40,7 +40,7 @@ class VtkPeer:
                  mapper: str = "fixed_point", colours=COLOURS, opacity=OPACITY,
                  unit_distance: float = UNIT_DISTANCE, background=(1.0, 1.0, 1.0), iso_values=()):
         import vtk
-        from vtk.util import numpy_support
+        from vtkmodules.util import numpy_support
 
         self._support = numpy_support
         nz, ny, nx = data.shape

@@ -1,0 +1,50 @@
+"""Dr.Jit's SIMD width, read and forced, so that one machine measures both widths.
+
+Dr.Jit's LLVM backend compiles its kernels for the host CPU: 16 float32 lanes with
+AVX-512, 8 with AVX2. Most users' CPUs are 8 wide, so the benchmarks also run at 8 on
+an AVX-512 machine: ``libdrjit-core.so`` exports ``jit_llvm_set_target(cpu, features,
+width)`` (C++ linkage), which later kernels compile for. A forced width-8 run on an
+AVX-512 CPU stands in for an AVX2 CPU; it is not the same as a real AVX2 core (other
+caches, gather throughput and clocks), and the figures say so beside them.
+
+Width 4 with SSE4.2 alone aborts (an intrinsic the target lacks), so only 8 is offered.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+
+#: The AVX2 target a forced width-8 run compiles for.
+AVX2_TARGET = (b"haswell", b"+avx2,+fma,+avx,+sse4.2")
+
+
+def _core():
+    import drjit as dr
+    lib = ctypes.CDLL(os.path.join(os.path.dirname(dr.__file__), "libdrjit-core.so"))
+    lib._Z21jit_llvm_vector_widthv.restype = ctypes.c_uint32
+    lib._Z19jit_llvm_set_targetPKcS0_j.argtypes = [ctypes.c_char_p, ctypes.c_char_p, ctypes.c_uint32]
+    return lib
+
+
+def vector_width() -> int:
+    """The float32 lanes of the kernels Dr.Jit compiles now."""
+    import drjit as dr
+    dr.eval(dr.llvm.Float(0.0, 1.0) + 1.0)        # the backend initialises on its first kernel
+    return int(_core()._Z21jit_llvm_vector_widthv())
+
+
+def force_vector_width(width: int) -> int:
+    """Compile every later kernel ``width`` lanes wide (8: AVX2; or the native width,
+    which leaves the target alone). Returns the width in use; raises where the width is
+    neither."""
+    native = vector_width()
+    if width == native:
+        return native
+    if width != 8:
+        raise ValueError(f"vector width = {width} is invalid: expected 8 or the native {native}")
+    _core()._Z19jit_llvm_set_targetPKcS0_j(*AVX2_TARGET, 8)
+    got = vector_width()
+    if got != 8:
+        raise RuntimeError(f"Dr.Jit kept vector width {got} after jit_llvm_set_target(..., 8)")
+    return got
