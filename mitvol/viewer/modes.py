@@ -29,9 +29,6 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..geometry import cube_to_world
-from ..integrators.modes import MODES, value_range
-from ..media import as_ea_medium
 from .scenexml import set_property
 from .state import StateError, number, shortest_float32, vector3
 from .transfer import check_colour
@@ -90,6 +87,11 @@ class ModeAdapter:
     def _scene_ranges(self, scene):
         """The modes the scene can take, and its volume's range of values (the
         default window) and of data (the iso-value's slider)."""
+        # Here, not at the top: the viewer's modules are imported before a variant is
+        # set (mitvol view's command line), and the plugins' modules need one.
+        from ..geometry import cube_to_world
+        from ..integrators.modes import MODES, value_range
+        from ..media import as_ea_medium
         volumes = [s for s in scene.shapes() if s.interior_medium() is not None]
         if self.fixed:
             modes = (self.loaded_mode,)

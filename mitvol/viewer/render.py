@@ -36,13 +36,16 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..integrators.raymarch import RayMarchIntegrator
 from ..io.images import write_image_atomic
 from .camera import camera_from_sensor, look_at_transform
 from .modes import ModeAdapter
 from .refine import LEVELS, Plan, RefinementController, level_plan
 from .scenexml import SceneDocument
 from .state import Schema, StateFile
+
+
+#: The ``raymarch`` plugin's class, by module and name.
+RAYMARCH = ("mitvol.integrators.raymarch", "RayMarchIntegrator")
 
 
 class Superseded(Exception):
@@ -227,9 +230,9 @@ class RenderService:
         self.integrator_params = mi.traverse(integrator)
         self.marches = "step_size" in self.integrator_params
         # raymarch's modes and cuts (other integrators have neither). By name: mitvol
-        # reloads its plugin modules when the variant changes, which makes new classes.
-        self.raymarches = (type(integrator).__module__, type(integrator).__name__) == \
-            (RayMarchIntegrator.__module__, RayMarchIntegrator.__name__)
+        # reloads its plugin modules when the variant changes (new classes each time),
+        # and the module needs a variant to be imported at all.
+        self.raymarches = (type(integrator).__module__, type(integrator).__name__) == RAYMARCH
 
     def _reload(self, state: dict) -> None:
         """Load the scene anew as ``state`` describes it: for what is fixed when a
