@@ -110,6 +110,27 @@ def test_bricks_stay_resident_and_follow_the_zarr_chunks(client, volume):
         renderer.close()
 
 
+def test_frames_after_the_first_launch_no_new_kernel(client, volume):
+    """A brick's first frame traces its march; a new camera, transfer-function values,
+    scale, jitter and sample count after it launch only kernels its worker had launched
+    (each brick's grid is written in place, its march parameters are opaque)."""
+    data, npy, _ = volume
+    renderer = SortLastRenderer(client, VolumeSource(npy), BOX, (12, 11, 10))   # bricks no other test uses
+    try:
+        first = frame()
+        np.testing.assert_allclose(renderer.render(first), single_process(first, data), atol=1e-5)
+        assert renderer.last.new_kernels > 0, renderer.last
+        later = [frame(origin=(-2.0, 2.5, -1.8)),
+                 frame(origin=(0.3, -2.8, 2.0), transfer_function=dict(TF, opacity="0 0, 0.3 0, 0.6 4, 1 8"),
+                       scale=3.0),
+                 frame(origin=(0.05, -0.1, 0.02), target=(1.0, 1.0, 0.3), fov=80, jitter=True, spp=2, seed=4)]
+        for f in later:
+            np.testing.assert_allclose(renderer.render(f), single_process(f, data), atol=1e-5)
+            assert renderer.last.new_kernels == 0, (f, renderer.last)
+    finally:
+        renderer.close()
+
+
 def test_empty_bricks_are_left_out(client, volume):
     data, npy, _ = volume
     renderer = SortLastRenderer(client, VolumeSource(npy), BOX, 8)

@@ -63,3 +63,29 @@ def test_bad_parts_are_refused():
     with pytest.raises(Exception, match='need one box volume and mode = "composite"'):
         sc = _scene({"mode": "mip", "own_min": [0, 0, 0], "own_max": [0.5, 1, 1]})
         march(sc, *rays(4))
+
+
+def test_a_part_marches_only_the_steps_around_it():
+    """A part takes the whole lattice's steps from one before its entry to one past its
+    exit (the own box widened by Clipping.OWN_MARGIN bounds them): at most its chord over
+    the step plus four steps per ray, none for a ray that misses it; the whole volume
+    marches its whole chord."""
+    from mitvol.integrators.segments import Clipping
+    o, d = rays(300)
+    whole = _scene({"aovs": "n:steps"})
+    _, (n_whole,) = march(whole, o, d)
+    step = float(mi.traverse(whole)["integrator.step_size"][0])      # the default, resolved by the render
+    t0, t1, hit = R.box_chord(o, d, to_matrix(BOX))
+    chord = np.where(hit, t1 - np.maximum(t0, 0.0), 0.0)
+    np.testing.assert_allclose(n_whole, np.ceil(chord / step), atol=1)
+    m = to_matrix(BOX)
+    margin = Clipping.OWN_MARGIN
+    for lo, hi in _parts(([0.5], [0.5], [0.5])):
+        _, (n_part,) = march(_scene({"own_min": list(lo), "own_max": list(hi), "aovs": "n:steps"}), o, d)
+        wide_lo, wide_hi = np.array(lo) - margin, np.array(hi) + margin
+        sub = m @ R.translate(2 * wide_lo - 1) @ R.scale(wide_hi - wide_lo) @ R.translate(1.0)
+        t_enter, t_exit, hit_part = R.box_chord(o, d, sub)
+        bound = np.where(hit_part, (t_exit - np.maximum(t_enter, 0.0)) / step + 4.0, 0.0)
+        assert np.all(n_part <= bound + 1e-3), np.max(n_part - bound)
+        assert np.all(n_part[~hit_part] == 0)
+        assert n_part.sum() < 0.75 * n_whole.sum()       # a part of an eighth of the box

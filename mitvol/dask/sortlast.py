@@ -12,23 +12,26 @@
 
 **What is exact, and why.** The single-process image marches each ray from its entry
 into the whole box on one step lattice, ``u_k = k·Δt`` from the entry (the last step cut
-at the exit), samples step ``k`` at ``u_k + ξ·Δ_k`` and composites front to back. Here
-every brick worker computes the same entry and exit (the whole box's slab test, from the
-same float32 transform the integrator recovers from the cube's mesh), the same rays and
-the same ``ξ`` per sample (the sensor's sampler, seeded and drawn as
-``ADIntegrator.render`` and ``raymarch`` draw it), and marches only the steps of that
-lattice whose *sample* lies in its brick's core (a voxel-aligned box; ownership is
-``floor`` of the sample's voxel coordinate divided by the brick size, the same float
-operations on every worker, so each step has exactly one owner). Its brick holds its core
-and a one-voxel halo (clamped at the volume's faces, like the whole grid's edge), so a
-trilinear lookup anywhere in the core sees the voxels the whole grid would blend. Each
-brick returns, per sample, its premultiplied colour ``L_b`` and transmittance ``T_b`` over
-its own steps; the bricks a ray crosses hold consecutive runs of its steps (bricks are
-convex), and ``(L_f, T_f) over (L_b, T_b) = (L_f + T_f·L_b, T_f·T_b)`` is associative, so
-compositing them in an order that every ray respects gives the single-process sums up to
-float32 rounding (the tests: 1e-5). Such an order: for a perspective camera, the
-Manhattan distance, in bricks, from the camera's brick cell (the index along each axis
-moves monotonically away from the camera's along every ray). The background is added
+at the exit), samples step ``k`` at ``u_k + ξ·Δ_k`` and composites front to back. Here every
+brick worker renders its brick with ``raymarch`` itself, in a scene whose cube is the whole
+volume's box (so every ray's entry, exit and step lattice are the whole volume's, from the
+same float32 transform the integrator recovers from the cube's mesh) filled by a grid of
+the brick's voxels over its region, with ``own_min``/``own_max`` the brick's core: of the
+whole lattice's steps it composites only those whose *sample* lies in the core (half-open
+in the box's ``[0, 1]³``, the same float operations on every worker, so each step has
+exactly one owner), and marches only the steps from just before the core to just after it.
+The rays and ``ξ`` per sample are the sensor's sampler's, seeded and drawn as
+``ADIntegrator.render`` and ``raymarch`` draw them. A brick holds its core and a one-voxel
+halo (clamped at the volume's faces, like the whole grid's edge), so a trilinear lookup
+anywhere in the core sees the voxels the whole grid would blend. Each brick returns, per
+sample, its premultiplied colour ``L_b`` and transmittance ``T_b`` over its own steps
+(``raymarch``'s ``L`` without a background and its ``opacity`` AOV); the bricks a ray
+crosses hold consecutive runs of its steps (bricks are convex), and ``(L_f, T_f) over
+(L_b, T_b) = (L_f + T_f·L_b, T_f·T_b)`` is associative, so compositing them in an order
+that every ray respects gives the single-process sums up to float32 rounding (the tests:
+1e-5). Such an order: for a perspective camera, the Manhattan distance, in bricks, from
+the camera's brick cell (the index along each axis moves monotonically away from the
+camera's along every ray). The background is added
 last, ``L + T·L_bg``, and the samples are splatted into the film as ``ADIntegrator``
 splats them.
 
@@ -40,40 +43,31 @@ threshold ``θ < 1`` the image differs by at most ``(1 − θ)·max(c, L_bg)`` (
 **Where it runs.** Bricks are read by the workers (``load_brick`` tasks: a Zarr store or a
 ``.npy`` file that every worker can open), kept resident as Dask futures held by the
 renderer, and rendered where they live; a camera or transfer-function change moves no
-voxel. Each worker keeps the Mitsuba medium of the bricks it rendered (rebuilt from the
-resident voxels only when the transfer function's type changes). Partial images are
-composited by a **reduction tree** of ``over`` tasks on the workers, pairs of neighbours
-in the visibility order, ``ceil(log2 n)`` levels; only the last (one image) reaches the
-client. A brick the transfer function makes empty over its whole value range (known
+voxel. The bricks stay in the store's type (uint8 for most scans); each worker
+converts a brick to its float32 grid when it first renders it and keeps these grids up
+to ``PART_SHARE`` of its ``memory_limit`` (a brick beyond that is converted again when
+next rendered), writing a new transfer function's values into them in place. Partial
+images are composited by a **reduction tree** of ``over`` tasks on the workers, pairs of
+neighbours in the visibility order, ``ceil(log2 n)`` levels; only the last (one image)
+reaches the client. A brick the transfer function makes empty over its whole value range (known
 from its voxels when it was loaded) is not marched: its task returns None, which the
 tree passes through (no bytes move for it). A lost worker's
 bricks are read again elsewhere from the store (Dask's lineage).
 
-The marcher: ``raymarch``'s ``crop_min``/``crop_max`` cut a volume's *segment* to a box,
-and the march then restarts its lattice at the cut entry (``u_seg`` is the segment's
-start): a brick rendered through the crop box samples at other points than the whole volume
-does, so its image is not the whole image's part. Exact bricks need the uncropped lattice
-with the steps *masked* by an owner box (half-open ``[lo, hi)`` in the volume's ``[0, 1]³``),
-``opacity_threshold = 1``, and ``T`` beside ``L`` without the background: ``raymarch`` has
-since gained that as ``own_min``/``own_max``. :func:`march_brick` predates it, is written on
-the same pieces as ``raymarch`` (:func:`mitvol.integrators.segments.segments`,
-:func:`mitvol.compositing.step_terms`, the medium's ``eval_ea``), and marches only the steps
-from just before its core to just after it (an owner box walks the whole ray).
+Why not ``crop_min``/``crop_max``: a crop box cuts the volume's *segment* and the march
+restarts its lattice at the cut entry, so a brick rendered through it would sample at
+other points than the whole volume does; ``own_min``/``own_max`` keep the whole lattice.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import threading
 import time
 
-import drjit as dr
 import mitsuba as mi
 import numpy as np
-
-from ..compositing import step_terms
 
 #: Voxels of halo around each brick: the trilinear footprint.
 HALO = 1
@@ -221,6 +215,7 @@ class Partial:
     T: np.ndarray
     bricks: tuple
     seconds: float = 0.0         # compute time of the bricks and compositing below
+    new_kernels: int = 0         # JIT kernels its worker had not launched for a brick before
     composite: float = 0.0       # of which compositing (the over tasks)
 
     @property
@@ -232,9 +227,9 @@ class Partial:
 
 
 _LOCK = threading.Lock()
-_MEDIA: dict = {}                    # (brick key, transfer function type) -> (shape, ea medium, tf dict)
+_PARTS: dict = {}                    # brick key -> _Part (most recently used last)
+_KERNELS: set = set()                # hashes of the JIT kernels this worker's bricks launched
 _FRAMES: dict = {}                   # frame geometry key -> the frame's scene (sensor, rays)
-_BOXES: dict = {}                    # box to_world bytes -> (to_local, to_world recovered)
 LOADS = {"bricks": 0, "bytes": 0}    # what this worker read from the store (diagnostics)
 
 
@@ -253,23 +248,6 @@ def load_brick(source: VolumeSource, layout: Layout, index) -> Brick:
                  float(np.nanmin(values)), float(np.nanmax(values)))
 
 
-def _box(to_world):
-    """The whole box as ``raymarch`` sees it: the transform recovered from a cube's mesh
-    (:func:`mitvol.geometry.cube_to_world`) and its float32 inverse, made opaque."""
-    import drjit as dr
-    import mitsuba as mi
-
-    from ..geometry import cube_to_world
-    key = np.asarray(to_world, np.float64).tobytes()
-    if key not in _BOXES:
-        cube = mi.load_dict({"type": "cube", "to_world": mi.ScalarTransform4f(np.asarray(to_world, np.float64))})
-        recovered = cube_to_world(cube)
-        to_local = mi.Transform4f(np.linalg.inv(recovered).astype(np.float32))
-        dr.make_opaque(to_local)
-        _BOXES[key] = (to_local, recovered)
-    return _BOXES[key]
-
-
 def _frame_scene(frame: Frame):
     import mitsuba as mi
     key = (frame.origin, frame.target, frame.up, frame.fov, frame.width, frame.height, frame.spp,
@@ -284,64 +262,105 @@ def _frame_scene(frame: Frame):
 
 
 def frame_rays(frame: Frame):
-    """``(scene, sampler, ray, weight, pos, ξ)`` of ``frame``: the rays and per-sample step
-    offsets exactly as ``mi.render`` with ``raymarch`` draws them."""
+    """``(scene, sampler, ray, weight, pos)`` of ``frame``: the rays exactly as ``mi.render``
+    with ``raymarch`` draws them; ``raymarch.sample`` draws each sample's step offset next."""
     import drjit as dr
-    import mitsuba as mi
     scene = _frame_scene(frame)
     integrator, sensor = scene.integrator(), scene.sensors()[0]
     with dr.suspend_grad():
         sampler, _ = integrator.prepare(sensor=sensor, seed=frame.seed, spp=frame.spp, aovs=[])
         ray, weight, pos = integrator.sample_rays(scene, sensor, sampler)
-        ξ = dr.select(mi.Bool(bool(frame.jitter)), sampler.next_1d(mi.Bool(True)), 0.5)
-    return scene, sampler, ray, weight, pos, ξ
+    return scene, sampler, ray, weight, pos
 
 
-def _brick_medium(brick: Brick, frame: Frame, to_world):
-    """The classified medium of ``brick`` (a cube over its region), kept per worker; the
-    transfer function's values are written in place when only they change."""
-    import drjit as dr
-    import mitsuba as mi
+class _Part:
+    """One brick as ``raymarch`` renders it on a worker: a scene whose cube is the *whole*
+    volume's box (so every ray enters where it enters the whole volume and marches the
+    whole volume's step lattice), filled by a grid of the brick's voxels and halo over its
+    region (the rest of the box is never sampled: it is not owned), with ``own_min`` /
+    ``own_max`` the brick's core in the box's ``[0, 1]³``. The voxels are converted to the
+    grid's float32 here, from the brick's compact store type."""
 
-    from ..io.scene_dict import classified_volume
-    from ..media import as_ea_medium
-    key = (brick.index, brick.region_lo, brick.region_hi, np.asarray(to_world, np.float64).tobytes(),
-           frame.transfer_function.get("type"), tuple(frame.value_range))
-    entry = _MEDIA.get(key)
-    if entry is None or entry[0] is not brick.data:
+    def __init__(self, brick: Brick, frame: Frame, to_world, step: float):
+        import mitsuba as mi
+
+        from ..io.scene_dict import classified_volume
+        whole = np.asarray(to_world, np.float64)
         n = np.array(brick.shape[::-1], np.float64)                    # x, y, z voxels
         lo = -1.0 + 2.0 * np.array(brick.region_lo[::-1], np.float64) / n
         hi = -1.0 + 2.0 * np.array(brick.region_hi[::-1], np.float64) / n
         local = np.diag(list((hi - lo) / 2.0) + [1.0])
         local[:3, 3] = (hi + lo) / 2.0
-        box = np.asarray(to_world, np.float64) @ local
-        shape = mi.load_dict(classified_volume(brick.data, frame.transfer_function, to_world=box,
-                                               value_range=frame.value_range, scale=frame.scale))
-        medium = shape.interior_medium()
-        entry = (brick.data, shape, as_ea_medium(medium), mi.traverse(medium), dict(frame.transfer_function),
-                 frame.scale)
-        _MEDIA[key] = entry
-    data, shape, ea, params, tf, scale = entry
-    if tf != dict(frame.transfer_function) or scale != frame.scale:
-        fresh = mi.load_dict(frame.transfer_function)
-        changed = False
-        fresh_params = mi.traverse(fresh)
-        for k in fresh_params.keys():
-            key_tf = f"transfer_function.{k}"
-            if key_tf in params:
-                params[key_tf] = fresh_params[k]
-                changed = True
-        params["scale"] = float(frame.scale)
-        if changed:
-            params.update()
-            for k in params.keys():
+        volume = classified_volume(brick.data, frame.transfer_function, to_world=whole @ local,
+                                   value_range=frame.value_range, scale=frame.scale)
+        volume["to_world"] = mi.ScalarTransform4f(whole)
+        # the same float32 values on every worker: a face two bricks share is one value
+        own_min = [float(c / s) for c, s in zip(brick.core_lo[::-1], n)]
+        own_max = [float(c / s) for c, s in zip(brick.core_hi[::-1], n)]
+        self.scene = mi.load_dict({
+            "type": "scene", "volume": volume,
+            "integrator": {"type": "raymarch", "step_size": float(step), "jitter": bool(frame.jitter),
+                           "opacity_threshold": 1.0, "hide_emitters": True, "skip_empty": False,
+                           "aovs": "a:opacity", "own_min": own_min, "own_max": own_max}})
+        self.integrator = self.scene.integrator()
+        self.integrator.prepare_scene(self.scene)
+        self.data = brick.data
+        self.march = mi.traverse(self.integrator)
+        self.medium = mi.traverse(self.scene.shapes()[0].interior_medium())
+        self.tf, self.scale = dict(frame.transfer_function), frame.scale
+        self.step, self.jitter = float(step), bool(frame.jitter)
+        self.nbytes = 4 * int(brick.data.size)                         # its float32 grid
+
+    def set_frame(self, frame: Frame, step: float):
+        """Write ``frame``'s transfer function, scale, step and jitter in place (opaque:
+        the kernel stays)."""
+        import drjit as dr
+        import mitsuba as mi
+        if self.tf != dict(frame.transfer_function) or self.scale != frame.scale:
+            fresh = mi.traverse(mi.load_dict(frame.transfer_function))
+            for k in fresh.keys():
+                if f"transfer_function.{k}" in self.medium:
+                    self.medium[f"transfer_function.{k}"] = fresh[k]
+            self.medium["scale"] = float(frame.scale)
+            self.medium.update()
+            for k in self.medium.keys():
                 if k.startswith("transfer_function.") or k == "scale":
                     try:
-                        dr.make_opaque(params[k])
+                        dr.make_opaque(self.medium[k])
                     except Exception:
                         pass
-        _MEDIA[key] = (data, shape, ea, params, dict(frame.transfer_function), frame.scale)
-    return ea
+            self.tf, self.scale = dict(frame.transfer_function), frame.scale
+        if self.step != float(step) or self.jitter != bool(frame.jitter):
+            self.march["step_size"] = mi.Float(float(step))
+            self.march["jitter"] = mi.Bool(bool(frame.jitter))
+            self.march.update()
+            self.step, self.jitter = float(step), bool(frame.jitter)
+
+    def sample(self, sampler, ray):
+        """Per sample ``(L, T)`` of the brick's steps (``ξ`` drawn from ``sampler`` as
+        ``mi.render`` draws it)."""
+        import drjit as dr
+        import mitsuba as mi
+        L, _, aovs, _ = self.integrator.sample(mode=dr.ADMode.Primal, scene=self.scene, sampler=sampler, ray=ray,
+                                               δL=None, state_in=None, active=mi.Bool(True))
+        return L, 1.0 - aovs[0]
+
+
+def _part(brick: Brick, frame: Frame, to_world, step: float) -> _Part:
+    """The worker's :class:`_Part` of ``brick``, built or kept (most recently used last;
+    the least recently used are dropped beyond :func:`part_budget`)."""
+    key = (brick.index, brick.region_lo, brick.region_hi, np.asarray(to_world, np.float64).tobytes(),
+           frame.transfer_function.get("type"), tuple(frame.value_range))
+    part = _PARTS.pop(key, None)
+    if part is None or part.data is not brick.data:
+        part = _Part(brick, frame, to_world, step)
+    else:
+        part.set_frame(frame, step)
+    _PARTS[key] = part
+    budget = part_budget()
+    while len(_PARTS) > 1 and sum(p.nbytes for p in _PARTS.values()) > budget:
+        _PARTS.pop(next(iter(_PARTS)))
+    return part
 
 
 def brick_is_empty(brick: Brick, frame: Frame) -> bool:
@@ -357,96 +376,44 @@ def brick_is_empty(brick: Brick, frame: Frame) -> bool:
     return float(tf.max_extinction(u0, u1)) == 0.0
 
 
-class _WholeBox:
-    """The whole volume's boundary as :func:`mitvol.integrators.segments.segments` takes it."""
-
-    def __init__(self, to_local):
-        self.to_local = to_local
-
-    def interval(self, ray, active):
-        from ..geometry import slab_intersect
-        return slab_intersect(self.to_local @ ray.o, self.to_local @ ray.d)
+#: The share of a worker's ``memory_limit`` its bricks' float32 grids may take (the
+#: bricks themselves stay resident in the store's type; a brick beyond it is converted
+#: again when it is next rendered).
+PART_SHARE = 0.25
 
 
-def march_brick(medium, to_local, ray, ξ, Δt, shape, brick_size, index, core_lo, core_hi):
-    """Per ray: ``(L, T)`` over the steps of the whole volume's lattice whose sample lies
-    in the brick ``index`` (see the module's docstring). ``shape`` ``(Z, Y, X)``,
-    ``brick_size`` ``(bz, by, bx)``, ``core_lo``/``core_hi`` voxel indices ``(z, y, x)``."""
-    from ..geometry import slab_intersect_box
-    from ..integrators.segments import segments
-    from ..media import EAContext
-
-    active = mi.Bool(True)
-    march, t_begin, o, u0s, u1s, u_end = segments([_WholeBox(to_local)], ray, active, math.inf)
-    n = mi.Vector3f([float(v) for v in shape[::-1]])
-    b = mi.Vector3f([float(v) for v in brick_size[::-1]])
-    mine = mi.Vector3f([float(v) for v in index[::-1]])
-    last = mi.Vector3f([float(-(-s // z) - 1) for s, z in zip(shape[::-1], brick_size[::-1])])
-    # The core, one voxel wider on every side: it only bounds the steps looked at (which
-    # step is the brick's is decided by the sample's voxel, below), so wider is safe.
-    lo = mi.Vector3f([-1.0 + 2.0 * (c - 1) / s for c, s in zip(core_lo[::-1], shape[::-1])])
-    hi = mi.Vector3f([-1.0 + 2.0 * (c + 1) / s for c, s in zip(core_hi[::-1], shape[::-1])])
-    dr.make_opaque(n, b, mine, last, lo, hi)
-
-    # The steps that may sample the core: from a step before its entry to one past its exit
-    o_local, d_local = to_local @ ray.o, to_local @ ray.d
-    te, tx = slab_intersect_box(o_local, d_local, lo, hi)
-    ua, ub = te - t_begin, tx - t_begin
-    inv = 1.0 / Δt
-    k_first = dr.maximum(dr.floor(ua * inv) - 1.0, 0.0)
-    k_stop = dr.minimum(dr.ceil(ub * inv) + 1.0, dr.ceil(u_end * inv) + 1.0)
-    run = march & (te <= tx) & (tx >= t_begin)
-
-    ctx = EAContext(-ray.d, ray.wavelengths, None, None)
-    L = mi.Spectrum(0.0)
-    T = mi.Float(1.0)
-    k = mi.Float(k_first)
-    return _march(medium, to_local, ray, o, ξ, Δt, u_end, n, b, mine, last, ctx, L, T, k, k_stop, run)
+def part_budget() -> float:
+    """Bytes of float32 grids this worker keeps between frames: ``PART_SHARE`` of its
+    Dask ``memory_limit``, unbounded without one."""
+    try:
+        from distributed import get_worker
+        limit = get_worker().memory_manager.memory_limit
+    except (ImportError, ValueError, AttributeError):
+        limit = None
+    return math.inf if not limit else PART_SHARE * float(limit)
 
 
-@dr.syntax
-def _march(medium, to_local, ray, o, ξ, Δt, u_end, n, b, mine, last, ctx, L, T, k, k_stop, run):
-    """The brick's loop over its steps of the lattice (see :func:`march_brick`)."""
-    while run:
-        # Step k of the whole volume's lattice, as raymarch's step_end computes it
-        u = dr.select(k == 0.0, 0.0, dr.minimum(k * Δt, u_end))
-        u_b = dr.minimum((k + 1.0) * Δt, u_end)
-        u_b = dr.select(u_b > u, u_b, u_end)
-        Δ = u_b - u
-        u_s = u + ξ * Δ
-        p = mi.Point3f(o + u_s * ray.d)                   # Point + Vector is a Vector: transformed
-        g = (to_local @ p + 1.0) * 0.5 * n                 # as a point, with the translation
-        owner = dr.clip(dr.floor(g / b), 0.0, last)
-        owned = run & dr.all(owner == mine)
-        if owned:
-            σ, c = medium.eval_ea(p, ctx, owned)
-            Le, T_step = step_terms(T, mi.Float(σ), mi.Spectrum(c), Δ)
-            L += Le
-            T *= T_step
-        k += 1.0
-        run &= (u_b < u_end) & (k < k_stop)
-    return L, T
-
-
-def render_brick(brick: Brick, frame: Frame, to_world, brick_size, step: float, rank: int) -> Partial | None:
+def render_brick(brick: Brick, frame: Frame, to_world, step: float, rank: int) -> Partial | None:
     """The partial image of ``brick`` for ``frame`` (a Dask task), None when the transfer
     function makes the brick empty. ``rank`` is its place in the visibility order."""
     import drjit as dr
-    import mitsuba as mi
     _ensure_variant()
     with _LOCK:
         t0 = time.perf_counter()
         if brick_is_empty(brick, frame):
             return None
-        to_local, _ = _box(to_world)
-        medium = _brick_medium(brick, frame, to_world)
-        _, _, ray, _, _, ξ = frame_rays(frame)
-        Δt = mi.Float(float(step))
-        dr.make_opaque(Δt)
-        L, T = march_brick(medium, to_local, ray, ξ, Δt, brick.shape, brick_size, brick.index,
-                           brick.core_lo, brick.core_hi)
-        dr.eval(L, T)
+        dr.kernel_history()                                    # clear what came before
+        with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+            part = _part(brick, frame, to_world, step)
+            _, sampler, ray, _, _ = frame_rays(frame)
+            L, T = part.sample(sampler, ray)
+            dr.eval(L, T)
+            dr.sync_thread()
+            history = dr.kernel_history()
+        hashes = {k["hash"] for k in history if k["type"] == dr.KernelType.JIT}
         out = Partial(np.array(L, np.float32).T.copy(), np.array(T, np.float32).copy(), (rank,))
+        out.new_kernels = len(hashes - _KERNELS)
+        _KERNELS.update(hashes)
         out.seconds = time.perf_counter() - t0
         return out
 
@@ -471,7 +438,7 @@ def finish(partial: Partial | None, frame: Frame) -> np.ndarray:
     from mitsuba.ad.integrators.common import ADIntegrator
     _ensure_variant()
     with _LOCK:
-        scene, sampler, ray, weight, pos, _ = frame_rays(frame)
+        scene, sampler, ray, weight, pos = frame_rays(frame)
         integrator, sensor = scene.integrator(), scene.sensors()[0]
         film = sensor.film()
         n = dr.width(ray.o)
@@ -534,7 +501,9 @@ class FrameStats:
     """What one sort-last frame cost: ``seconds`` (wall, on the client), ``compute`` (the
     bricks' and the tree's own time, summed over workers), ``composite`` (the tree's part
     of it), ``bytes_partial`` (the partial images sent
-    into the tree), ``levels`` of the tree, ``bricks`` rendered and ``empty`` left out."""
+    into the tree), ``levels`` of the tree, ``bricks`` rendered and ``empty`` left out,
+    ``new_kernels``: JIT kernels the bricks' workers launched that they had not launched
+    for a brick before (after a first frame: 0)."""
 
     seconds: float
     compute: float
@@ -543,6 +512,7 @@ class FrameStats:
     levels: int
     bricks: int
     empty: int
+    new_kernels: int = 0
 
 
 class SortLastRenderer:
@@ -595,14 +565,15 @@ class SortLastRenderer:
             held = list(where.get(self.bricks[index].key, ()))
             place = dict(workers=held, allow_other_workers=True) if held else {}
             partials.append(self.client.submit(render_brick, self.bricks[index], frame, self.to_world,
-                                               self.layout.brick, step, rank, pure=False, **place))
+                                               step, rank, pure=False, **place))
         root, levels = reduction_tree(self.client, partials)
         image_future = self.client.submit(finish, root, frame, pure=False)
         sizes = self.client.gather([self.client.submit(_describe, p, pure=False) for p in partials])
         top = self.client.submit(_describe, root, pure=False).result()
         image = image_future.result()
         self.last = FrameStats(time.perf_counter() - t0, top[1], top[3], sum(s[0] for s in sizes), levels,
-                               sum(1 for s in sizes if s[2]), sum(1 for s in sizes if not s[2]))
+                               sum(1 for s in sizes if s[2]), sum(1 for s in sizes if not s[2]),
+                               sum(s[4] for s in sizes))
         return image
 
     def close(self):
@@ -616,7 +587,7 @@ def worker_loads() -> dict:
 
 
 def _describe(p: Partial | None):
-    return (0, 0.0, False, 0.0) if p is None else (p.nbytes, p.seconds, True, p.composite)
+    return (0, 0.0, False, 0.0, 0) if p is None else (p.nbytes, p.seconds, True, p.composite, p.new_kernels)
 
 
 def render_sort_last(client, source: VolumeSource, frame: Frame, to_world=None, brick=None) -> np.ndarray:

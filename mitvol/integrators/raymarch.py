@@ -431,6 +431,13 @@ class RayMarchIntegrator(RBIntegrator):
         ray_local = bricks.local_ray(volumes[0].to_local, o, ray.d) if bricks is not None else None
         inv_Δt = 1.0 / Δt
 
+        # Sort-last: march only the lattice's steps around the owned part (the others own nothing)
+        k_stop = None
+        if dr.hint(self.cuts.own is not None, mode="scalar"):
+            k, k_stop, owns = self.cuts.own_steps(volumes[0], o, ray.d, Δt)
+            u = dr.minimum(k * Δt, u_end)             # where the whole lattice's step k starts
+            march &= owns
+
         while dr.hint(march, label="raymarch"):
 
             # ----------- Step end: a full step, cut at the next event -----------
@@ -478,6 +485,8 @@ class RayMarchIntegrator(RBIntegrator):
             # ----------- Stop: end of the last segment, or early ray termination
 
             march &= (u < u_end) & (1.0 - (T if grey else dr.max(T)) < threshold)
+            if dr.hint(k_stop is not None, mode="scalar"):
+                march &= k < k_stop
 
         # --------------------- Background and outputs ----------------------
 

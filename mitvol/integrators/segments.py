@@ -206,6 +206,24 @@ class Clipping:
             raise ValueError(f'raymarch: own_min/own_max (sort-last parts) need one box volume and mode = '
                              f'"composite": the scene has {len(volumes)} volume(s), mode = "{mode}"')
 
+    #: Where the own box only bounds the steps marched (which of them the part owns is
+    #: :func:`owned`'s to say), it is widened by this share of the volume's box on every
+    #: side: beyond the float32 rounding of the sample points of a box within 10⁴ of its
+    #: size from the world's origin.
+    OWN_MARGIN = 1e-3
+
+    def own_steps(self, volume, o, d, Δt):
+        """``(k_first, k_stop, hits)``: the steps ``k`` of the lattice ``u = k·Δt`` along
+        ``o + u·d`` (the march's origin and direction) that may sample the owned part, from
+        a step before the (widened) part's entry to a step past its exit."""
+        lo, hi = self.own
+        margin = 2.0 * self.OWN_MARGIN
+        te, tx = slab_intersect_box(volume.to_local @ o, volume.to_local @ d,
+                                    2.0 * lo - 1.0 - margin, 2.0 * hi - 1.0 + margin)
+        k_first = dr.maximum(dr.floor(te / Δt) - 1.0, 0.0)
+        k_stop = dr.ceil(tx / Δt) + 1.0
+        return k_first, k_stop, (te <= tx) & (tx >= 0.0)
+
     def cut(self, volume, ray, t0, t1):
         """``[t0, t1]`` of ``ray`` through ``volume`` cut by the crop box and planes."""
         if self.crop is not None and volume.to_world is not None:
