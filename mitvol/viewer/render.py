@@ -244,7 +244,8 @@ class RenderService:
             self._load(path, None)
         if self.transfer is not None:
             self.transfer = self._transfer_factory(self, previous=self.transfer,
-                                                   shading=state["transfer"].get("shading"))
+                                                   shading=state["transfer"].get("shading"),
+                                                   preset=state["transfer"].get("preset"))
         if self.modes is not None:
             self.modes = ModeAdapter(self, previous=self.modes)
 

@@ -27,6 +27,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..transfer import presets as transfer_presets
+from .presets import SHADING_TAG, PresetMenu
 from .scenexml import set_property
 from .state import StateError, shortest_float32
 
@@ -121,14 +123,19 @@ class TransferAdapter:
     (the first one, if the scene has several)."""
 
     def __init__(self, medium, shading: bool | None, previous: "TransferAdapter | None" = None,
-                 fixed: bool = False):
+                 fixed: bool = False, preset: str | None = None, menu: PresetMenu | None = None):
+        """``preset``: the preset the medium was loaded with (None: its own function);
+        ``menu``: the presets that fit it (None: no menu)."""
         self.medium = medium
         self.tf = medium.transfer_function
         self.kind = getattr(self.tf, "plugin", self.tf.class_name())
         self.unit = self.tf.opacity.unit
-        # Alpha values are opacities; extinctions are bounded only to keep floats sane.
-        self.value_max = 1.0 if self.unit == "alpha" else 1e6
         self.params = mi.traverse(medium)
+        self.preset = preset
+        self.menu = previous.menu if previous is not None else menu
+        # The scene's own function (its kind, unit, state and editor): what "no
+        # preset" goes back to, across reloads. Set by default_state().
+        self.own = previous.own if previous is not None else None
         self._applied = None
         # Fixed when the scene loads; switching them loads it anew (RenderService._reload).
         self.classification = getattr(medium, "classification", None)
@@ -159,32 +166,50 @@ class TransferAdapter:
             state["classification"] = self.classification
         if self.shading is not None:
             state["shading"] = self.shading
+        if self.menu is not None or self.preset is not None:
+            state["preset"] = self.preset
         self._applied = copy.deepcopy(state)
+        if self.own is None:
+            self.own = {"kind": self.kind, "unit": self.unit, "state": copy.deepcopy(state), "editor": self._editor()}
         return state
 
     def structure(self, t: dict | None = None) -> tuple:
         """What of ``t`` (default: the loaded scene) is fixed when the scene loads."""
         if t is None:
-            return self.classification, self.shading
-        return t.get("classification"), t.get("shading")
+            return self.classification, self.shading, self.preset
+        return t.get("classification"), t.get("shading"), t.get("preset")
 
     def validate(self, patch, base: dict) -> dict:
         """``patch`` merged onto ``base`` (the ``transfer`` sections), checked."""
         if not isinstance(patch, dict):
             raise StateError("transfer", patch, "an object")
         out = copy.deepcopy(base)
-        fields = {"kind", "opacity", "scale"} | ({*COLOURS, "mid_position"} if self.kind == "threecolour" else set())
-        fields |= {"colour"} if self.kind == "piecewise" else set()
+        if "preset" in patch and patch["preset"] != base.get("preset"):
+            # Another preset, or back to the scene's own: the section starts from its
+            # function, the classification order kept; the rest of the patch edits it.
+            out = self._preset_section(patch["preset"])
+            for key in ("classification",):
+                if key in base:
+                    out[key] = base[key]
+        preset = out.get("preset")
+        kind, unit = ("piecewise", "alpha") if preset is not None else (self.own["kind"], self.own["unit"])
+        # Alpha values are opacities; extinctions are bounded only to keep floats sane.
+        value_max = 1.0 if unit == "alpha" else 1e6
+        fields = {"kind", "opacity", "scale"} | ({*COLOURS, "mid_position"} if kind == "threecolour" else set())
+        fields |= {"colour"} if kind == "piecewise" else set()
         fields |= ({"classification"} if self.classifications else set()) | \
-            ({"shading"} if self.shading is not None else set())
+            ({"shading"} if self.shading is not None else set()) | ({"preset"} if "preset" in base else set())
         for key, value in patch.items():
             name = f"transfer.{key}"
             if key not in fields:
-                raise StateError(name, value, f"one of {sorted(fields)} (the scene's transfer function "
-                                              f"is {self.kind})")
+                raise StateError(name, value, f"one of {sorted(fields)} (the transfer function "
+                                              f"is {kind})")
+            if key == "preset":
+                continue                     # checked above
             if key == "kind":
-                if value != self.kind:
-                    raise StateError(name, value, f'"{self.kind}" (set by the scene file)')
+                if value != kind:
+                    raise StateError(name, value, f'"{kind}" (set by the ' +
+                                     (f"preset {preset})" if preset is not None else "scene file)"))
             elif key in COLOURS:
                 out[key] = check_colour(name, value)
             elif key == "mid_position":
@@ -192,7 +217,7 @@ class TransferAdapter:
             elif key == "scale":
                 out[key] = check_number(name, value, 0.0, 1e6)
             elif key == "opacity":
-                out[key] = check_opacity(name, value, self.value_max)
+                out[key] = check_opacity(name, value, value_max)
             elif key == "colour":
                 out[key] = check_colour_points(name, value)
             elif key == "classification":
@@ -205,6 +230,17 @@ class TransferAdapter:
                     raise StateError(name, value, "true or false")
                 out[key] = value
         return out
+
+    def _preset_section(self, name) -> dict:
+        """The ``transfer`` section of preset ``name`` (None: the scene's own function)."""
+        if name is None and self.own["state"].get("preset") is None:
+            return copy.deepcopy(self.own["state"])
+        names = self.menu.names() if self.menu is not None else []
+        if name not in names:
+            own = [] if self.own["state"].get("preset") is not None else ["null (the scene's own)"]
+            raise StateError("transfer.preset", name, "one of " + ", ".join(own + [f'"{n}"' for n in names])
+                             + " (the presets that fit this data)")
+        return self.menu.state(name)
 
     # ------------------------------------------------------------------ the plugin
 
@@ -258,18 +294,28 @@ class TransferAdapter:
             out["shading"] = self.shading
         return out
 
-    def info(self) -> dict:
-        """What the page needs to build its editor."""
-        out = {"kind": self.kind, "unit": self.unit, "value_max": self.value_max, "max_points": MAX_POINTS,
-               "histogram": self._histogram, "percentiles": self._percentiles,
-               "colour_points": self.kind in ("threecolour", "piecewise"),
-               "classifications": list(self.classifications),
-               "shading": self.shading is not None,
-               "range": [float(dr.slice(self.params["range_min"])), float(dr.slice(self.params["range_max"]))]}
+    def _editor(self) -> dict:
+        """What of the editor depends on the kind of function: this medium's."""
+        out = {"kind": self.kind, "unit": self.unit, "value_max": 1.0 if self.unit == "alpha" else 1e6,
+               "colour_points": self.kind in ("threecolour", "piecewise")}
         if self.kind != "threecolour":
             # The page draws the three-colour bar itself; others are sampled here (fixed).
             u = mi.Float(np.linspace(0.0, 1.0, COLOUR_BAR_SAMPLES))
             out["colour_bar"] = np.array(self.tf.eval_colour(u), np.float64).T.tolist()
+        return out
+
+    def info(self) -> dict:
+        """What the page needs to build its editor: this function's (``editor`` keys at
+        the top level), the scene's own function's and a preset's (``editors``, for a
+        switch), and the presets menu."""
+        out = {**self._editor(), "max_points": MAX_POINTS,
+               "histogram": self._histogram, "percentiles": self._percentiles,
+               "classifications": list(self.classifications),
+               "shading": self.shading is not None,
+               "range": [float(dr.slice(self.params["range_min"])), float(dr.slice(self.params["range_max"]))],
+               "presets": self.menu.info() if self.menu is not None else [],
+               "editors": {"scene": self.own["editor"],
+                           "preset": {"kind": "piecewise", "unit": "alpha", "value_max": 1.0, "colour_points": True}}}
         return out
 
     def _colour_points(self) -> list[list[float]]:
@@ -300,6 +346,11 @@ class TransferAdapter:
         medium = next((el for el in root.iter("medium") if el.get("type") == "classified"), None)
         if medium is None:
             raise ValueError("the scene file has no <medium type=\"classified\"> to save the transfer function in")
+        if t.get("preset") is not None:
+            self.menu.edit_medium(medium, t)
+            if "classification" in t:
+                set_property(medium, "string", "classification", t["classification"])
+            return
         tf = next((el for el in medium if el.get("name") == "transfer_function"), None)
         if tf is None:
             tf = ET.SubElement(medium, "texture", {"type": self.kind, "name": "transfer_function"})
@@ -323,26 +374,37 @@ class TransferAdapter:
                 ET.SubElement(medium, SHADING_TAG, {"type": "blinn_phong", "name": "shading"})
 
 
-#: The XML tag of mitvol's ``blinn_phong`` shading: a texture (its registration).
-SHADING_TAG = "texture"
-
-
-def factory_for(service, previous: TransferAdapter | None = None, shading: bool | None = None):
+def factory_for(service, previous: TransferAdapter | None = None, shading: bool | None = None,
+                preset: str | None = None):
     """The transfer-function adapter for ``service``'s scene, or None if it has no
     classified medium (a medium with a ``transfer_function``).
 
-    After a reload: ``previous`` is the adapter before it (its histogram is re-used)
-    and ``shading`` whether the reloaded scene shades. Otherwise the scene file says
-    whether the medium shades (the medium's attribute for it is not an interface)."""
+    After a reload: ``previous`` is the adapter before it (its histogram and presets
+    menu are re-used), ``shading`` whether the reloaded scene shades and ``preset``
+    the preset it was loaded with. Otherwise the scene file says whether the medium
+    shades (the medium's attribute for it is not an interface) and the medium which
+    preset it has."""
     for shape in service.scene.shapes():
         medium = shape.interior_medium()
         if medium is not None and hasattr(medium, "transfer_function") and hasattr(medium.transfer_function, "opacity"):
+            loaded_preset = getattr(medium, "preset", None)
             if service.document is None:
-                # A scene object: nothing to load anew, so shading cannot be switched.
-                return TransferAdapter(medium, None, previous, fixed=True)
+                # A scene object: nothing to load anew, so shading and the preset cannot be switched.
+                return TransferAdapter(medium, None, previous, fixed=True, preset=loaded_preset)
+            element = next((el for el in service.document.tree.getroot().iter("medium")
+                            if el.get("type") == "classified"), None)
             if shading is None:
-                element = next((el for el in service.document.tree.getroot().iter("medium")
-                                if el.get("type") == "classified"), None)
-                shading = element is not None and any(el.get("name") == "shading" for el in element)
-            return TransferAdapter(medium, shading, previous)
+                # Its own shading element, or the shading of the preset it was loaded with
+                shading = (element is not None and any(el.get("name") == "shading" for el in element)) or (
+                    loaded_preset is not None and transfer_presets.get(loaded_preset).shading is not None)
+            if previous is not None:
+                return TransferAdapter(medium, shading, previous, preset=preset)
+            params = mi.traverse(medium)
+            menu = None
+            if "volume.data" in params:         # presets need the data's range and voxels
+                data = dr.detach(params["volume.data"]).numpy()
+                data = data[np.isfinite(data)]
+                if data.size:
+                    menu = PresetMenu(medium, element, (float(data.min()), float(data.max())))
+            return TransferAdapter(medium, shading, previous, preset=loaded_preset, menu=menu)
     return None
