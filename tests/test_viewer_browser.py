@@ -540,6 +540,27 @@ def test_mode_crop_and_plane_controls_change_the_image_and_the_state(cpage, clas
     np.testing.assert_array_equal(shown_image(cpage), before)
 
 
+def test_presets_menu_sets_the_function_and_goes_back(cpage, classified):
+    before = shown_image(cpage)
+    n = shown_request(cpage)
+    options = cpage.eval_on_selector_all("#preset option", "os => os.map(o => o.value)")
+    assert options == ["", "ct-window", "mr-default", "mr-t1-brain"]      # 0-255 data: no CT preset in HU
+    cpage.select_option("#preset", "mr-default")
+    n = wait_idle(cpage, n)
+    t = cpage.evaluate("window.viewerState().transfer")
+    assert t["preset"] == "mr-default" and t["kind"] == "piecewise" and t["shading"] is True
+    server = server_values(classified)["transfer"]
+    assert server["kind"] == "piecewise" and server["shading"] is True
+    assert server["opacity_positions"] == [p[0] for p in t["opacity"]]
+    assert not np.array_equal(shown_image(cpage), before)
+    assert cpage.is_hidden("#tf-mid-position")                  # the editor is a piecewise function's
+    cpage.select_option("#preset", "")                         # the scene's own, as it was
+    wait_idle(cpage, n)
+    assert cpage.evaluate("window.viewerState().transfer.kind") == "threecolour"
+    assert cpage.is_visible("#tf-mid-position")
+    np.testing.assert_array_equal(shown_image(cpage), before)
+
+
 # ---------------------------------------------------------------------- the view fills the window
 
 @pytest.mark.parametrize("window,ratio", [((760, 460), 1), ((560, 400), 2)], ids=["760x460", "560x400@2x"])

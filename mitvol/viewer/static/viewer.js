@@ -42,6 +42,8 @@ const MARKUP = `
     </fieldset>
     <fieldset id="transfer" hidden>
       <legend>Transfer function</legend>
+      <label id="preset-row" hidden title="a named transfer function in the data's units, with its scale and shading (the presets that fit this data)">Preset
+        <select id="preset"></select></label>
       <div id="transfer-controls"></div>
     </fieldset>
     <fieldset id="modes" hidden>
@@ -112,6 +114,7 @@ export function mount(root, transport) {
     queued: null,       // {preview} of the follow-up request, if any
     refineTimer: null,  // pending refinement after the last interactive change
     resizeTimer: null,  // pending render at a new view size
+    editor: null,       // which editor is built: "scene" (the scene's own function) or "preset"
     shown: 0,           // request number of the image on screen
     objectUrl: null,
   };
@@ -229,9 +232,51 @@ export function mount(root, transport) {
     $("step").value = Number(r.step_size.toPrecision(4));
     $("step-slider").value = stepScale.toSlider(r.step_size);
     $("jitter").checked = r.jitter;
-    if (view.state.transfer && view.info.transfer) transfer.sync(view.state.transfer);
+    if (view.state.transfer && view.info.transfer) {
+      if (editorKind() !== view.editor) buildEditor();     // a preset replaced the function, or went back
+      transfer.sync(view.state.transfer);
+      if (view.info.transfer.presets.length) $("preset").value = view.state.transfer.preset ?? "";
+    }
     if (view.state.mode && view.info.modes) modes.sync();
     drawSaveFrame();
+  }
+
+  // ---------------------------------------------------------------- the transfer function
+
+  // The kind of function the state holds: the scene's own, or a preset's (piecewise).
+  const editorKind = () => (view.state.transfer.preset != null ? "preset" : "scene");
+
+  function buildEditor() {
+    const t = view.info.transfer;
+    view.editor = editorKind();
+    $("transfer-controls").innerHTML = "";
+    transfer.build($("transfer-controls"), { ...t, ...t.editors[view.editor] }, () => view.state,
+                   (preview) => requestRender(preview));
+  }
+
+  function buildPresets() {
+    const t = view.info.transfer;
+    if (!t.presets.length) return;
+    const select = $("preset");
+    if (view.info.default.transfer.preset == null) {
+      select.append(Object.assign(document.createElement("option"), { value: "", textContent: "the scene's own" }));
+    }
+    for (const p of t.presets) {
+      select.append(Object.assign(document.createElement("option"), { value: p.name, textContent: p.name,
+                                                                       title: p.description }));
+    }
+    $("preset-row").hidden = false;
+    select.addEventListener("change", () => {
+      // As the preset property of a scene file: its function, scale and shading (the
+      // order of classification kept), and the mode it is meant for.
+      const preset = t.presets.find((p) => p.name === select.value);
+      const next = structuredClone(preset ? preset.state : view.info.default.transfer);
+      if ("classification" in view.state.transfer) next.classification = view.state.transfer.classification;
+      view.state.transfer = next;
+      if (preset && view.state.mode && view.info.modes.modes.includes(preset.mode)) view.state.mode.name = preset.mode;
+      syncInputs();
+      requestRender(false);          // loaded anew on the server: straight to the refined frame
+    });
   }
 
   function bindNumber(id, key) {
@@ -435,7 +480,8 @@ export function mount(root, transport) {
     root.querySelector("[data-save='.xml']").hidden = view.info.saves_xml === false;   // a scene object has no file
     if (view.info.transfer) {
       $("transfer").hidden = false;
-      transfer.build($("transfer-controls"), view.info.transfer, () => view.state, (preview) => requestRender(preview));
+      buildPresets();
+      buildEditor();
     }
     if (view.info.modes) {
       $("modes").hidden = false;
