@@ -38,7 +38,8 @@ class VtkPeer:
 
     def __init__(self, data: np.ndarray, shaded: bool, res: int = RES, *, blend: str = "Composite",
                  mapper: str = "fixed_point", colours=COLOURS, opacity=OPACITY,
-                 unit_distance: float = UNIT_DISTANCE, background=(1.0, 1.0, 1.0), iso_values=()):
+                 unit_distance: float = UNIT_DISTANCE, background=(1.0, 1.0, 1.0), iso_values=(),
+                 step: float = STEP):
         import vtk
         from vtkmodules.util import numpy_support
 
@@ -80,10 +81,10 @@ class VtkPeer:
             raise ValueError(f"VtkPeer: mapper = {mapper!r} is invalid: expected 'fixed_point' or 'gpu'")
         volume_mapper.SetInputData(image)
         volume_mapper.SetAutoAdjustSampleDistances(False)
-        volume_mapper.SetSampleDistance(STEP)
+        volume_mapper.SetSampleDistance(step)
         volume_mapper.SetImageSampleDistance(1.0)
         if hasattr(volume_mapper, "SetInteractiveSampleDistance"):
-            volume_mapper.SetInteractiveSampleDistance(STEP)
+            volume_mapper.SetInteractiveSampleDistance(step)
         getattr(volume_mapper, f"SetBlendModeTo{blend}")()
         self.mapper = volume_mapper
 
