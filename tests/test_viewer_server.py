@@ -706,7 +706,7 @@ def test_transfer_state_comes_from_the_scene(classified):
     t = info["state"]["transfer"]
     expected = {"kind": "threecolour", "low": [0.1, 0.2, 0.9], "mid": [1.0, 0.75, 0.3], "high": [0.9, 0.15, 0.1],
                 "mid_position": 0.5, "opacity": [[0.0, 0.0], [0.45, 0.0], [0.5, 1.0], [0.55, 0.0], [1.0, 0.0]],
-                "scale": 40.0, "classification": "post", "shading": False}
+                "scale": 40.0, "classification": "post", "shading": False, "preset": None}
     assert t == expected
     editor = info["transfer"]
     assert editor["classifications"] == ["post", "pre"]
@@ -896,3 +896,210 @@ def test_a_threecolour_function_has_no_colour_points_to_send(classified):
     r = render(classified, {"transfer": {"colour": [[0, 1, 1, 1]]}})
     assert r.status == 400 and r.json()["error"].startswith("transfer.colour = [[0, 1, 1, 1]] is invalid: expected "
                                                             "one of")
+
+
+# ---------------------------------------------------------------------- mode, window, iso-surface, cuts
+
+@pytest.fixture(scope="module")
+def marched(scenes):
+    """The Marschner–Lobb scene for mode and cut edits (each new mode loads the scene anew)."""
+    v = mitvol.viewer.serve(os.path.join(scenes, "marschner_lobb.xml"), defines={"res": "32"},
+                            state_path=False, block=False, quiet=True)
+    yield v
+    v.stop()
+
+
+def test_mode_and_cut_state_comes_from_the_scene(marched):
+    info = api(marched, "api/state").json()
+    assert info["state"]["mode"] == {"name": "composite", "window_min": 0.0, "window_max": 1.0, "attenuation": 0.05,
+                                     "iso_value": 127.5, "iso_colour": [1.0, 1.0, 1.0], "iso_opacity": 1.0}
+    assert info["state"]["clip"] == {"crop_min": [0.0, 0.0, 0.0], "crop_max": [1.0, 1.0, 1.0], "plane": False,
+                                     "plane_point": [0.0, 0.0, 0.0], "plane_normal": [1.0, 0.0, 0.0]}
+    assert info["modes"]["modes"] == ["composite", "mip", "minip", "average", "attenuated_mip", "additive", "iso"]
+    assert info["modes"]["value_range"] == [0.0, 1.0] and info["modes"]["data_range"] == [0.0, 255.0]
+    # A scene under volpath has no modes or cuts to edit.
+    assert "mode" not in api(marched, "api/state").json()["default"]["render"]
+
+
+def test_each_mode_and_cut_control_reaches_the_integrator(marched):
+    base = decode_png(render(marched).body)
+    seen = {}
+    for change, expected in [
+            ({"mode": {"name": "mip", "window_min": 0.2, "window_max": 0.9}},
+             {"mode": "mip", "window_min": 0.2, "window_max": 0.9}),
+            ({"mode": {"name": "attenuated_mip", "attenuation": 0.3}}, {"mode": "attenuated_mip", "attenuation": 0.3}),
+            ({"mode": {"name": "iso", "iso_value": 100.0, "iso_colour": "#ff8000", "iso_opacity": 0.6}},
+             {"mode": "iso", "iso_value": 100.0, "iso_colour": [1.0, 0.21586, 0.0], "iso_opacity": 0.6}),
+            ({"clip": {"crop_min": [0.1, 0.2, 0.0], "crop_max": [0.9, 1.0, 0.7]}},
+             {"crop_min": [0.1, 0.2, 0.0], "crop_max": [0.9, 1.0, 0.7]}),
+            ({"clip": {"plane": True, "plane_point": [0.2, 0.0, 0.1], "plane_normal": [-1.0, 0.5, 0.0]}},
+             {"plane_point": [0.2, 0.0, 0.1], "plane_normal": [-1.0, 0.5, 0.0]})]:
+        r = render(marched, change)
+        assert r.status == 200, r.body
+        image = decode_png(r.body)
+        held = values(marched)["values"]["modes"]
+        for key, value in expected.items():
+            assert held[key] == (pytest.approx(value, abs=1e-5) if key != "mode" else value), (change, key)
+        state = api(marched, "api/state").json()["state"]
+        for section, fields in change.items():
+            for key, value in fields.items():
+                if key != "iso_colour":
+                    assert state[section][key] == value
+        assert not any(np.array_equal(image, other) for other in [base, *seen.values()]), change
+        seen[json.dumps(change)] = image
+    # The plane off: the viewer's scene keeps a plane that cuts nothing (the image of no plane)
+    r = render(marched, {"clip": {"plane": False}})
+    assert api(marched, "api/state").json()["state"]["clip"]["plane"] is False
+    off = decode_png(r.body)
+    r = render(marched, {"clip": {"plane": True}})
+    np.testing.assert_array_equal(decode_png(r.body), list(seen.values())[-1])
+    assert not np.array_equal(off, decode_png(r.body))
+    assert render(marched, api(marched, "api/state").json()["default"]).status == 200
+
+
+BAD_MODES = [
+    ({"mode": {"name": "xray"}}, 'mode.name = "xray" is invalid: expected one of "composite", "mip"'),
+    ({"mode": {"name": 3}}, "mode.name = 3 is invalid"),
+    ({"mode": {"window_min": 0.8, "window_max": 0.2}},
+     "mode.window_max = 0.2 is invalid: expected a number above mode.window_min = 0.8"),
+    ({"mode": {"window_min": float("inf")}}, "mode.window_min"),
+    ({"mode": {"window_max": "1"}}, 'mode.window_max = "1" is invalid: expected a number'),
+    ({"mode": {"iso_value": None}}, "mode.iso_value = null is invalid: expected a number"),
+    ({"mode": {"iso_opacity": 1.5}}, "mode.iso_opacity = 1.5 is invalid: expected a number in [0, 1]"),
+    ({"mode": {"iso_colour": "white"}}, 'mode.iso_colour = "white" is invalid: expected a colour'),
+    ({"mode": {"attenuation": -1}}, "mode.attenuation = -1 is invalid: expected a number in [0, 1e+06]"),
+    ({"mode": {"step": 1}}, "mode.step = 1 is invalid: expected one of"),
+    ({"mode": "mip"}, 'mode = "mip" is invalid: expected an object'),
+    ({"clip": {"crop_min": [0.5, 0.0, 0.0], "crop_max": [0.4, 1.0, 1.0]}},
+     "clip.crop_min = [0.5, 0.0, 0.0] is invalid: expected clip.crop_min < clip.crop_max on every axis"),
+    ({"clip": {"crop_max": [1.0, 1.0, 0.0]}}, "clip.crop_max = [1.0, 1.0, 0.0] is invalid: expected clip.crop_min <"),
+    ({"clip": {"crop_max": [1.2, 1.0, 1.0]}}, "clip.crop_max = [1.2, 1.0, 1.0] is invalid: expected three numbers "
+                                              "in [0, 1]"),
+    ({"clip": {"crop_min": [0, 0]}}, "clip.crop_min = [0, 0] is invalid"),
+    ({"clip": {"plane": "on"}}, 'clip.plane = "on" is invalid: expected true or false'),
+    ({"clip": {"plane_normal": [0, 0, 0]}}, "clip.plane_normal = [0.0, 0.0, 0.0] is invalid: expected a non-zero"),
+    ({"clip": {"plane_point": [0, 0, 1e30]}}, "clip.plane_point = [0, 0, 1e+30] is invalid: expected three numbers"),
+    ({"clip": {"planes": []}}, "clip.planes = [] is invalid: expected one of"),
+]
+
+
+@pytest.mark.parametrize("change,message", BAD_MODES, ids=[m.split(" ")[0] + str(i) for i, (_, m) in enumerate(BAD_MODES)])
+def test_bad_mode_or_cut_is_refused_by_name_and_changes_nothing(marched, change, message):
+    assert render(marched, {"mode": {"name": "mip"}, "clip": {"crop_min": [0.1, 0.0, 0.0]}}).status == 200
+    before, held = api(marched, "api/state").json()["state"], values(marched)["values"]["modes"]
+    r = render(marched, change)
+    assert r.status == 400 and message in r.json()["error"], r.body
+    assert r.json()["parameter"].split(".")[0] in ("mode", "clip")
+    assert api(marched, "api/state").json()["state"] == before
+    assert render(marched).status == 200
+    assert values(marched)["values"]["modes"] == held
+
+
+def test_mode_and_cut_edits_compile_no_kernel_and_a_revisited_mode_nothing(marched):
+    """X-Kernels-Compiled counts the kernels the process did not hold (compiled or from
+    the disk cache), as conftest.new_kernels does, from Dr.Jit's kernel history."""
+    def compiled(change):
+        r = render(marched, change)
+        assert r.status == 200, r.body
+        return int(r.headers["X-Kernels-Compiled"])
+
+    compiled({"mode": {"name": "composite"}})
+    first = {}
+    for mode, edits in [
+            ("mip", [{"mode": {"window_min": 0.3}}, {"mode": {"window_max": 0.8}},
+                     {"clip": {"crop_min": [0.2, 0.1, 0.0]}}, {"clip": {"crop_max": [0.9, 0.8, 1.0]}},
+                     {"clip": {"plane": True}}, {"clip": {"plane_point": [0.1, 0.2, 0.0]}},
+                     {"clip": {"plane_normal": [0.0, -1.0, 0.3]}}, {"clip": {"plane": False}}]),
+            ("iso", [{"mode": {"iso_value": 90.0}}, {"mode": {"iso_colour": [0.2, 0.9, 0.4]}},
+                     {"mode": {"iso_opacity": 0.4}}, {"clip": {"crop_max": [0.7, 0.8, 1.0]}},
+                     {"clip": {"plane": True, "plane_normal": [1.0, 1.0, 0.0]}}]),
+            ("composite", [{"transfer": {"mid_position": 0.4}}, {"clip": {"crop_min": [0.0, 0.3, 0.1]}},
+                           {"clip": {"plane_point": [-0.2, 0.0, 0.0]}}])]:
+        first[mode] = compiled({"mode": {"name": mode}})       # a first visit may compile (once)
+        for edit in edits:
+            assert compiled(edit) == 0, (mode, edit)
+    assert first["mip"] <= 1 and first["iso"] <= 1
+    # Revisits, after the values changed in other modes: Dr.Jit's cache has each mode
+    for mode in ("mip", "iso", "composite", "mip"):
+        assert compiled({"mode": {"name": mode}}) == 0, mode
+
+
+def test_saved_scene_with_a_mode_crop_and_plane_renders_the_viewer_image(marched, scenes):
+    for i, state in enumerate([
+            {"mode": {"name": "mip", "window_min": 0.15, "window_max": 0.85},
+             "clip": {"crop_min": [0.1, 0.2, 0.0], "crop_max": [0.9, 1.0, 0.8], "plane": True,
+                      "plane_point": [0.1, 0.0, 0.0], "plane_normal": [-1.0, 0.2, 0.0]}},
+            {"mode": {"name": "iso", "iso_value": 110.0, "iso_colour": [1.0, 0.5, 0.2], "iso_opacity": 0.7},
+             "clip": {"plane": False}, "render": {"jitter": True, "spp": 2}},
+            {"mode": {"name": "composite"}, "clip": {"crop_min": [0.0, 0.0, 0.0], "crop_max": [1.0, 1.0, 1.0]},
+             "render": {"jitter": False, "spp": 1}}]):
+        shown = decode_png(render(marched, state).body)
+        path = os.path.join(scenes, f"ml-mode-{i}.xml")
+        assert api(marched, "api/save", "POST", {"path": os.path.basename(path)}).status == 200
+        text = open(path).read()
+        mode = state["mode"]["name"]
+        assert (f'<string name="mode" value="{mode}" />' in text) == (mode != "composite")
+        assert ('name="crop_min"' in text) == (i < 2)             # only the cuts that cut are saved
+        assert ('name="clip_normal_0"' in text) == (i == 0)
+        np.testing.assert_array_equal(srgb8(mi.render(mi.load_file(path))), shown)
+
+
+# ---------------------------------------------------------------------- presets (issue 16)
+
+def test_presets_that_fit_the_data_are_offered(classified, scenes):
+    menu = api(classified, "api/state").json()["transfer"]["presets"]
+    assert [p["name"] for p in menu] == ["ct-window", "mr-default", "mr-t1-brain"]    # 0-255: not HU
+    with mitvol.viewer.serve(os.path.join(scenes, "first_run_ct.xml"), defines={"res": "24"},
+                             state_path=False, block=False, quiet=True) as v:
+        info = api(v, "api/state").json()
+        # The scene's rescale (HU = 12 v - 1000) makes its data CT: the CT presets fit
+        assert [p["name"] for p in info["transfer"]["presets"]] == \
+            ["ct-bone", "ct-soft-tissue", "ct-lung", "ct-muscle", "ct-angio-mip", "ct-window"]
+        t = info["state"]["transfer"]
+        assert t["preset"] == "ct-bone" and t["shading"] is True      # the scene's own preset, which shades
+        assert t == {**info["transfer"]["presets"][0]["state"], "classification": "post"}
+        r = render(v, {"transfer": {"preset": None}})                  # it has no other function
+        assert r.status == 400 and r.json()["error"].startswith('transfer.preset = null is invalid: expected one '
+                                                                'of "ct-bone"')
+
+
+def test_a_preset_sets_the_function_scale_and_shading_and_is_saved(classified, scenes):
+    own = decode_png(render(classified, {"render": {"width": 32, "height": 32}}).body)
+    start = api(classified, "api/state").json()["state"]
+    r = render(classified, {"transfer": {"preset": "mr-default"}})
+    assert r.status == 200
+    preset = decode_png(r.body)
+    t = api(classified, "api/state").json()["state"]["transfer"]
+    entries = mitvol.transfer.presets.build("mr-default", (0.0, 255.0), 2 / 41)
+    assert t["kind"] == "piecewise" and t["preset"] == "mr-default" and t["shading"] is True
+    assert t["scale"] == entries["scale"]
+    assert [p[0] for p in t["opacity"]] == pytest.approx(
+        [float(x.split()[0]) for x in entries["transfer_function"]["opacity"].split(",")])
+    held = values(classified)["values"]["transfer"]
+    assert held["kind"] == "piecewise" and held["shading"] is True
+    assert not np.array_equal(preset, own)
+    # Its own function is saved as the preset; an edited one in full. Both render as shown.
+    assert api(classified, "api/save", "POST", {"path": "ml-preset.xml"}).status == 200
+    text = open(os.path.join(scenes, "ml-preset.xml")).read()
+    assert '<string name="preset" value="mr-default" />' in text and "transfer_function" not in text
+    np.testing.assert_array_equal(srgb8(mi.render(mi.load_file(os.path.join(scenes, "ml-preset.xml")))), preset)
+    edited = {"transfer": {"opacity": [[0.0, 0.0], [0.3, 0.0], [0.6, 0.4], [1.0, 0.8]], "shading": False}}
+    r = render(classified, edited)
+    assert r.status == 200 and api(classified, "api/state").json()["state"]["transfer"]["preset"] == "mr-default"
+    shown = decode_png(r.body)
+    assert api(classified, "api/save", "POST", {"path": "ml-preset-edited.xml"}).status == 200
+    text = open(os.path.join(scenes, "ml-preset-edited.xml")).read()
+    assert 'name="preset"' not in text and '<string name="opacity_unit" value="alpha" />' in text
+    np.testing.assert_array_equal(srgb8(mi.render(mi.load_file(os.path.join(scenes, "ml-preset-edited.xml")))),
+                                  shown)
+    # Bad names are refused by name, and nothing changes
+    for bad in ("ct-bone", "bone", 3):
+        r = render(classified, {"transfer": {"preset": bad}})
+        assert r.status == 400 and r.json()["error"].startswith(f"transfer.preset = {json.dumps(bad)} is invalid: "
+                                                                "expected one of null (the scene's own), "
+                                                                '"ct-window"'), r.body
+        assert api(classified, "api/state").json()["state"]["transfer"]["preset"] == "mr-default"
+    # Back to the scene's own function: the image it had, with no new kernel
+    r = render(classified, start)
+    assert r.status == 200 and r.headers["X-Kernels-Compiled"] == "0"
+    np.testing.assert_array_equal(decode_png(r.body), own)
