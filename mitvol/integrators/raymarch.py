@@ -4,6 +4,7 @@ import math
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 from mitsuba.ad.integrators.common import ADIntegrator, RBIntegrator
 
@@ -15,6 +16,7 @@ from ..shading.lights import SceneLights
 from ..skipping import leap
 from .aovs import AOV_CHANNELS, aov_names, aov_values, parse_aovs
 from .segment_integration import check_segment_medium, march_segments
+from .tolerance import FLOAT32_FLOOR, background_bound, choose
 from .modes import ModeSettings, march_iso, march_projection
 from .segments import (Clipping, colour_to_spectrum, distance_to_hit, is_null, owned, sample_media, scene_volumes,
                        segments, step_end)
@@ -34,6 +36,7 @@ PROPERTIES = ("step_size", "opacity_threshold", "jitter", "skip_empty", "aovs", 
               "mode", "window_min", "window_max", "attenuation", "iso_value", "iso_colour", "iso_opacity",
               "iso_value_1..3", "iso_colour_1..3", "iso_opacity_1..3",
               "crop_min", "crop_max", "clip_point_0..5", "clip_normal_0..5", "own_min", "own_max", "integration",
+              "tolerance",
               "max_depth", "rr_depth", "(a nested integrator)")
 
 
@@ -55,6 +58,16 @@ class RayMarchIntegrator(RBIntegrator):
        - |float|
        - Early ray termination: a ray stops once its accumulated opacity ``1 - T``
          reaches this value, in (0, 1]. (Default: 0.99)
+     * - tolerance
+       - |float|
+       - The largest error wanted in a pixel (absolute, linear RGB, at the pixel's
+         centre, jitter off): ``step_size`` and ``opacity_threshold`` are then chosen,
+         at each render, from the data and the transfer function so that the sum of
+         their error bounds meets it (see :mod:`mitvol.integrators.tolerance`). Not
+         with ``step_size`` or ``opacity_threshold`` (refused: set them by hand
+         instead), nor with jitter; at least 1e-5. Composite mode, ``midpoint``,
+         unshaded media whose grids fill their cubes, before an environment.
+         (Default: none)
      * - jitter
        - |bool|
        - Start each ray at a random offset within its first step, trading
@@ -177,7 +190,21 @@ class RayMarchIntegrator(RBIntegrator):
         self._check_threshold(threshold)
         self.opacity_threshold = mi.Float(threshold)
 
-        self.jitter = mi.Bool(bool(props.get("jitter", True)))
+        tolerance = props.get("tolerance", None)
+        self.tolerance = None if tolerance is None else mi.Float(self._check_tolerance(float(tolerance)))
+        if tolerance is not None:
+            for name, value in (("step_size", step), ("opacity_threshold", props.get("opacity_threshold", None))):
+                if value is not None:
+                    raise ValueError(f"raymarch: {name} = {value} and tolerance = {tolerance} are both given: "
+                                     f"expected one of them (tolerance chooses {name})")
+            if bool(props.get("jitter", False)):
+                raise ValueError(f"raymarch: jitter = true with tolerance = {tolerance}: expected jitter = false "
+                                 "(the tolerance bounds the error at pixel centres, jitter off)")
+            self.auto_step = False
+        self.choice = None                     # what tolerance chose at the last render (tolerance.Choice)
+        self._bounds = {}                      # the data side of the tolerance's bound, per volume
+
+        self.jitter = mi.Bool(bool(props.get("jitter", tolerance is None)))
         self.aovs = parse_aovs(props.get("aovs", ""))
         self._count_steps = "steps" in [kind for _, kind in self.aovs]
 
@@ -203,6 +230,10 @@ class RayMarchIntegrator(RBIntegrator):
         if self.integration == "segments" and self.mode != "composite":
             raise ValueError(f'raymarch: integration = "segments" integrates mode = "composite", not "{self.mode}"')
         self.cuts = Clipping.from_props(props)   # crop box, clipping planes, sort-last part
+        if self.tolerance is not None and (self.mode != "composite" or self.integration != "midpoint"):
+            raise ValueError(f'raymarch: tolerance = {tolerance} chooses the step of mode = "composite", '
+                             f'integration = "midpoint": found mode = "{self.mode}", integration = '
+                             f'"{self.integration}"')
         refuse_unread(props, "raymarch", PROPERTIES)   # hide_emitters, max_depth, rr_depth: read by the base
 
         self._volumes = None
@@ -229,6 +260,13 @@ class RayMarchIntegrator(RBIntegrator):
                     f"{MAX_STEPS_PER_DIAGONAL} (step_size >= {diagonal / MAX_STEPS_PER_DIAGONAL:.3g})")
 
     @staticmethod
+    def _check_tolerance(value):
+        if not (FLOAT32_FLOOR <= value < 1.0):
+            raise ValueError(f"raymarch: tolerance = {value} is invalid: expected a value in [{FLOAT32_FLOOR:g}, 1) "
+                             "(below it float32 round-off on long rays exceeds it)")
+        return value
+
+    @staticmethod
     def _check_threshold(value):
         if not (0.0 < value <= 1.0):
             raise ValueError(f"raymarch: opacity_threshold = {value} is invalid: expected a value in (0, 1]")
@@ -238,10 +276,21 @@ class RayMarchIntegrator(RBIntegrator):
         cb.put("step_size", self.step_size, mi.ParamFlags.NonDifferentiable)
         cb.put("opacity_threshold", self.opacity_threshold, mi.ParamFlags.NonDifferentiable)
         cb.put("jitter", self.jitter, mi.ParamFlags.NonDifferentiable)
+        if self.tolerance is not None:
+            cb.put("tolerance", self.tolerance, mi.ParamFlags.NonDifferentiable)
         self.modes.traverse(cb)
         self.cuts.traverse(cb)
 
     def parameters_changed(self, keys):
+        if self.tolerance is not None:
+            tolerance = self._check_tolerance(float(dr.slice(self.tolerance)))
+            for name in ("step_size", "opacity_threshold"):
+                if name in keys:
+                    raise ValueError(f"raymarch: {name} is chosen by tolerance = {tolerance:g}: expected no edit "
+                                     "of it (edit tolerance, or load the scene without it to set it by hand)")
+            if bool(dr.slice(self.jitter)):
+                raise ValueError(f"raymarch: jitter = true with tolerance = {tolerance:g}: expected jitter = false")
+            dr.make_opaque(self.tolerance)
         if "step_size" in keys:
             step = float(dr.slice(self.step_size))
             self._check_step(step)
@@ -274,11 +323,13 @@ class RayMarchIntegrator(RBIntegrator):
             if float(dr.slice(self.step_size)) != default:
                 mi.set_property(self.step_size, mi.Float(default))
                 dr.make_opaque(self.step_size)
-        else:
+        elif self.tolerance is None:           # tolerance: chosen and checked below
             self._check_step_count(float(dr.slice(self.step_size)))
 
         # Only a scene with visible surfaces pays for the search of what truncates the march.
         self._has_surfaces = any(not is_null(s) for s in scene.shapes())
+        if self.tolerance is not None:
+            self._apply_tolerance(scene, volumes)
         if self.integration == "segments":
             check_segment_medium(volumes)
         self.cuts.check_scene(volumes, self.mode)
@@ -286,6 +337,29 @@ class RayMarchIntegrator(RBIntegrator):
         self._lights = SceneLights(scene)    # Python-side: traced only by a medium that shades
         if self.mode != "composite":
             self.modes.prepare(volumes, self.skip_empty)
+
+    def _apply_tolerance(self, scene, volumes):
+        """Choose the step and the threshold for ``tolerance`` (:func:`.tolerance.choose`),
+        in place: the kernel reads them as opaque values, so a new choice (a new
+        tolerance, a transfer-function edit) compiles nothing."""
+        tolerance = float(dr.slice(self.tolerance))
+        if self._has_surfaces or self.nested is not None:
+            raise ValueError(f"raymarch: tolerance = {tolerance:g} bounds volumes before an environment: the scene "
+                             "has visible surfaces or a nested integrator (expected neither)")
+        for v in volumes:
+            if getattr(v.medium, "shading", None) is not None:
+                raise ValueError(f"raymarch: tolerance = {tolerance:g} bounds unshaded media: volume "
+                                 f"{v.shape.id()!r} has shading (expected none)")
+        self.choice = choose(volumes, tolerance, background_bound(scene, self.hide_emitters), self._bounds)
+        for target, value in ((self.step_size, self.choice.step), (self.opacity_threshold, self.choice.threshold)):
+            if float(dr.slice(target)) != float(np.float32(value)):
+                mi.set_property(target, mi.Float(value))
+        dr.make_opaque(self.step_size, self.opacity_threshold)
+        try:
+            self._check_step_count(self.choice.step)
+        except ValueError as e:
+            raise ValueError(f"raymarch: tolerance = {tolerance:g} is invalid for this scene: its step "
+                             f"({self.choice.step:.3g}) is too small ({e})") from None
 
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         self.prepare_scene(scene)

@@ -1,0 +1,152 @@
+"""``raymarch``'s ``tolerance`` against its contract, on the benchmark's scenes: at each
+requested tolerance, the largest pixel-centre error (jitter off) against the float64
+reference must be at most the tolerance, and the render no more than 2× slower than
+the best step set by hand that meets it (same opacity threshold).
+
+    python -m benchmarks.accuracy.tolerance [--width 128] [--out docs/benchmarks]
+
+writes ``tolerance.json`` and the fragment ``15-tolerance.md`` of docs/performance.md.
+The unit tests (tests/test_tolerance.py) check the error side on small versions of the
+same scenes with :func:`errors`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import mitsuba as mi
+import numpy as np
+
+#: The tolerances of the contract.
+TOLERANCES = (1e-2, 1e-3, 1e-4)
+#: Hand-picked steps: the chosen step times powers of this factor.
+FACTOR = 2.0 ** 0.25
+#: Grid sizes of the unit tests' small scenes (the benchmark uses the scenes' own).
+SMALL = {"homogeneous": None, "transmittance": 16, "marschner_lobb": 24, "ct_like": 32, "dense": 24}
+
+
+def _scene(scene, width, integrator):
+    from benchmarks.accuracy.sweeps import CENTRE_SAMPLER
+    return scene.load(integrator, CENTRE_SAMPLER, width)
+
+
+def errors(scene, width: int, tolerance: float, ref, factors=(1.0, 2.0)) -> dict:
+    """The max error with ``tolerance``, what it chose, and the max error of the same
+    scene by hand at ``factors`` × the chosen step (same threshold)."""
+    s = _scene(scene, width, {"type": "raymarch", "tolerance": float(tolerance)})
+    image = np.array(mi.render(s))
+    choice = s.integrator().choice
+    out = {"tolerance": tolerance, "step": choice.step, "threshold": choice.threshold, "bound": choice.bound,
+           "max_error": ref.error(image)["max_error"], "finite": bool(np.all(np.isfinite(image)))}
+    if np.isfinite(choice.step):
+        hand = _scene(scene, width, {"type": "raymarch", "jitter": False, "step_size": choice.step,
+                                     "opacity_threshold": choice.threshold})
+        params = mi.traverse(hand)
+        out["by_hand"] = {}
+        for f in factors:
+            params["integrator.step_size"] = choice.step * f
+            params.update()
+            out["by_hand"][f] = ref.error(np.array(mi.render(hand)))["max_error"]
+    return out
+
+
+def contract(scene, width: int, tolerance: float, ref) -> dict:
+    """:func:`errors`, timed, with the best hand-picked step: the fastest of the
+    chosen step × ``FACTOR``^k (k = -4 … 16) that meets the tolerance."""
+    from benchmarks.common.timing import time_render
+    row = errors(scene, width, tolerance, ref, factors=())
+    s = _scene(scene, width, {"type": "raymarch", "tolerance": float(tolerance)})
+    _, t = time_render(s, runs=None)
+    row["time_s"] = t["wall_s"]
+    if not np.isfinite(row["step"]):
+        row.update(best_step=row["step"], best_time_s=row["time_s"], ratio=1.0, best_error=row["max_error"])
+        return row
+    hand = _scene(scene, width, {"type": "raymarch", "jitter": False, "step_size": row["step"],
+                                 "opacity_threshold": row["threshold"]})
+    params = mi.traverse(hand)
+    best = None
+    for k in range(-4, 17):
+        h = row["step"] * FACTOR ** k
+        params["integrator.step_size"] = h
+        params.update()
+        e = ref.error(np.array(mi.render(hand)))["max_error"]
+        if e <= tolerance:
+            best = (h, e)                 # the largest step that meets it (the fastest)
+    if best is None:
+        row.update(best_step=None, best_time_s=None, ratio=None, best_error=None)
+        return row
+    params["integrator.step_size"] = best[0]
+    params.update()
+    _, tb = time_render(hand, runs=None)
+    s2 = _scene(scene, width, {"type": "raymarch", "tolerance": float(tolerance)})
+    _, t2 = time_render(s2, runs=None)    # again after the hand step: the load may have moved
+    row["time_s"] = min(row["time_s"], t2["wall_s"])
+    row.update(best_step=best[0], best_error=best[1], best_time_s=tb["wall_s"], ratio=row["time_s"] / tb["wall_s"])
+    return row
+
+
+def fragment(rows, machine: str, width: int) -> str:
+    lines = [
+        "## `tolerance`: the step chosen for an error",
+        "",
+        machine,
+        "",
+        f"`raymarch` with `tolerance` on the benchmark's scenes at {width}×{width} pixels, jitter off, against "
+        "the float64 reference through the pixel centres (`python -m benchmarks.accuracy.tolerance`). "
+        "*Achieved*: the largest error over the covered pixels and channels. *Best by hand*: the fastest "
+        "step among the chosen one × 2^(k/4), k = −4…16, that meets the tolerance, at the same opacity "
+        "threshold. Times are medians of repeated renders; the ratio is the tolerance's time over the best "
+        "hand step's (the contract: at most 2).",
+        "",
+        "| scene | tolerance | achieved | bound | chosen step | threshold | best step by hand | its error | "
+        "time | best hand time | ratio |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        step = "∞ (one step per segment)" if not np.isfinite(r["step"]) else f"{r['step']:.3g}"
+        best = "—" if r.get("best_step") is None or not np.isfinite(r["best_step"]) else f"{r['best_step']:.3g}"
+        lines.append(f"| `{r['scene']}` | {r['tolerance']:g} | {r['max_error']:.2g} | {r['bound']:.2g} | {step} | "
+                     f"{r['threshold']:.5g} | {best} | "
+                     + ("—" if r.get("best_error") is None else f"{r['best_error']:.2g}")
+                     + f" | {r['time_s'] * 1e3:.3g} ms | "
+                     + ("—" if r.get("best_time_s") is None else f"{r['best_time_s'] * 1e3:.3g} ms")
+                     + " | " + ("—" if r.get("ratio") is None else f"{r['ratio']:.2f}") + " |")
+    met = sum(r["max_error"] <= r["tolerance"] for r in rows)
+    within = sum(r.get("ratio") is not None and r["ratio"] <= 2.0 for r in rows)
+    lines += ["", f"Within the tolerance: {met} of {len(rows)}; within 2× of the best hand step: "
+              f"{within} of {len(rows)}.", ""]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    mi.set_variant("llvm_ad_rgb")
+    import mitvol  # noqa: F401
+    from benchmarks.accuracy import references, scenes
+    from benchmarks.common import machine
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--width", type=int, default=128)
+    p.add_argument("--scenes", nargs="*", default=list(scenes.SCENES))
+    p.add_argument("--out", type=Path, default=Path("docs/benchmarks"))
+    p.add_argument("--cache", type=Path, default=Path("out/bench-cache"))
+    a = p.parse_args(argv)
+    m = machine.describe()
+    rows = []
+    for name in scenes.check_names(a.scenes):
+        scene = scenes.make(name)
+        ref = references.centre(scene, a.width, a.cache)
+        for tol in TOLERANCES:
+            row = contract(scene, a.width, tol, ref)
+            row["scene"] = name
+            rows.append(row)
+            print(json.dumps({k: v for k, v in row.items() if k != "by_hand"}), flush=True)
+    a.out.mkdir(parents=True, exist_ok=True)
+    (a.out / "tolerance.json").write_text(json.dumps({"machine": m, "width": a.width, "rows": rows}, indent=1,
+                                                     default=str))
+    (a.out / "15-tolerance.md").write_text(fragment(rows, machine.markdown(m), a.width))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

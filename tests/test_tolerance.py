@@ -1,0 +1,236 @@
+"""raymarch's ``tolerance``: the step and the opacity threshold chosen for a requested
+largest pixel error, against the float64 reference (pixel centres, jitter off).
+
+The benchmark (benchmarks/accuracy/tolerance.py) runs the same contract on the
+full-size scenes with times; here small versions of its scenes and hard cases."""
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from benchmarks.accuracy import references, scenes
+from benchmarks.accuracy.tolerance import SMALL, TOLERANCES, errors
+from conftest import new_kernels
+from mitvol import classified_volume
+from mitvol import reference as R
+from mitvol.integrators import tolerance as tol
+from raytools import T, float32_rays, march, to_matrix
+
+WIDTH = 32
+
+
+@pytest.fixture(scope="module")
+def contract():
+    """Per small scene and tolerance: what :func:`errors` measured (or the refusal)."""
+    out = {}
+    for name, n in SMALL.items():
+        scene = scenes.make(name, n)
+        ref = references.centre(scene, WIDTH)
+        for t in TOLERANCES:
+            try:
+                out[name, t] = errors(scene, WIDTH, t, ref, factors=(2.0, 4.0))
+            except Exception as e:           # mi.render wraps the integrator's ValueError
+                cause = e.__cause__ or e
+                out[name, t] = {"refused": str(cause)}
+    return out
+
+
+def test_the_error_is_within_the_tolerance_on_every_small_benchmark_scene(contract):
+    for (name, t), r in contract.items():
+        if "refused" in r:
+            # Only below the float32 floor of the scene's bound, with the least it can take
+            assert t == 1e-4 and "below its float32 floor" in r["refused"], (name, t, r)
+            continue
+        assert r["finite"], (name, t)
+        assert r["max_error"] <= t, (name, t, r["max_error"])
+        assert r["max_error"] <= r["bound"], (name, t)
+    refused = sorted(name for (name, t), r in contract.items() if "refused" in r)
+    # Measured: the bound's float32 floor refuses 1e-4 on marschner_lobb, ct_like and dense
+    assert len(refused) <= 3, refused
+
+
+def test_the_step_is_not_needlessly_small_where_the_bound_is_tight(contract):
+    # transmittance: a grid medium whose bound is its end terms (2C·max|σ'|Δ²/24):
+    # four times the chosen step reaches at least half the tolerance (measured
+    # 0.89, 0.75 and 0.70 of it); everywhere the error grows with the step
+    for t in TOLERANCES:
+        r = contract["transmittance", t]
+        assert r["by_hand"][4.0] >= 0.5 * t, (t, r)
+        assert r["by_hand"][4.0] > r["by_hand"][2.0] > r["max_error"], (t, r)
+
+
+def test_a_homogeneous_box_takes_one_exact_step_and_the_threshold_alone(contract):
+    for t in TOLERANCES:
+        r = contract["homogeneous", t]
+        assert r["step"] == np.inf and r["max_error"] < 1e-5
+        assert r["threshold"] == pytest.approx(1.0 - tol.TERMINATION_SHARE * t, rel=1e-6)
+
+
+# ------------------------------------------------------------------ hard cases
+
+BOX = T().translate([0.1, -0.05, 0.2]).rotate([0, 0, 1], 20).scale([0.9, 0.7, 0.8])
+SHAPE = (21, 27, 23)
+COLOUR = ([0.0, 0.5, 1.0], [[0.1, 0.3, 1.0], [1.0, 0.9, 0.3], [1.0, 0.2, 0.1]])
+
+
+def smooth_field():
+    axes = [(np.arange(n) + 0.5) / n * 2 - 1 for n in SHAPE]
+    z, y, x = np.meshgrid(*axes, indexing="ij")
+    return (0.5 + 0.35 * np.sin(2.1 * x + 0.7) * np.cos(1.7 * y - 0.3) * np.cos(1.3 * z + 0.2)).astype(np.float32)
+
+
+def rays(box, n=300, seed=3):
+    rng = np.random.default_rng(seed)
+    m = to_matrix(box)
+    dirs = rng.normal(size=(n, 3))
+    o = m[:3, 3] + 3 * dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+    return float32_rays(o, rng.uniform(-0.8, 0.8, (n, 3)) @ m[:3, :3].T + m[:3, 3] - o)
+
+
+def tf_dict(opacity, colour=COLOUR):
+    return {"type": "piecewise",
+            "colour": ", ".join(f"{a} {' '.join(map(str, b))}" for a, b in zip(*colour)),
+            "opacity": ", ".join(f"{a} {b}" for a, b in zip(*opacity))}
+
+
+def hard_case(data, opacity, tolerance, box=BOX, o=None, d=None):
+    """Max error and the chosen step of ``tolerance`` on ``data`` under ``opacity``."""
+    if o is None:
+        o, d = rays(box)
+    ref = R.integrate(R.ClassifiedMedium(data, to_matrix(box), R.TransferFunction(*opacity, *COLOUR),
+                                         data_range=(0, 1)), o, d, background=1.0)
+    sc = mi.load_dict({"type": "scene", "integrator": {"type": "raymarch", "tolerance": tolerance},
+                       "box": classified_volume(data, tf_dict(opacity), to_world=box, value_range=(0, 1)),
+                       "env": {"type": "constant", "radiance": 1.0}})
+    L, _ = march(sc, o, d)
+    assert np.all(np.isfinite(L))
+    return float(np.abs(L - ref.L).max()), sc.integrator().choice
+
+
+@pytest.mark.parametrize("tolerance", [1e-2, 1e-3])
+def test_thirty_control_points(tolerance):
+    x = np.linspace(0, 1, 30)
+    e, choice = hard_case(smooth_field(), (x.tolist(), (2.0 + 1.5 * np.sin(9 * x)).tolist()), tolerance)
+    assert e <= tolerance, (e, choice)
+
+
+def test_a_step_transfer_function():
+    # A jump of the extinction (two points at 0.5) makes the midpoint rule first order
+    # there: the bound's b·Δ term. At 1e-3 the step it needs is so small that float32
+    # round-off over its many steps would exceed the tolerance: refused, with the least
+    # tolerance the bound reaches
+    step = ([0.0, 0.5, 0.5, 1.0], [0.1, 0.1, 6.0, 6.0])
+    e, choice = hard_case(smooth_field(), step, 1e-2)
+    assert choice.b > 0.0 and e <= 1e-2, (e, choice)
+    with pytest.raises(ValueError, match=r"tolerance = 0.001 is invalid for this scene: below its float32 floor "
+                                         r"\(the bound reaches .* at best\): expected tolerance >= "):
+        hard_case(smooth_field(), step, 1e-3)
+
+
+def test_data_exactly_at_a_control_point_over_whole_steps():
+    # Half the box holds exactly 0.47, a control point of the spike's foot, for many steps
+    data = smooth_field()
+    data[:, :, : SHAPE[2] // 2] = np.float32(0.47)
+    spike = ([0.0, 0.47, 0.5, 0.53, 1.0], [0.2, 0.2, 25.0, 0.2, 0.2])
+    e, choice = hard_case(data, spike, 1e-2)
+    assert e <= 1e-2, (e, choice)
+
+
+def test_rays_grazing_a_brick():
+    # One brick column of 8 voxels holds a bump, the rest is empty (skipped); rays run in
+    # the plane of the brick's face and a float32 ulp either side of it, and along its edge
+    n = 32
+    c = (np.arange(n) + 0.5) / n * 2 - 1
+    z, y, x = np.meshgrid(c, c, c, indexing="ij")
+    data = np.where((x > -0.5) & (x < 0.0), np.exp(-((x + 0.25) ** 2 + y ** 2 + z ** 2) / 0.05), 0.0)
+    data = data.astype(np.float32)
+    face = np.float32(-0.5)
+    offsets = [np.nextafter(face, np.float32(-1)), face, np.nextafter(face, np.float32(1))]
+    heights = np.linspace(-0.9, 0.9, 40)
+    o = np.array([[f, h, -3.0] for f in offsets for h in heights] + [[f, -0.5, -3.0] for f in offsets], np.float64)
+    d = np.tile([0.0, 0.0, 1.0], (len(o), 1))
+    opacity = ([0.0, 0.05, 1.0], [0.0, 0.0, 8.0])
+    e, choice = hard_case(data, opacity, 1e-3, box=T(), o=o, d=d)
+    assert e <= 1e-3, (e, choice)
+
+
+# ------------------------------------------------------------------ parameters
+
+def _scene(integrator, medium_tf=None):
+    data = smooth_field()
+    return mi.load_dict({
+        "type": "scene", "integrator": {"type": "raymarch", "id": "integrator", **integrator},
+        "sensor": {"type": "perspective", "to_world": T().look_at([0, -3, 0.5], [0, 0, 0], [0, 0, 1]),
+                   "film": {"type": "hdrfilm", "width": 16, "height": 16}},
+        "box": classified_volume(data, medium_tf or tf_dict(([0.0, 0.5, 1.0], [0.5, 4.0, 1.0])), to_world=BOX,
+                                 value_range=(0, 1)),
+        "env": {"type": "constant", "radiance": 1.0}})
+
+
+def test_edits_of_the_tolerance_and_the_transfer_function_choose_again_and_compile_nothing(kernel_history):
+    sc = _scene({"tolerance": 1e-2})
+    params = mi.traverse(sc)
+    mi.render(sc, spp=1)
+    integrator = sc.integrator()
+    first = (integrator.choice.step, integrator.choice.threshold)
+    assert float(params["integrator.step_size"][0]) == pytest.approx(first[0], rel=1e-6)
+    key = next(k for k in params.keys() if k.endswith("opacity_values"))
+    params["integrator.tolerance"] = 1e-3
+    params.update()
+    with kernel_history() as kernels:
+        mi.render(sc, spp=1)
+    second = (integrator.choice.step, integrator.choice.threshold)
+    params[key] = mi.Float([0.5, 12.0, 1.0])     # a steeper transfer function
+    params.update()
+    with kernel_history() as more:
+        mi.render(sc, spp=1)
+    third = integrator.choice.step
+    params[key] = mi.Float([0.5, 10.0, 1.0])
+    params.update()
+    with kernel_history() as again:
+        mi.render(sc, spp=1)
+    assert not new_kernels(kernels) and not new_kernels(again)
+    # The first edit of the transfer function compiles the medium's evaluation of its
+    # breakpoint table once (2 × 3 lanes; integration = "segments" does the same), never
+    # the marching kernel
+    assert all(k["size"] <= 6 for k in new_kernels(more)), [k["size"] for k in new_kernels(more)]
+    assert second[0] < first[0] and second[1] > first[1]
+    assert third < integrator.choice.step < second[0]     # peaks 12, 10, 4
+    assert float(params["integrator.step_size"][0]) == pytest.approx(integrator.choice.step, rel=1e-6)
+
+
+@pytest.mark.parametrize("props, match", [
+    ({"tolerance": 1e-2, "step_size": 0.01}, "step_size = 0.01 and tolerance = 0.01 are both given"),
+    ({"tolerance": 1e-2, "opacity_threshold": 0.99}, "opacity_threshold = 0.99 and tolerance = 0.01 are both given"),
+    ({"tolerance": 1e-2, "jitter": True}, "jitter = true with tolerance"),
+    ({"tolerance": 1e-6}, r"tolerance = 1e-06 is invalid: expected a value in \[1e-05, 1\)"),
+    ({"tolerance": 0.0}, "tolerance = 0.0 is invalid"),
+    ({"tolerance": 1e-2, "integration": "segments"}, 'chooses the step of mode = "composite", integration = "midpoint"'),
+    ({"tolerance": 1e-2, "mode": "mip"}, 'found mode = "mip"'),
+])
+def test_refusals_name_the_parameter(props, match):
+    with pytest.raises(Exception, match=match):
+        mi.load_dict({"type": "raymarch", **props})
+
+
+def test_the_chosen_step_is_not_edited_by_hand():
+    sc = _scene({"tolerance": 1e-2})
+    params = mi.traverse(sc)
+    params["integrator.step_size"] = 0.01
+    with pytest.raises(ValueError, match="step_size is chosen by tolerance = 0.01: expected no edit"):
+        params.update()
+
+
+def test_the_bound_of_a_constant_brick_and_of_a_ramp():
+    # G and H of the trilinear interpolant: 0 for constant data; for a ramp of slope k
+    # per voxel along x, |ds/dt| ≤ k per voxel length, and the faces' clamp is a kink
+    box = np.diag([1.0, 1.0, 1.0, 1.0])
+    G, H = tol.value_derivatives(np.full((16, 16, 16), 0.3), box)
+    assert np.all(G == 0.0) and np.all(H == 0.0)
+    ramp = np.broadcast_to(0.01 * np.arange(16.0), (16, 16, 16))
+    G, H = tol.value_derivatives(ramp, box)
+    assert G.max() == pytest.approx(0.01 / (2.0 / 16), rel=1e-12)
+    pieces, points = tol.tf_pieces([0.0, 0.5, 0.5, 1.0], [0.1, 0.1, 6.0, 6.0], np.ones((4, 3)))
+    assert points[1].tolist() == [0.5, 0.0, 0.0, pytest.approx(5.9), 0.0]
+    assert dr.all(mi.Bool(True))
