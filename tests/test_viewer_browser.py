@@ -14,7 +14,7 @@ import time
 import mitsuba as mi
 import numpy as np
 import pytest
-from viewer_tools import api, copy_scenes, shown_image, srgb8
+from viewer_tools import api, copy_scenes, decode_png, shown_image, srgb8
 
 import mitvol.viewer
 from mitvol.viewer.refine import LEVELS
@@ -554,11 +554,17 @@ def test_presets_menu_sets_the_function_and_goes_back(cpage, classified):
     assert server["opacity_positions"] == [p[0] for p in t["opacity"]]
     assert not np.array_equal(shown_image(cpage), before)
     assert cpage.is_hidden("#tf-mid-position")                  # the editor is a piecewise function's
-    cpage.select_option("#preset", "")                         # the scene's own, as it was
+    preset = shown_image(cpage)
+    cpage.select_option("#preset", "")                         # the scene's own function, as the file has it
     wait_idle(cpage, n)
-    assert cpage.evaluate("window.viewerState().transfer.kind") == "threecolour"
+    state = cpage.evaluate("window.viewerState()")
+    assert state["transfer"] == api(classified, "api/state").json()["default"]["transfer"]
     assert cpage.is_visible("#tf-mid-position")
-    np.testing.assert_array_equal(shown_image(cpage), before)
+    shown = shown_image(cpage)
+    assert not np.array_equal(shown, preset)
+    w, h = view_size(cpage)
+    again = api(classified, "api/render", "POST", {"state": state, "view": {"width": w, "height": h}})
+    np.testing.assert_array_equal(shown, decode_png(again.body))
 
 
 # ---------------------------------------------------------------------- the view fills the window

@@ -25,7 +25,8 @@ Modules: :mod:`.server` (the Flask application and :class:`Viewer`), :mod:`.widg
 :mod:`.render` (the render worker: newest request wins), :mod:`.refine` (progressive
 refinement: levels and the frame-time controller), :mod:`.state` (validation and the
 state file), :mod:`.scenexml` (saving the scene as XML), :mod:`.camera`,
-:mod:`.transfer` (the transfer function's part of the state), :mod:`.assets` (the
+:mod:`.transfer` (the transfer function's part of the state), :mod:`.presets` (the
+presets menu), :mod:`.modes` (raymarch's mode and cuts in the state), :mod:`.assets` (the
 front end as one module for the widget), ``static/`` (the front end: ``viewer.js``
 and what it imports; ``page.js`` over HTTP, ``widget.js`` over the comm channel).
 """
