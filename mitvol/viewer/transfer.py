@@ -188,9 +188,8 @@ class TransferAdapter:
             # Another preset, or back to the scene's own: the section starts from its
             # function, the classification order kept; the rest of the patch edits it.
             out = self._preset_section(patch["preset"])
-            for key in ("classification",):
-                if key in base:
-                    out[key] = base[key]
+            if "classification" in base:
+                out["classification"] = base["classification"]
         preset = out.get("preset")
         kind, unit = ("piecewise", "alpha") if preset is not None else (self.own["kind"], self.own["unit"])
         # Alpha values are opacities; extinctions are bounded only to keep floats sane.
@@ -402,9 +401,9 @@ def factory_for(service, previous: TransferAdapter | None = None, shading: bool 
             params = mi.traverse(medium)
             menu = None
             if "volume.data" in params:         # presets need the data's range and voxels
+                # On a view of the voxels, no copy (the medium made them finite when it loaded)
                 data = dr.detach(params["volume.data"]).numpy()
-                data = data[np.isfinite(data)]
-                if data.size:
-                    menu = PresetMenu(medium, element, (float(data.min()), float(data.max())))
+                if data.size and not np.all(np.isnan(data)):
+                    menu = PresetMenu(medium, element, (float(np.nanmin(data)), float(np.nanmax(data))))
             return TransferAdapter(medium, shading, previous, preset=loaded_preset, menu=menu)
     return None
