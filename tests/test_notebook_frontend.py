@@ -123,7 +123,7 @@ def state(pg):
 
 def test_the_widget_module_is_the_viewers_own_modules():
     esm = widget_esm()
-    for name in ("camera.js", "transfer.js", "viewer.js", "widget.js"):
+    for name in ("camera.js", "modes.js", "transfer.js", "viewer.js", "widget.js"):
         assert f"// ---- {name}" in esm
     assert not [line for line in esm.splitlines() if line.startswith("import ")]     # one module, nothing to fetch
     assert ViewerWidget._esm == esm and ViewerWidget._css == widget_css()
@@ -186,3 +186,21 @@ def test_the_refined_frame_at_the_saved_size_is_view_image_and_save_writes(widge
     kernel.pump(pg, "document.querySelector('.mitvol-widget #save-result').textContent.startsWith('saved')")
     assert pg.inner_text(".mitvol-widget #save-result") == f"saved from-widget.png (beside the scene) at {w}×{h}"
     np.testing.assert_array_equal(np.array(mi.Bitmap(os.path.join(scenes, "from-widget.png"))), shown)
+
+
+def test_mode_preset_and_crop_controls_work_in_the_widget(widget_page):
+    pg, kernel, view = widget_page
+    before = shown_image(pg, ".mitvol-widget #view")
+    pg.select_option(".mitvol-widget #mode", "mip")
+    kernel.pump(pg, REFINED)
+    assert view.state["mode"]["name"] == "mip" and view._service.last_values["modes"]["mode"] == "mip"
+    pg.select_option(".mitvol-widget #preset", "mr-default")
+    kernel.pump(pg, REFINED)
+    assert view.state["transfer"]["preset"] == "mr-default"
+    assert view.state["mode"]["name"] == "composite"               # the mode the preset is meant for
+    view.update(clip={"crop_max": [0.6, 1.0, 1.0]})                # from code: the view follows
+    kernel.pump(pg, "document.querySelector('.mitvol-widget').mitvolViewer.state().clip.crop_max[0] === 0.6")
+    kernel.pump(pg, REFINED)
+    assert pg.input_value(".mitvol-widget #crop-max-x") == "0.6"
+    assert view._service.last_values["modes"]["crop_max"] == [0.6, 1.0, 1.0]
+    assert not np.array_equal(shown_image(pg, ".mitvol-widget #view"), before)
