@@ -909,7 +909,7 @@ def marched(scenes):
     v.stop()
 
 
-def test_mode_and_cut_state_comes_from_the_scene(marched):
+def test_mode_and_cut_state_comes_from_the_scene(marched, scenes):
     info = api(marched, "api/state").json()
     assert info["state"]["mode"] == {"name": "composite", "window_min": 0.0, "window_max": 1.0, "attenuation": 0.05,
                                      "iso_value": 127.5, "iso_colour": [1.0, 1.0, 1.0], "iso_opacity": 1.0}
@@ -918,7 +918,13 @@ def test_mode_and_cut_state_comes_from_the_scene(marched):
     assert info["modes"]["modes"] == ["composite", "mip", "minip", "average", "attenuated_mip", "additive", "iso"]
     assert info["modes"]["value_range"] == [0.0, 1.0] and info["modes"]["data_range"] == [0.0, 255.0]
     # A scene under volpath has no modes or cuts to edit.
-    assert "mode" not in api(marched, "api/state").json()["default"]["render"]
+    with mitvol.viewer.serve(os.path.join(scenes, "heterogeneous_box.xml"), state_path=False, block=False,
+                             quiet=True, defines={"res": "16", "integrator": "volpath"}) as v:
+        info = api(v, "api/state").json()
+        assert "mode" not in info["state"] and "clip" not in info["state"] and "modes" not in info
+        r = render(v, {"mode": {"name": "mip"}})
+        assert r.status == 400 and r.json()["error"].startswith('mode = {"name": "mip"} is invalid: expected one '
+                                                                "of the sections")
 
 
 def test_each_mode_and_cut_control_reaches_the_integrator(marched):
@@ -983,7 +989,8 @@ BAD_MODES = [
 ]
 
 
-@pytest.mark.parametrize("change,message", BAD_MODES, ids=[m.split(" ")[0] + str(i) for i, (_, m) in enumerate(BAD_MODES)])
+@pytest.mark.parametrize("change,message", BAD_MODES,
+                         ids=[m.split(" ")[0] + str(i) for i, (_, m) in enumerate(BAD_MODES)])
 def test_bad_mode_or_cut_is_refused_by_name_and_changes_nothing(marched, change, message):
     assert render(marched, {"mode": {"name": "mip"}, "clip": {"crop_min": [0.1, 0.0, 0.0]}}).status == 200
     before, held = api(marched, "api/state").json()["state"], values(marched)["values"]["modes"]

@@ -1,9 +1,9 @@
 """The viewer's front end as the notebook widget needs it: one ES module.
 
 The page loads ``static/page.js``, which imports ``viewer.js``, which imports
-``camera.js``, ``modes.js`` and ``transfer.js``, each from the server. A notebook widget's module
-comes as text over the comm channel (anywidget's ``_esm``), where relative imports
-resolve nowhere, so :func:`widget_esm` joins the same files into one module: each
+``camera.js``, ``modes.js`` and ``transfer.js``, each from the server. A notebook
+widget's module comes as text over the comm channel (anywidget's ``_esm``), where
+relative imports resolve nowhere, so :func:`widget_esm` joins the same files into one module: each
 file's own code, its ``import ... from "./x.js";`` lines dropped (the names they
 import are then defined above it), in dependency order. No build tool and no copy:
 the files the page serves are the files the widget runs.
