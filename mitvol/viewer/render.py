@@ -421,7 +421,7 @@ class RenderService:
             # The frame time counts writing the state into the plugins too: a transfer
             # function's parameters_changed does work of its own (majorant, voxels).
             with self.refinement.timing() as timed:
-                self.apply(state, plan)
+                reloaded = self.apply(state, plan)
                 image = mi.render(self.scene, sensor=self.sensor, spp=plan.spp, seed=0)
                 dr.eval(image)
                 dr.sync_thread()
@@ -430,7 +430,8 @@ class RenderService:
         # kernel an edit should not need, whichever process compiled it first).
         compiled = sum(1 for k in history if k["type"] == dr.KernelType.JIT
                        and (not k["cache_hit"] or k["cache_disk"]))
-        self.refinement.record(key, plan, timed.ms, compiled)
+        if not reloaded:        # a frame that loaded the scene anew says nothing about the next one
+            self.refinement.record(key, plan, timed.ms, compiled)
         self.stats["renders"] += 1
         self.stats["compiled"] += compiled
         self.last_values = self.scene_values()
@@ -457,9 +458,11 @@ class RenderService:
             plan = refined          # nothing reduced (one sample per pixel already): it is the refined frame
         return plan, key
 
-    def apply(self, state: dict, plan: Plan) -> None:
-        """Write ``state`` into the scene's parameters, as opaque values, for the frame ``plan``."""
-        if self.document is not None and self._structure(state) != self._structure():
+    def apply(self, state: dict, plan: Plan) -> bool:
+        """Write ``state`` into the scene's parameters, as opaque values, for the frame
+        ``plan``; True if the scene was loaded anew for it (a structural change)."""
+        reloaded = self.document is not None and self._structure(state) != self._structure()
+        if reloaded:
             self._reload(state)
         cam = state["camera"]
         p = self.sensor_params
@@ -480,6 +483,7 @@ class RenderService:
             self.transfer.apply(state["transfer"])
         if self.modes is not None:
             self.modes.apply(state)
+        return reloaded
 
     def _save(self, ticket: Ticket) -> dict:
         state, path = ticket.state, ticket.path
