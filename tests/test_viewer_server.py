@@ -1110,3 +1110,35 @@ def test_a_preset_sets_the_function_scale_and_shading_and_is_saved(classified, s
     r = render(classified, start)
     assert r.status == 200 and r.headers["X-Kernels-Compiled"] == "0"
     np.testing.assert_array_equal(decode_png(r.body), own)
+
+
+def test_a_scene_object_keeps_its_mode_and_cuts_and_offers_no_presets(scenes):
+    from mitvol.viewer.transfer import factory_for
+    text = open(os.path.join(scenes, "marschner_lobb.xml")).read().replace(
+        '<boolean name="jitter" value="false"/>',
+        '<boolean name="jitter" value="false"/><string name="mode" value="mip"/>'
+        '<vector name="crop_min" value="0.1, 0, 0"/>')
+    path = os.path.join(scenes, "ml-object.xml")
+    with open(path, "w") as f:
+        f.write(text)
+    service = RenderService(None, scene=mi.load_file(path, res="24"), transfer_factory=factory_for)
+    try:
+        s = service.state
+        assert s["mode"]["name"] == "mip" and s["clip"]["crop_min"] == [0.1, 0.0, 0.0]
+        assert service.modes.info()["modes"] == ["mip"] and service.modes.info()["plane"] is False
+        service.render(s)
+        for patch in ({"mode": {"window_min": 0.3}}, {"clip": {"crop_max": [0.8, 1.0, 1.0]}}):
+            s = service.schema.validate(patch, s)
+            assert service.render(s).compiled == 0, patch
+        assert service.scene_values()["modes"]["crop_max"] == [0.8, 1.0, 1.0]
+        for patch, message in [
+                ({"mode": {"name": "iso"}}, 'mode.name = "iso" is invalid: expected one of "mip" (this scene: a '
+                                            "scene object is not loaded anew)"),
+                ({"clip": {"plane": True}}, "clip.plane = true is invalid: expected false: this scene object's"),
+                ({"transfer": {"preset": "mr-default"}}, 'transfer.preset = "mr-default" is invalid: expected one '
+                                                         "of null (the scene's own): this scene offers no presets")]:
+            with pytest.raises(StateError) as e:
+                service.schema.validate(patch, s)
+            assert str(e.value).startswith(message)
+    finally:
+        service.stop()

@@ -190,8 +190,9 @@ class ModeAdapter:
             raise StateError("clip.plane_normal", out["plane_normal"], "a non-zero direction")
         # A scene object is not loaded anew: it keeps the cuts it has, and no others.
         if self.fixed and not self.has_crop and (out["crop_min"], out["crop_max"]) != FULL_BOX:
-            raise StateError("clip.crop_min", out["crop_min"], "[0, 0, 0] and [1, 1, 1]: this scene object's "
-                                                               "raymarch has no crop box to edit")
+            key = "crop_max" if "crop_max" in patch else "crop_min"
+            raise StateError(f"clip.{key}", out[key], f"{FULL_BOX[key == 'crop_max']}: this scene object's "
+                                                      "raymarch has no crop box to edit")
         if self.fixed and not self.has_plane and out["plane"]:
             raise StateError("clip.plane", True, "false: this scene object's raymarch has no clip_point_0 to edit")
         return out

@@ -237,8 +237,9 @@ class TransferAdapter:
         names = self.menu.names() if self.menu is not None else []
         if name not in names:
             own = [] if self.own["state"].get("preset") is not None else ["null (the scene's own)"]
-            raise StateError("transfer.preset", name, "one of " + ", ".join(own + [f'"{n}"' for n in names])
-                             + " (the presets that fit this data)")
+            why = (" (the presets that fit this data)" if self.menu is not None else
+                   ": this scene offers no presets (a scene object is not loaded anew; presets need a grid)")
+            raise StateError("transfer.preset", name, "one of " + ", ".join(own + [f'"{n}"' for n in names]) + why)
         return self.menu.state(name)
 
     # ------------------------------------------------------------------ the plugin
