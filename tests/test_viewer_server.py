@@ -1142,3 +1142,20 @@ def test_a_scene_object_keeps_its_mode_and_cuts_and_offers_no_presets(scenes):
             assert str(e.value).startswith(message)
     finally:
         service.stop()
+
+
+def test_mode_cuts_and_preset_survive_a_restart(scenes):
+    scene = os.path.join(scenes, "marschner_lobb.xml")
+    state_file = os.path.join(scenes, "marschner_lobb.view.json")
+    change = {"mode": {"name": "mip", "window_max": 0.7}, "transfer": {"preset": "mr-t1-brain"},
+              "clip": {"crop_min": [0.0, 0.25, 0.0], "plane": True, "plane_normal": [0.0, 0.0, -1.0]}}
+    with mitvol.viewer.serve(scene, defines={"res": "24"}, block=False, quiet=True) as v:
+        r = render(v, change)
+        assert r.status == 200, r.body
+        shown = decode_png(r.body)
+    with mitvol.viewer.serve(scene, defines={"res": "24"}, block=False, quiet=True) as v:
+        s = api(v, "api/state").json()["state"]
+        assert s["mode"]["name"] == "mip" and s["mode"]["window_max"] == 0.7
+        assert s["transfer"]["preset"] == "mr-t1-brain" and s["clip"]["crop_min"] == [0.0, 0.25, 0.0]
+        np.testing.assert_array_equal(decode_png(render(v).body), shown)
+    os.unlink(state_file)
