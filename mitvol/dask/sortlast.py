@@ -215,7 +215,7 @@ class Partial:
     T: np.ndarray
     bricks: tuple
     seconds: float = 0.0         # compute time of the bricks and compositing below
-    new_kernels: int = 0         # JIT kernels its worker had not launched for a brick before
+    new_kernels: int = 0         # JIT kernels its march launched that its worker had not launched before
     composite: float = 0.0       # of which compositing (the over tasks)
 
     @property
@@ -352,14 +352,16 @@ def _part(brick: Brick, frame: Frame, to_world, step: float) -> _Part:
     key = (brick.index, brick.region_lo, brick.region_hi, np.asarray(to_world, np.float64).tobytes(),
            frame.transfer_function.get("type"), tuple(frame.value_range))
     part = _PARTS.pop(key, None)
-    if part is None or part.data is not brick.data:
-        part = _Part(brick, frame, to_world, step)
-    else:
+    if part is not None and part.data is brick.data:
         part.set_frame(frame, step)
+    else:
+        # Room first (the least recently used go), then the new grid: never two at once
+        # beyond the budget
+        need, budget = 4 * int(brick.data.size), part_budget()
+        while _PARTS and sum(p.nbytes for p in _PARTS.values()) + need > budget:
+            _PARTS.pop(next(iter(_PARTS)))
+        part = _Part(brick, frame, to_world, step)
     _PARTS[key] = part
-    budget = part_budget()
-    while len(_PARTS) > 1 and sum(p.nbytes for p in _PARTS.values()) > budget:
-        _PARTS.pop(next(iter(_PARTS)))
     return part
 
 
@@ -379,7 +381,7 @@ def brick_is_empty(brick: Brick, frame: Frame) -> bool:
 #: The share of a worker's ``memory_limit`` its bricks' float32 grids may take (the
 #: bricks themselves stay resident in the store's type; a brick beyond it is converted
 #: again when it is next rendered).
-PART_SHARE = 0.25
+PART_SHARE = 0.1
 
 
 def part_budget() -> float:
@@ -402,9 +404,11 @@ def render_brick(brick: Brick, frame: Frame, to_world, step: float, rank: int) -
         t0 = time.perf_counter()
         if brick_is_empty(brick, frame):
             return None
+        part = _part(brick, frame, to_world, step)
+        # The march's kernels only: converting a brick's voxels to its grid runs small
+        # kernels of its own, whose hashes follow the numpy buffers' alignment
         dr.kernel_history()                                    # clear what came before
         with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
-            part = _part(brick, frame, to_world, step)
             _, sampler, ray, _, _ = frame_rays(frame)
             L, T = part.sample(sampler, ray)
             dr.eval(L, T)
@@ -502,8 +506,9 @@ class FrameStats:
     bricks' and the tree's own time, summed over workers), ``composite`` (the tree's part
     of it), ``bytes_partial`` (the partial images sent
     into the tree), ``levels`` of the tree, ``bricks`` rendered and ``empty`` left out,
-    ``new_kernels``: JIT kernels the bricks' workers launched that they had not launched
-    for a brick before (after a first frame: 0)."""
+    ``new_kernels``: JIT kernels the bricks' marches launched that their workers had not
+    launched before (after a first frame: 0, also for a brick whose grid was converted
+    again)."""
 
     seconds: float
     compute: float
