@@ -4,7 +4,6 @@ largest pixel error, against the float64 reference (pixel centres, jitter off).
 The benchmark (benchmarks/accuracy/tolerance.py) runs the same contract on the
 full-size scenes with times; here small versions of its scenes and hard cases."""
 
-import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
@@ -190,11 +189,13 @@ def test_edits_of_the_tolerance_and_the_transfer_function_choose_again_and_compi
     params.update()
     with kernel_history() as again:
         mi.render(sc, spp=1)
-    assert not new_kernels(kernels) and not new_kernels(again)
-    # The first edit of the transfer function compiles the medium's evaluation of its
-    # breakpoint table once (2 × 3 lanes; integration = "segments" does the same), never
-    # the marching kernel
-    assert all(k["size"] <= 6 for k in new_kernels(more)), [k["size"] for k in new_kernels(more)]
+    # Nothing of the render compiles: not the marching kernel (256 lanes here), not the
+    # film's. The medium's evaluation of its breakpoint table (2 × 3 lanes, also
+    # integration = "segments"'s) is built anew after a transfer-function edit and
+    # Dr.Jit orders its inputs by variable index, so it comes in two variants, compiled
+    # once each (measured: either edit, or from the disk cache)
+    for history in (kernels, more, again):
+        assert all(k["size"] <= 6 for k in new_kernels(history)), [k["size"] for k in new_kernels(history)]
     assert second[0] < first[0] and second[1] > first[1]
     assert third < integrator.choice.step < second[0]     # peaks 12, 10, 4
     assert float(params["integrator.step_size"][0]) == pytest.approx(integrator.choice.step, rel=1e-6)
@@ -222,15 +223,15 @@ def test_the_chosen_step_is_not_edited_by_hand():
         params.update()
 
 
-def test_the_bound_of_a_constant_brick_and_of_a_ramp():
-    # G and H of the trilinear interpolant: 0 for constant data; for a ramp of slope k
-    # per voxel along x, |ds/dt| ≤ k per voxel length, and the faces' clamp is a kink
-    box = np.diag([1.0, 1.0, 1.0, 1.0])
-    G, H = tol.value_derivatives(np.full((16, 16, 16), 0.3), box)
-    assert np.all(G == 0.0) and np.all(H == 0.0)
+def test_the_slope_bound_of_constant_data_and_of_a_ramp():
+    # G of the trilinear interpolant: 0 for constant data; a ramp of k per voxel along x
+    # in a box of 16 voxels over 2 units has slope k/(2/16), also along a rotated box
+    box = np.eye(4)
+    assert np.all(tol.value_slopes(np.full((16, 16, 16), 0.3), box) == 0.0)
     ramp = np.broadcast_to(0.01 * np.arange(16.0), (16, 16, 16))
-    G, H = tol.value_derivatives(ramp, box)
-    assert G.max() == pytest.approx(0.01 / (2.0 / 16), rel=1e-12)
+    assert tol.value_slopes(ramp, box).max() == pytest.approx(0.01 / (2.0 / 16), rel=1e-12)
+    assert tol.value_slopes(ramp, to_matrix(T().rotate(list(np.array([1, 2, 3]) / np.sqrt(14)), 40))).max() == pytest.approx(0.08, rel=1e-6)
     pieces, points = tol.tf_pieces([0.0, 0.5, 0.5, 1.0], [0.1, 0.1, 6.0, 6.0], np.ones((4, 3)))
-    assert points[1].tolist() == [0.5, 0.0, 0.0, pytest.approx(5.9), 0.0]
-    assert dr.all(mi.Bool(True))
+    assert points[1].tolist() == [0.5, 0.0, 0.0, pytest.approx(5.9), 0.0]    # a jump, no kink
+    pieces, points = tol.tf_pieces([0.2, 0.6], [0.0, 2.0], np.zeros((2, 3)))
+    assert pieces[:, 2].tolist() == [0.0, 5.0, 0.0] and points[:, 1].tolist() == [0.0, 5.0, 5.0, 0.0]

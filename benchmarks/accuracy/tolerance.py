@@ -105,6 +105,11 @@ def fragment(rows, machine: str, width: int) -> str:
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
+        if "refused" in r:
+            least = r["refused"].rsplit(">= ", 1)[-1]
+            lines.append(f"| `{r['scene']}` | {r['tolerance']:g} | refused: the bound's float32 floor is {least} "
+                         "| | | | | | | | |")
+            continue
         step = "∞ (one step per segment)" if not np.isfinite(r["step"]) else f"{r['step']:.3g}"
         best = "—" if r.get("best_step") is None or not np.isfinite(r["best_step"]) else f"{r['best_step']:.3g}"
         lines.append(f"| `{r['scene']}` | {r['tolerance']:g} | {r['max_error']:.2g} | {r['bound']:.2g} | {step} | "
@@ -113,10 +118,12 @@ def fragment(rows, machine: str, width: int) -> str:
                      + f" | {r['time_s'] * 1e3:.3g} ms | "
                      + ("—" if r.get("best_time_s") is None else f"{r['best_time_s'] * 1e3:.3g} ms")
                      + " | " + ("—" if r.get("ratio") is None else f"{r['ratio']:.2f}") + " |")
-    met = sum(r["max_error"] <= r["tolerance"] for r in rows)
-    within = sum(r.get("ratio") is not None and r["ratio"] <= 2.0 for r in rows)
-    lines += ["", f"Within the tolerance: {met} of {len(rows)}; within 2× of the best hand step: "
-              f"{within} of {len(rows)}.", ""]
+    taken = [r for r in rows if "refused" not in r]
+    met = sum(r["max_error"] <= r["tolerance"] for r in taken)
+    within = sum(r.get("ratio") is not None and r["ratio"] <= 2.0 for r in taken)
+    lines += ["", f"Refused (below the float32 floor of the scene's bound): {len(rows) - len(taken)} of {len(rows)}. "
+              f"Of those taken, within the tolerance: {met} of {len(taken)}; within 2× of the best hand step: "
+              f"{within} of {len(taken)}.", ""]
     return "\n".join(lines)
 
 
@@ -137,7 +144,10 @@ def main(argv=None) -> int:
         scene = scenes.make(name)
         ref = references.centre(scene, a.width, a.cache)
         for tol in TOLERANCES:
-            row = contract(scene, a.width, tol, ref)
+            try:
+                row = contract(scene, a.width, tol, ref)
+            except Exception as e:            # mi.render wraps the integrator's ValueError
+                row = {"tolerance": tol, "refused": str(e.__cause__ or e)}
             row["scene"] = name
             rows.append(row)
             print(json.dumps({k: v for k, v in row.items() if k != "by_hand"}), flush=True)

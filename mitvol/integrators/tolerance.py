@@ -7,24 +7,30 @@ A pixel's error (jitter off, the midpoint rule) is bounded by three terms,
 
     |L - L_Δ| \le \underbrace{a Δ^2 + b Δ}_{\text{step}}
                + \underbrace{(1 - θ)\,C}_{\text{termination}}
-               + \underbrace{F\,N}_{\text{float32}},
+               + \underbrace{F\,D/Δ}_{\text{float32}},
 
-``C = max(c_max, L_bg)``, ``N = D/Δ`` steps along the longest chord ``D``, ``F`` the
-float32 error per step (:data:`FLOAT32_PER_STEP`, measured). ``a`` and ``b`` come
-from the data and the transfer function, per brick of 8³ voxels (docs/raymarch.md,
-"Choosing the step from a tolerance", derives them):
+``C = max(c_max, L_bg)``, ``D/Δ`` the steps along the longest chord ``D``, ``F`` the
+float32 error per step (:data:`FLOAT32_PER_STEP`, measured). docs/raymarch.md
+("Choosing the step from a tolerance") derives the step terms: the midpoint rule's
+leading error, integrated by parts along the ray, is
 
-* ``m`` per unit length, the integrand's second derivative along any ray,
-  ``m = C σ'' + 2|c'|(|σ'| + σ²) + σ|c''|`` with ``σ' = S_σ G``, ``σ'' = S_σ H``
-  (``S``: the transfer function's largest slope over the brick's values; ``G``, ``H``:
-  bounds of the value's first and second derivative along a ray, from the voxels);
-* per crossing of a transfer-function kink (slope jump ``J``): ``(C J_σ + σ J_c) G``;
-* per crossing of a jump (two points at one value, of height ``K``): ``(C K_σ + σ K_c)/2``.
+.. math::
 
-``a = max_lines Σ T (m ℓ/24 + kinks/8)`` and ``b = max_lines Σ T·jumps`` over lines
-through the brick grid in the 26 lattice directions, where ``T = exp(-Σ σ_min ℓ)`` is
-the least transmittance in front (:func:`line_maxima`). The largest ``Δ`` meeting
-``tolerance`` is then solved for (:func:`largest_step`).
+    \frac{Δ^2}{24}\Big\{\big[T\,(σ c' - σ'(I - c))\big]_0^D - \int_0^D T σ^2 c'\,dt\Big\}
+
+plus, per crossing of a transfer-function kink (slope jump ``J``), a deviation of at
+most ``Δ²/12·(C J_σ + σ J_c)|s'|`` from its mean, and per crossing of a jump (height
+``K``) at most ``Δ/2·(C K_σ + σ K_c)``. So
+
+* ``a = (2 max(C|σ'| + σ|c'|) + max σ|c'|)/24 + max_lines Σ T·kinks/12``,
+* ``b = max_lines Σ T·jumps``,
+
+with ``σ' = S_σ G``, ``c' = S_c G`` per brick of 8³ voxels (``S``: the transfer
+function's largest slope over the brick's values, ``G``: the value's largest slope
+along a ray, :func:`value_slopes`) and sums over lines through the brick grid in the 26
+lattice directions, each brick weighted by the least transmittance in front of it
+(:func:`line_maxima`). :func:`largest_step` solves for the step; the threshold takes
+:data:`TERMINATION_SHARE` of the tolerance.
 """
 
 from __future__ import annotations
@@ -73,50 +79,28 @@ class Choice:
 
 # ------------------------------------------------------------------ the data
 
-def value_derivatives(v: np.ndarray, box_to_world: np.ndarray):
-    """Per brick (z, y, x) of ``v`` (voxels ``(z, y, x)``, the value), bounds along any
-    unit-speed ray through the box ``box_to_world·[-1, 1]³`` that the grid fills:
-    ``G ≥ |ds/dt|`` and ``H ≥ |d²s/dt²|`` of the trilinear interpolant.
+def value_slopes(v: np.ndarray, box_to_world: np.ndarray) -> np.ndarray:
+    """Per brick (z, y, x) of ``v`` (voxels ``(z, y, x)``, the value): ``G ≥ |ds/dt|``
+    of the trilinear interpolant along any unit-speed ray through the box
+    ``box_to_world·[-1, 1]³`` that the grid fills.
 
-    ``G``: the interpolant's slope along an index axis is a blend of the forward
-    differences on the cell's edges (exact bound). ``H``: no pure second derivative
-    inside a cell; the mixed ones are the cell's mixed differences; the slope jumps
-    at cell faces (and at the clamped half voxel by the faces) are counted as second
-    differences spread over a voxel (their mean over a ray)."""
+    Along an index axis the interpolant's slope is a blend of the forward differences
+    on the cell's edges along it (0 in the clamped half voxel by the faces), so their
+    largest magnitudes ``g`` over the brick's footprint bound it; along a ray
+    ``ds/dt = Σ_a ∂_a s·(J⁻¹d)_a`` (``J``: world per index step), whose largest value
+    over unit ``d`` and the signs of the slopes is ``max ‖J⁻ᵀ(±g)‖``."""
     v = np.asarray(v, np.float64)
     J = np.asarray(box_to_world, np.float64)[:3, :3] * (2.0 / np.array(v.shape[::-1], np.float64))
-    Jinv = np.abs(np.linalg.inv(J))                    # index velocity per world velocity, in x, y, z
-    reduce = lambda a: dilated_brick_reduce(np.abs(a), BRICK_SIZE, np.maximum)
-
-    def pad(a, axis):                                  # one cell fewer than voxels: pad with 0
+    g = []
+    for axis in (2, 1, 0):                             # x, y, z
         width = [(0, 0)] * 3
-        width[axis] = (0, 1)
-        return np.pad(a, width)
-
-    g = [reduce(pad(np.diff(v, axis=2 - i), 2 - i)) for i in range(3)]           # x, y, z
-    edge = np.pad(v, 1, mode="edge")
-    second = [reduce(np.diff(edge, 2, axis=2 - i)[tuple(slice(1, -1) if k != 2 - i else slice(None)
-                                                       for k in range(3))]) for i in range(3)]
-    mixed = {}
-    for i, j in ((0, 1), (0, 2), (1, 2)):
-        a = np.diff(np.diff(v, axis=2 - i), axis=2 - j)
-        mixed[i, j] = reduce(pad(pad(a, 2 - i), 2 - j))
-
-    # |ds/dt| = |Σ g_a w_a| with w = J⁻¹d: its largest value over unit d is
-    # max over signs of ‖J⁻ᵀ(±g)‖ (|J⁻¹| elementwise bounds it for any sign pattern)
-    shape = g[0].shape
-    G = np.zeros(shape)
-    for signs in itertools.product((1.0, -1.0), repeat=2):
-        e = np.stack([g[0], signs[0] * g[1], signs[1] * g[2]], -1)
-        G = np.maximum(G, np.linalg.norm(e @ np.linalg.inv(J), axis=-1))
-    Hm = np.zeros(shape + (3, 3))
-    for i in range(3):
-        Hm[..., i, i] = second[i]
-    for (i, j), a in mixed.items():
-        Hm[..., i, j] = Hm[..., j, i] = a
-    # |wᵀHw| ≤ |d|ᵀ|J⁻¹|ᵀ|H||J⁻¹||d| ≤ its largest eigenvalue (a non-negative matrix)
-    H = np.linalg.eigvalsh(np.einsum("ai,...ab,bj->...ij", Jinv, Hm, Jinv))[..., -1]
-    return G, H
+        width[axis] = (0, 1)                           # one cell fewer than voxels
+        g.append(dilated_brick_reduce(np.pad(np.abs(np.diff(v, axis=axis)), width), BRICK_SIZE, np.maximum))
+    inverse = np.linalg.inv(J)                         # e @ J⁻¹ is (J⁻ᵀe)ᵀ
+    G = np.zeros(g[0].shape)
+    for sy, sz in itertools.product((1.0, -1.0), repeat=2):
+        G = np.maximum(G, np.linalg.norm(np.stack([g[0], sy * g[1], sz * g[2]], -1) @ inverse, axis=-1))
+    return G
 
 
 # ------------------------------------------------------------------ the transfer function
@@ -179,20 +163,20 @@ def brick_rates(lo, hi, G, table, C):
 
 # ------------------------------------------------------------------ along rays
 
-def line_maxima(per_length, per_brick, σ_min, brick_to_world):
-    """The largest sums along a line through the brick grid, in any of the 26 lattice
-    directions from any brick, of ``per_length·ℓ`` and of each array of ``per_brick``
-    (per crossing of a brick), each brick weighted by the least transmittance in front
-    of it, ``exp(-Σ σ_min ℓ)`` (``ℓ``: the line's length in a brick). Sums by doubling:
-    the sum over ``2k`` bricks from ``b`` is that over ``k`` plus, attenuated, that over
-    the ``k`` from ``b + k·v``."""
-    n = max(per_length.shape)
-    best = np.zeros(1 + len(per_brick))
+def line_maxima(per_brick, σ_min, brick_to_world):
+    """The largest sums of each array of ``per_brick`` (a term per crossing of a brick)
+    along a line through the brick grid, in any of the 26 lattice directions from any
+    brick, each brick weighted by the least transmittance in front of it,
+    ``exp(-Σ σ_min ℓ)`` (``ℓ``: the line's length in a brick). Sums by doubling: the
+    sum over ``2k`` bricks from ``b`` is that over ``k`` plus, attenuated, that over the
+    ``k`` from ``b + k·v``."""
+    n = max(σ_min.shape)
+    best = np.zeros(len(per_brick))
     for v in itertools.product((-1, 0, 1), repeat=3):         # (z, y, x) steps
         if v == (0, 0, 0):
             continue
         ℓ = float(np.linalg.norm(brick_to_world @ np.array(v[::-1], np.float64)))
-        sums = [per_length * ℓ] + [np.asarray(p, np.float64) for p in per_brick]
+        sums = [np.asarray(p, np.float64) for p in per_brick]
         through = np.exp(-σ_min * ℓ)                          # transmittance across k bricks
         k = 1
         while k < n:
@@ -217,55 +201,52 @@ def _shifted(a, v, k):
     return out
 
 
-def largest_step(a, b, D, budget, max_step):
-    """The largest ``Δ ≤ max_step`` with ``aΔ² + bΔ + FLOAT32_PER_STEP·D/Δ ≤ budget``,
-    or None where no step reaches it (the float32 floor)."""
-    f = lambda Δ: a * Δ * Δ + b * Δ + FLOAT32_PER_STEP * D / Δ
-    if f(max_step) <= budget:
-        return max_step
-    # f is convex: from its minimum (a bisection on f') up to where it meets the budget
+def _bound(a, b, D, Δ):
+    """The step and float32 terms at step ``Δ``."""
+    return a * Δ * Δ + b * Δ + FLOAT32_PER_STEP * D / Δ
+
+
+def _least(a, b, D, max_step):
+    """The step in ``(0, max_step]`` where :func:`_bound` is least (it is convex: a
+    bisection, in log scale, on its derivative)."""
     lo, hi = 1e-12 * max_step, max_step
     for _ in range(200):
         mid = math.sqrt(lo * hi)
-        if 2.0 * a * mid + b - FLOAT32_PER_STEP * D / (mid * mid) < 0.0:
-            lo = mid
-        else:
-            hi = mid
-    best = hi
-    if f(best) > budget:
+        lo, hi = (mid, hi) if 2.0 * a * mid + b < FLOAT32_PER_STEP * D / (mid * mid) else (lo, mid)
+    return hi
+
+
+def largest_step(a, b, D, budget, max_step):
+    """The largest ``Δ ≤ max_step`` with ``aΔ² + bΔ + FLOAT32_PER_STEP·D/Δ ≤ budget``,
+    or None where no step reaches it (the float32 floor)."""
+    if _bound(a, b, D, max_step) <= budget:
+        return max_step
+    lo, hi = _least(a, b, D, max_step), max_step
+    if _bound(a, b, D, lo) > budget:
         return None
-    lo, hi = best, max_step
-    for _ in range(200):
+    for _ in range(200):                   # increasing from the least bound on
         mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if f(mid) <= budget else (lo, mid)
+        lo, hi = (mid, hi) if _bound(a, b, D, mid) <= budget else (lo, mid)
     return lo
 
 
 def floor_of(a, b, D, max_step):
     """The least bound of the step and float32 terms over all steps (what no step beats)."""
-    lo, hi = 1e-12 * max_step, max_step
-    for _ in range(200):
-        mid = math.sqrt(lo * hi)
-        if 2.0 * a * mid + b - FLOAT32_PER_STEP * D / (mid * mid) < 0.0:
-            lo = mid
-        else:
-            hi = mid
-    return a * hi * hi + b * hi + FLOAT32_PER_STEP * D / hi
+    return _bound(a, b, D, _least(a, b, D, max_step))
 
 
 # ------------------------------------------------------------------ a scene's volumes
 
 class VolumeBound:
     """The data side of one volume's bound (kept across transfer-function edits):
-    per brick the value's range and ``G``, ``H``, from its voxels."""
+    per brick the value's range and its slope bound ``G``, from its voxels."""
 
     def __init__(self, voxels: np.ndarray, box_to_world: np.ndarray):
         voxels = np.asarray(voxels, np.float64)
         if voxels.ndim == 3:
             voxels = voxels[..., None]
         self.shape = voxels.shape[:3]
-        G, H = zip(*(value_derivatives(voxels[..., k], box_to_world) for k in range(voxels.shape[3])))
-        self.G, self.H = np.max(G, axis=0), np.max(H, axis=0)
+        self.G = np.max([value_slopes(voxels[..., k], box_to_world) for k in range(voxels.shape[3])], axis=0)
         self.lo = dilated_brick_reduce(voxels.min(axis=3), BRICK_SIZE, np.minimum)
         self.hi = dilated_brick_reduce(voxels.max(axis=3), BRICK_SIZE, np.maximum)
         J = np.asarray(box_to_world, np.float64)[:3, :3] * (2.0 / np.array(self.shape[::-1], np.float64))
@@ -275,7 +256,7 @@ class VolumeBound:
         """``(a, b)`` of the step terms under the classification ``table`` (see
         :func:`brick_rates` and the module's docstring)."""
         slope_σ, slope_c, kinks, jumps, σ_min = brick_rates(self.lo, self.hi, self.G, table, C)
-        _, kink, jump = line_maxima(np.zeros_like(σ_min), [kinks, jumps], σ_min, self.brick_to_world)
+        kink, jump = line_maxima([kinks, jumps], σ_min, self.brick_to_world)
         ends = float(np.max(slope_σ + slope_c))
         return (2.0 * ends + float(np.max(slope_c))) / 24.0 + kink / 12.0, jump
 
@@ -337,7 +318,7 @@ def choose(volumes, tolerance: float, L_bg: float, cache: dict) -> Choice:
         least = floor_of(a, b, D, max_step) + ε_end
         raise ValueError(f"raymarch: tolerance = {tolerance:g} is invalid for this scene: below its float32 "
                          f"floor (the bound reaches {least:.3g} at best): expected tolerance >= {least:.3g}")
-    bound = a * step * step + b * step + FLOAT32_PER_STEP * D / step + ε_end
+    bound = _bound(a, b, D, step) + ε_end
     return Choice(step, threshold, a, b, C, D, bound)
 
 
