@@ -36,9 +36,14 @@ from .transfer import check_colour
 #: The integrator's properties the viewer writes, and removes before writing.
 MODE_PROPERTIES = ("mode", "window_min", "window_max", "attenuation", "iso_value", "iso_colour", "iso_opacity")
 CUT_PROPERTIES = ("crop_min", "crop_max", "clip_point_0", "clip_normal_0")
-FULL_BOX = ([0.0, 0.0, 0.0], [1.0, 1.0, 1.0])
+FULL_BOX = ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
 #: Window and iso-values: any finite number a float32 holds comfortably.
 VALUE_BOUND = 1e30
+
+
+def crops(clip: dict) -> bool:
+    """Whether the ``clip`` section's crop box is less than the whole volume."""
+    return (tuple(clip["crop_min"]), tuple(clip["crop_max"])) != FULL_BOX
 
 
 def _opaque(value):
@@ -121,13 +126,13 @@ class ModeAdapter:
                               else shortest_float32(0.5 * (self.data_span[0] + self.data_span[1]))),
                 "iso_colour": _vector(p["iso_colour"]) if "iso_colour" in p else [1.0, 1.0, 1.0],
                 "iso_opacity": _float(p["iso_opacity"]) if "iso_opacity" in p else 1.0}
-        clip = {"crop_min": _vector(p["crop_min"]) if self.has_crop else FULL_BOX[0],
-                "crop_max": _vector(p["crop_max"]) if self.has_crop else FULL_BOX[1],
+        clip = {"crop_min": _vector(p["crop_min"]) if self.has_crop else list(FULL_BOX[0]),
+                "crop_max": _vector(p["crop_max"]) if self.has_crop else list(FULL_BOX[1]),
                 "plane": self.has_plane,
                 "plane_point": _vector(p["clip_point_0"]) if self.has_plane else list(self.center),
                 "plane_normal": _vector(p["clip_normal_0"]) if self.has_plane else [1.0, 0.0, 0.0]}
         if self.has_plane and not self._cuts(clip["plane_point"], clip["plane_normal"]):
-            clip["plane"] = False        # the viewer's own "off" plane (a state of an earlier session)
+            clip["plane"] = False        # a plane beyond the volumes cuts nothing: it is off
         return {"mode": mode, "clip": clip}
 
     def structure(self, state: dict | None = None) -> tuple:
@@ -189,9 +194,9 @@ class ModeAdapter:
         if not math.sqrt(sum(x * x for x in out["plane_normal"])) > 0.0:
             raise StateError("clip.plane_normal", out["plane_normal"], "a non-zero direction")
         # A scene object is not loaded anew: it keeps the cuts it has, and no others.
-        if self.fixed and not self.has_crop and (out["crop_min"], out["crop_max"]) != FULL_BOX:
+        if self.fixed and not self.has_crop and crops(out):
             key = "crop_max" if "crop_max" in patch else "crop_min"
-            raise StateError(f"clip.{key}", out[key], f"{FULL_BOX[key == 'crop_max']}: this scene object's "
+            raise StateError(f"clip.{key}", out[key], f"{list(FULL_BOX[key == 'crop_max'])}: this scene object's "
                                                       "raymarch has no crop box to edit")
         if self.fixed and not self.has_plane and out["plane"]:
             raise StateError("clip.plane", True, "false: this scene object's raymarch has no clip_point_0 to edit")
@@ -278,7 +283,7 @@ class ModeAdapter:
         return {"mode": {"name": state["mode"]["name"], "window_min": lo, "window_max": hi, "attenuation": 0.05,
                          "iso_value": 0.5 * (self.data_span[0] + self.data_span[1]), "iso_colour": [1.0, 1.0, 1.0],
                          "iso_opacity": 1.0},
-                "clip": {"crop_min": FULL_BOX[0], "crop_max": FULL_BOX[1], "plane": False,
+                "clip": {"crop_min": list(FULL_BOX[0]), "crop_max": list(FULL_BOX[1]), "plane": False,
                          "plane_point": list(self.center), "plane_normal": [1.0, 0.0, 0.0]}}
 
     def edit_xml(self, root, state: dict, viewer: bool) -> None:
@@ -300,7 +305,7 @@ class ModeAdapter:
             set_property(integrator, "float", "iso_value", _num(mode["iso_value"]))
             set_property(integrator, "rgb", "iso_colour", _vec(mode["iso_colour"]))
             set_property(integrator, "float", "iso_opacity", _num(mode["iso_opacity"]))
-        if viewer or (clip["crop_min"], clip["crop_max"]) != FULL_BOX:
+        if viewer or crops(clip):
             set_property(integrator, "vector", "crop_min", _vec(clip["crop_min"]))
             set_property(integrator, "vector", "crop_max", _vec(clip["crop_max"]))
         if viewer or clip["plane"]:
