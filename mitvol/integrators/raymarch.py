@@ -18,6 +18,7 @@ from .aovs import AOV_CHANNELS, aov_names, aov_values, parse_aovs
 from .segment_integration import check_segment_medium, march_segments
 from .tolerance import FLOAT32_FLOOR, background_bound, choose
 from .modes import ModeSettings, march_iso, march_projection
+from .pose import Pose
 from .segments import (Clipping, colour_to_spectrum, distance_to_hit, is_null, owned, sample_media, scene_volumes,
                        segments, step_end)
 
@@ -36,7 +37,7 @@ PROPERTIES = ("step_size", "opacity_threshold", "jitter", "skip_empty", "aovs", 
               "mode", "window_min", "window_max", "attenuation", "iso_value", "iso_colour", "iso_opacity",
               "iso_value_1..3", "iso_colour_1..3", "iso_opacity_1..3",
               "crop_min", "crop_max", "clip_point_0..5", "clip_normal_0..5", "own_min", "own_max", "integration",
-              "tolerance",
+              "tolerance", "pose_rotation", "pose_translation",
               "max_depth", "rr_depth", "(a nested integrator)")
 
 
@@ -127,6 +128,13 @@ class RayMarchIntegrator(RBIntegrator):
          (premultiplied ``L`` and the ``opacity`` AOV's transmittance), equal the whole.
          Composite mode, one volume; set ``opacity_threshold`` to 1 (early termination
          belongs to the whole ray). (Default: all of it)
+     * - pose_rotation, pose_translation
+       - |vector|
+       - A rigid motion of the scene's one volume, box and grid together, about its box
+         centre: a rotation vector (axis times angle, radians) and a translation (world
+         units), differentiable, edited without recompiling: 2D/3D registration
+         (:mod:`mitvol.integrators.pose`). Unshaded media, no clipping planes; the
+         silhouette's derivative is not taken. (Default: none)
      * - hide_emitters
        - |bool|
        - Hide the emitters seen directly behind (and through) the volumes: the
@@ -230,6 +238,7 @@ class RayMarchIntegrator(RBIntegrator):
         if self.integration == "segments" and self.mode != "composite":
             raise ValueError(f'raymarch: integration = "segments" integrates mode = "composite", not "{self.mode}"')
         self.cuts = Clipping.from_props(props)   # crop box, clipping planes, sort-last part
+        self.pose = Pose.from_props(props)       # None: the volume stays where the scene puts it
         if self.tolerance is not None and (self.mode != "composite" or self.integration != "midpoint"):
             raise ValueError(f'raymarch: tolerance = {tolerance} chooses the step of mode = "composite", '
                              f'integration = "midpoint": found mode = "{self.mode}", integration = '
@@ -280,6 +289,8 @@ class RayMarchIntegrator(RBIntegrator):
             cb.put("tolerance", self.tolerance, mi.ParamFlags.NonDifferentiable)
         self.modes.traverse(cb)
         self.cuts.traverse(cb)
+        if self.pose is not None:
+            self.pose.traverse(cb)
 
     def parameters_changed(self, keys):
         if self.tolerance is not None:
@@ -300,6 +311,8 @@ class RayMarchIntegrator(RBIntegrator):
             self._check_threshold(float(dr.slice(self.opacity_threshold)))
         self.modes.parameters_changed(keys)
         self.cuts.parameters_changed(keys)
+        if self.pose is not None:
+            self.pose.parameters_changed(keys)
         # Values written by params.update() are literals: make them opaque, or every
         # new value would compile a new kernel.
         dr.make_opaque(self.step_size, self.opacity_threshold, self.jitter)
@@ -333,6 +346,9 @@ class RayMarchIntegrator(RBIntegrator):
         if self.integration == "segments":
             check_segment_medium(volumes)
         self.cuts.check_scene(volumes, self.mode)
+        if self.pose is not None:
+            shaded = any(getattr(v.medium, "shading", None) is not None for v in volumes)
+            self.pose.check_scene(volumes, self.cuts, shaded, self.mode)
         self._volumes = volumes
         self._lights = SceneLights(scene)    # Python-side: traced only by a medium that shades
         if self.mode != "composite":
@@ -479,6 +495,8 @@ class RayMarchIntegrator(RBIntegrator):
 
         # -------- Segments: each volume's [t_enter, t_exit] clipped to [0, t_surface]
 
+        # A posed volume is marched along the ray taken into its rest frame (same t)
+        world_ray, ray = ray, (self.pose.to_rest(ray) if self.pose is not None else ray)
         # Marched in u = t - t_begin from the origin o re-based at the first entry
         march, t_begin, o, u0s, u1s, u_end = segments(volumes, ray, active, t_surface, self.cuts.active)
 
@@ -543,6 +561,8 @@ class RayMarchIntegrator(RBIntegrator):
 
             else:
                 with dr.resume_grad():
+                    if dr.hint(self.pose is not None, mode="scalar"):
+                        p = self.pose.reattach(p)     # the sample's point as a function of the pose
                     Le, T_step = self.step_contribution(volumes, u0s, u1s, p, u, ctx, sampled, grey, T, Δ)
                     L, δL = self.replay_step(mode, Le, T_step, L, δL, march)
 
@@ -565,9 +585,12 @@ class RayMarchIntegrator(RBIntegrator):
         # --------------------- Background and outputs ----------------------
 
         T_mean = T if grey else dr.mean(T)
-        aovs = aov_values(self.aovs, u_end > 0.0, t_begin, o, o + u * ray.d, T_mean, n_steps)
+        entry, exit = o, o + u * ray.d
+        if dr.hint(self.pose is not None, mode="scalar"):
+            entry, exit = world_ray(t_begin), world_ray(t_begin + u)    # AOVs in the world
+        aovs = aov_values(self.aovs, u_end > 0.0, t_begin, entry, exit, T_mean, n_steps)
         if dr.hint(primal, mode="scalar"):
-            L_bg, opaque = self.background(scene, sampler, ray, si_bg, active)
+            L_bg, opaque = self.background(scene, sampler, world_ray, si_bg, active)
             L += T * L_bg
             if self._with_alpha:               # only while render() fills a film with alpha
                 aovs.append(dr.select(opaque, 1.0, 1.0 - T_mean))
@@ -590,13 +613,19 @@ class RayMarchIntegrator(RBIntegrator):
             si_bg, t_surface = self.first_surface(scene, ray, active)
         ξ = dr.select(self.jitter, sampler.next_1d(active), 0.5)
         L_bg, opaque = self.background(scene, sampler, ray, si_bg, active)
+        world_ray = ray
+        if self.pose is not None:
+            ray = self.pose.to_rest(ray)           # the rest frame's ray (same t): depths stay the world's
         ctx = EAContext(-ray.d, ray.wavelengths, scene, self._lights)
         if self.integration == "segments":
             L_v, T, o, u_end, t_begin, u = march_segments(volume, ray, self.step_size, t_surface, active,
                                                           self.opacity_threshold, self.cuts.active)
             L = L_v + T * L_bg
             alpha = dr.select(opaque, 1.0, 1.0 - T)
-            aovs = aov_values(self.aovs, u_end > 0.0, t_begin, o, o + u * ray.d, T, mi.UInt32(0))
+            entry, exit = o, o + u * ray.d
+            if self.pose is not None:
+                entry, exit = world_ray(t_begin), world_ray(t_begin + u)    # AOVs in the world
+            aovs = aov_values(self.aovs, u_end > 0.0, t_begin, entry, exit, T, mi.UInt32(0))
             if self._with_alpha:
                 aovs.append(alpha)
             return L, active, aovs, L
