@@ -157,7 +157,7 @@ class View:
 
     def update(self, patch: dict | None = None, **sections) -> dict:
         """Merge ``patch`` and/or sections (``transfer={...}``, ``camera={...}``,
-        ``render={...}``) onto the state, checked as the front end's requests are
+        ``render={...}``, ``mode={...}``, ``clip={...}``) onto the state, checked as the front end's requests are
         (a bad value raises ``ValueError`` naming it); the view shows the result.
         Returns the new state."""
         patch = {**(patch or {}), **sections}
