@@ -1159,3 +1159,30 @@ def test_mode_cuts_and_preset_survive_a_restart(scenes):
         assert s["transfer"]["preset"] == "mr-t1-brain" and s["clip"]["crop_min"] == [0.0, 0.25, 0.0]
         np.testing.assert_array_equal(decode_png(render(v).body), shown)
     os.unlink(state_file)
+
+
+def test_a_posed_volume_is_offered_no_plane_and_no_iso_surface(scenes):
+    # raymarch's pose (pose_rotation, pose_translation) takes no world-space clipping
+    # plane and no lit iso-surface: the viewer adds no plane 0 and offers neither.
+    text = open(os.path.join(scenes, "marschner_lobb.xml")).read().replace(
+        '<boolean name="jitter" value="false"/>',
+        '<boolean name="jitter" value="false"/><vector name="pose_rotation" value="0, 0, 0.4"/>')
+    path = os.path.join(scenes, "ml-posed.xml")
+    with open(path, "w") as f:
+        f.write(text)
+    with mitvol.viewer.serve(path, defines={"res": "24"}, state_path=False, block=False, quiet=True) as v:
+        info = api(v, "api/state").json()
+        assert "iso" not in info["modes"]["modes"] and info["modes"]["plane"] is False and info["modes"]["crop"]
+        r = render(v, {"mode": {"name": "mip"}, "clip": {"crop_max": [0.7, 1.0, 1.0]}})
+        assert r.status == 200, r.body
+        assert values(v)["values"]["modes"]["crop_max"] == [0.7, 1.0, 1.0]
+        assert "plane_point" not in values(v)["values"]["modes"]
+        r = render(v, {"clip": {"plane": True}})
+        assert r.status == 400 and "clip.plane = true is invalid: expected false: this scene's volume is posed" \
+            in r.json()["error"]
+        r = render(v, {"mode": {"name": "iso"}})
+        assert r.status == 400 and "a posed volume takes no iso-surface" in r.json()["error"]
+        shown = decode_png(render(v).body)
+        assert api(v, "api/save", "POST", {"path": "ml-posed-saved.xml"}).status == 200
+        saved = os.path.join(scenes, "ml-posed-saved.xml")
+        np.testing.assert_array_equal(srgb8(mi.render(mi.load_file(saved))), shown)

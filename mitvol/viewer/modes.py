@@ -81,6 +81,12 @@ class ModeAdapter:
         self.loaded_mode = self.integrator.mode
         self.has_crop = "crop_min" in self.params
         self.has_plane = "clip_point_0" in self.params
+        # A posed volume (raymarch's pose_rotation/pose_translation) takes no clipping
+        # planes (they are in the world) and no iso-surfaces (lit): the viewer offers neither.
+        self.posed = getattr(self.integrator, "pose", None) is not None
+        #: Whether each cut can be edited: a scene object's only where it has it.
+        self.crop_editable = self.has_crop or not self.fixed
+        self.plane_editable = self.has_plane or not (self.fixed or self.posed)
         self.center = [float(x) for x in service.center]
         self.extent = service.extent
         if previous is not None:
@@ -101,7 +107,7 @@ class ModeAdapter:
         if self.fixed:
             modes = (self.loaded_mode,)
         elif len(volumes) == 1 and self.integrator.integration == "midpoint":
-            modes = MODES
+            modes = tuple(m for m in MODES if not (self.posed and m == "iso"))
         else:       # projections render one volume; integration = "segments" only composites
             modes = ("composite",)
         if len(volumes) != 1:
@@ -136,10 +142,10 @@ class ModeAdapter:
         return {"mode": mode, "clip": clip}
 
     def structure(self, state: dict | None = None) -> tuple:
-        """What is fixed when the scene loads: the mode and whether the cuts exist."""
+        """What is fixed when the scene loads: the mode and which cuts exist."""
         if state is None or self.fixed:
-            return self.loaded_mode, self.has_crop and self.has_plane
-        return state["mode"]["name"], True
+            return self.loaded_mode, self.has_crop, self.has_plane
+        return state["mode"]["name"], self.crop_editable, self.plane_editable
 
     def validate_mode(self, patch, base: dict) -> dict:
         if not isinstance(patch, dict):
@@ -155,6 +161,8 @@ class ModeAdapter:
                     why = ("" if len(self.modes) > 1 else " (this scene: " + (
                         "a scene object is not loaded anew" if self.fixed else
                         "projections render one volume, and integration = \"segments\" composites") + ")")
+                    if self.posed and value == "iso":
+                        why = " (a posed volume takes no iso-surface: it is lit)"
                     raise StateError(name, value, "one of " + ", ".join(f'"{m}"' for m in self.modes) + why)
                 out[key] = value
             elif key in checks:
@@ -194,12 +202,14 @@ class ModeAdapter:
         if not math.sqrt(sum(x * x for x in out["plane_normal"])) > 0.0:
             raise StateError("clip.plane_normal", out["plane_normal"], "a non-zero direction")
         # A scene object is not loaded anew: it keeps the cuts it has, and no others.
-        if self.fixed and not self.has_crop and crops(out):
+        if not self.crop_editable and crops(out):
             key = "crop_max" if "crop_max" in patch else "crop_min"
             raise StateError(f"clip.{key}", out[key], f"{list(FULL_BOX[key == 'crop_max'])}: this scene object's "
                                                       "raymarch has no crop box to edit")
-        if self.fixed and not self.has_plane and out["plane"]:
-            raise StateError("clip.plane", True, "false: this scene object's raymarch has no clip_point_0 to edit")
+        if not self.plane_editable and out["plane"]:
+            raise StateError("clip.plane", True, "false: " + (
+                "this scene's volume is posed (pose_rotation, pose_translation), which takes no clipping plane"
+                if self.posed else "this scene object's raymarch has no clip_point_0 to edit"))
         return out
 
     # ------------------------------------------------------------------ the plugin
@@ -269,7 +279,7 @@ class ModeAdapter:
     def info(self) -> dict:
         """What the page needs to build its controls."""
         return {"modes": list(self.modes), "value_range": list(self.value_span), "data_range": list(self.data_span),
-                "crop": self.has_crop or not self.fixed, "plane": self.has_plane or not self.fixed}
+                "crop": self.crop_editable, "plane": self.plane_editable}
 
     # ------------------------------------------------------------------ the scene file
 
@@ -308,7 +318,7 @@ class ModeAdapter:
         if viewer or crops(clip):
             set_property(integrator, "vector", "crop_min", _vec(clip["crop_min"]))
             set_property(integrator, "vector", "crop_max", _vec(clip["crop_max"]))
-        if viewer or clip["plane"]:
+        if (viewer and self.plane_editable) or clip["plane"]:
             point, normal = self.plane_written(clip)
             set_property(integrator, "point", "clip_point_0", _vec(point))
             set_property(integrator, "vector", "clip_normal_0", _vec(normal))
