@@ -44,9 +44,9 @@ def test_the_error_is_within_the_tolerance_on_every_small_benchmark_scene(contra
         assert r["finite"], (name, t)
         assert r["max_error"] <= t, (name, t, r["max_error"])
         assert r["max_error"] <= r["bound"], (name, t)
-    refused = sorted(name for (name, t), r in contract.items() if "refused" in r)
-    # Measured: the bound's float32 floor refuses 1e-4 on marschner_lobb, ct_like and dense
-    assert len(refused) <= 3, refused
+    refused = {name for (name, t), r in contract.items() if "refused" in r}
+    # Measured: the bound's float32 floor refuses 1e-4 on marschner_lobb and ct_like
+    assert refused <= {"marschner_lobb", "ct_like"}, refused
 
 
 def test_the_step_is_not_needlessly_small_where_the_bound_is_tight(contract):
@@ -213,6 +213,16 @@ def test_edits_of_the_tolerance_and_the_transfer_function_choose_again_and_compi
 def test_refusals_name_the_parameter(props, match):
     with pytest.raises(Exception, match=match):
         mi.load_dict({"type": "raymarch", **props})
+
+
+def test_a_scene_with_a_visible_surface_is_refused():
+    sc = _scene({"tolerance": 1e-2})
+    wall = mi.load_dict({"type": "scene", "wall": {"type": "rectangle", "to_world": T().translate([0, 2, 0])}})
+    scene = mi.load_dict({"type": "scene", "integrator": sc.integrator(), "box": sc.shapes()[0],
+                          "wall": wall.shapes()[0], "env": {"type": "constant", "radiance": 1.0}})
+    with pytest.raises(ValueError, match="tolerance = 0.01 bounds volumes before an environment: the scene has "
+                                         "visible surfaces"):
+        scene.integrator().prepare_scene(scene)
 
 
 def test_the_chosen_step_is_not_edited_by_hand():

@@ -9,8 +9,9 @@ A pixel's error (jitter off, the midpoint rule) is bounded by three terms,
                + \underbrace{(1 - θ)\,C}_{\text{termination}}
                + \underbrace{F\,D/Δ}_{\text{float32}},
 
-``C = max(c_max, L_bg)``, ``D/Δ`` the steps along the longest chord ``D``, ``F`` the
-float32 error per step (:data:`FLOAT32_PER_STEP`, measured). docs/raymarch.md
+``C = max(c_max, L_bg)``, ``D/Δ`` the steps that round (in bricks that are not empty,
+weighted by the transmittance in front) along the longest line, ``F`` the float32
+error per step (:data:`FLOAT32_PER_STEP`, measured). docs/raymarch.md
 ("Choosing the step from a tolerance") derives the step terms: the midpoint rule's
 leading error, integrated by parts along the ray, is
 
@@ -138,12 +139,12 @@ def tf_pieces(u, σ, c):
 
 def brick_rates(lo, hi, G, table, C):
     """Per brick with values in ``[lo, hi]`` and ``|ds/dt| ≤ G``: ``(C|σ'|, σ|c'|,
-    kinks, jumps, σ_min)``, bounds of the terms of the module's docstring.
+    kinks, jumps, σ_min, σ_max)``, bounds of the terms of the module's docstring.
     ``table``: ``(u, σ, c)`` at the breakpoints, or None for a medium whose extinction
     is its value and which does not emit."""
     zero = np.zeros_like(G)
     if table is None:                      # σ = s, c = 0
-        return C * G, zero, zero, zero, np.maximum(lo, 0.0)
+        return C * G, zero, zero, zero, np.maximum(lo, 0.0), np.maximum(hi, 0.0)
     pieces, points = tf_pieces(*table)
     u, σ = np.asarray(table[0], np.float64), np.asarray(table[1], np.float64)
     a, b = np.clip(lo, 0.0, 1.0)[..., None], np.clip(hi, 0.0, 1.0)[..., None]
@@ -158,25 +159,25 @@ def brick_rates(lo, hi, G, table, C):
     σ_max = np.maximum(at_ends.max(-1), np.max(np.where(within, σ, -np.inf), axis=-1))
     σ_min = np.minimum(at_ends.min(-1), np.min(np.where(within, σ, np.inf), axis=-1))
     return (C * S_σ * G, σ_max * S_c * G, (C * kink_σ + σ_max * kink_c) * G,
-            0.5 * (C * jump_σ + σ_max * jump_c), σ_min)
+            0.5 * (C * jump_σ + σ_max * jump_c), σ_min, σ_max)
 
 
 # ------------------------------------------------------------------ along rays
 
-def line_maxima(per_brick, σ_min, brick_to_world):
-    """The largest sums of each array of ``per_brick`` (a term per crossing of a brick)
-    along a line through the brick grid, in any of the 26 lattice directions from any
-    brick, each brick weighted by the least transmittance in front of it,
-    ``exp(-Σ σ_min ℓ)`` (``ℓ``: the line's length in a brick). Sums by doubling: the
-    sum over ``2k`` bricks from ``b`` is that over ``k`` plus, attenuated, that over the
-    ``k`` from ``b + k·v``."""
+def line_maxima(per_brick, per_length, σ_min, brick_to_world):
+    """The largest sums along a line through the brick grid, in any of the 26 lattice
+    directions from any brick, of each array of ``per_brick`` (a term per crossing of a
+    brick) and of each of ``per_length`` times ``ℓ``, the line's length in a brick; each
+    brick weighted by the least transmittance in front of it, ``exp(-Σ σ_min ℓ)``.
+    Sums by doubling: the sum over ``2k`` bricks from ``b`` is that over ``k`` plus,
+    attenuated, that over the ``k`` from ``b + k·v``."""
     n = max(σ_min.shape)
-    best = np.zeros(len(per_brick))
+    best = np.zeros(len(per_brick) + len(per_length))
     for v in itertools.product((-1, 0, 1), repeat=3):         # (z, y, x) steps
         if v == (0, 0, 0):
             continue
         ℓ = float(np.linalg.norm(brick_to_world @ np.array(v[::-1], np.float64)))
-        sums = [np.asarray(p, np.float64) for p in per_brick]
+        sums = [np.asarray(p, np.float64) for p in per_brick] + [np.asarray(p, np.float64) * ℓ for p in per_length]
         through = np.exp(-σ_min * ℓ)                          # transmittance across k bricks
         k = 1
         while k < n:
@@ -253,12 +254,15 @@ class VolumeBound:
         self.brick_to_world = J * BRICK_SIZE
 
     def coefficients(self, table, C):
-        """``(a, b)`` of the step terms under the classification ``table`` (see
-        :func:`brick_rates` and the module's docstring)."""
-        slope_σ, slope_c, kinks, jumps, σ_min = brick_rates(self.lo, self.hi, self.G, table, C)
-        kink, jump = line_maxima([kinks, jumps], σ_min, self.brick_to_world)
+        """``(a, b, D)`` under the classification ``table``: the step terms (see
+        :func:`brick_rates` and the module's docstring) and the length ``D`` over which
+        float32 round-off accumulates, the transmittance-weighted length of the
+        longest line through bricks that are not empty (a step of zero extinction
+        rounds nothing: ``α = 0``, ``e⁰ = 1``)."""
+        slope_σ, slope_c, kinks, jumps, σ_min, σ_max = brick_rates(self.lo, self.hi, self.G, table, C)
+        kink, jump, D = line_maxima([kinks, jumps], [σ_max > 0.0], σ_min, self.brick_to_world)
         ends = float(np.max(slope_σ + slope_c))
-        return (2.0 * ends + float(np.max(slope_c))) / 24.0 + kink / 12.0, jump
+        return (2.0 * ends + float(np.max(slope_c))) / 24.0 + kink / 12.0, jump, D
 
 
 def _medium_field(medium):
@@ -309,8 +313,8 @@ def choose(volumes, tolerance: float, L_bg: float, cache: dict) -> Choice:
         terms = (None if table is None else tuple(np.asarray(t).tobytes() for t in table), C)
         if terms not in per_tf:                            # the transfer function's side, per edit
             per_tf[terms] = bound.coefficients(table, C)
-        av, bv = per_tf[terms]
-        a, b, D = a + av, b + bv, D + v.diagonal
+        av, bv, Dv = per_tf[terms]
+        a, b, D = a + av, b + bv, D + Dv * C        # F was measured at C = 1: round-off scales with C
         max_step = min(max_step, MAX_STEP_VOXELS * 2.0 * v.default_step)
     budget = tolerance - ε_end
     step = largest_step(a, b, D, budget, max_step)
