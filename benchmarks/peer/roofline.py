@@ -1,0 +1,215 @@
+"""Where the peer frame's time goes, and the best this machine could do (issue 13).
+
+    python benchmarks/peer/roofline.py [--out docs/benchmarks]
+
+The work of the peer scene (:mod:`benchmarks.peer.peer`) is a count of steps (the
+``n:steps`` AOV summed over the image) times what each step costs. Each part of a step
+is timed on its own, in a kernel that does only that part ``K`` times for every one of
+the frame's rays (one symbolic loop, as the march), less the same loop doing nothing:
+
+* **lookup**: one trilinear lookup of the 256³ grid (Mitsuba's ``gridvolume``, the
+  march's own) at points walking along the real rays;
+* **gradient**: the shading gradient from the 27 voxels around the point
+  (:func:`mitvol.shading.gradient.grid_gradient`);
+* **classify**: the peer's three-colour transfer function on a value, alpha to
+  extinction included;
+* **shade**: Blinn–Phong of one directional light;
+* **composite**: the step's opacity, emission and transmittance
+  (:func:`mitvol.compositing.step_terms`).
+
+The sum of the parts a frame needs, times its steps over the machine's cores, is the
+frame time of a march with no other cost (no loop control, empty-space leaps, masks or
+divergence): the roofline. Measured beside it, the real frame. Run once per SIMD
+width, each in a fresh process (:mod:`benchmarks.common.width`). Writes
+``roofline.json`` and the fragment ``31-roofline.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+if __package__ in (None, ""):               # run as a script: import the suite as the package it is
+    sys.path.insert(0, str(ROOT))
+
+K = 64            # repetitions of a part per ray in its kernel
+RUNS = 5
+
+
+def _timed(fn) -> float:
+    """Median seconds of ``fn()`` (evaluated, synchronised) after a warm-up run."""
+    import drjit as dr
+    dr.eval(fn())
+    dr.sync_thread()
+    times = []
+    for _ in range(RUNS):
+        t0 = time.perf_counter()
+        dr.eval(fn())
+        dr.sync_thread()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def measure(width: str) -> dict:
+    from mitvol.llvm import select_libllvm
+    select_libllvm()
+    import drjit as dr
+    import mitsuba as mi
+    mi.set_variant("llvm_ad_rgb")
+    from benchmarks.common.width import force_vector_width, vector_width
+    lanes = vector_width() if width == "native" else force_vector_width(int(width))
+
+    import mitvol  # noqa: F401
+    from mitvol.compositing import step_terms
+    from mitvol.media import EAContext
+    from mitvol.shading.gradient import grid_gradient
+    from mitvol.volumes.procedural import marschner_lobb
+
+    from benchmarks.common import machine
+    from benchmarks.common.timing import time_frame
+    from benchmarks.peer.peer import RES
+    from benchmarks.peer.peer_compare import shaded_peer_scene
+    from benchmarks.peer.peer_mitvol import peer_scene
+
+    data = marschner_lobb(256)
+    unshaded, shaded = peer_scene(data), shaded_peer_scene(data, RES)
+    frames, steps = {}, {}
+    for name, scene in (("unshaded", unshaded), ("shaded", shaded)):
+        time_frame(scene)
+        frames[name] = statistics.median(time_frame(scene, seed=i)[1]["wall_s"] for i in range(RUNS))
+        counting = mi.load_dict({"type": "raymarch", "step_size": 1 / 512, "jitter": False,
+                                 "opacity_threshold": 0.99, "aovs": "n:steps"})
+        img = mi.render(scene, integrator=counting)
+        steps[name] = float(dr.sum(dr.ravel(img[..., -1]))[0])
+
+    medium = unshaded.shapes()[0].interior_medium()
+    volume = medium.volume
+    tf = medium.transfer_function
+    shading = shaded.shapes()[0].interior_medium().shading
+    n = RES * RES
+    it = unshaded.integrator()
+    it.prepare_scene(unshaded)
+    to_grid = medium.grid_frame(it._volumes[0].to_world)
+    voxels = mi.traverse(volume)["data"].array
+    lights = shaded.integrator()._lights
+
+    idx = dr.arange(mi.UInt32, n)
+    # Points along rays through the volume: a diagonal walk, different per lane
+    fx = mi.Float(idx % RES) / RES
+    fy = mi.Float(idx // RES) / RES
+
+    def loop(body):
+        def run():
+            i = mi.UInt32(0)
+            acc = mi.Float(0.0)
+
+            def cond(i, acc):
+                return i < K
+
+            def step(i, acc):
+                t = mi.Float(i) * (1.0 / K)
+                p = mi.Point3f(0.1 + 0.8 * fx, 0.1 + 0.8 * fy, 0.05 + 0.9 * t)
+                return i + 1, acc + body(p, t)
+            return dr.while_loop((i, acc), cond, step)[1]
+        return run
+
+    ctx = EAContext(mi.Vector3f(0.0, 0.0, 1.0), mi.Color0f(), shaded, lights, to_grid)
+
+    def lookup(p, t):
+        si = dr.zeros(mi.Interaction3f)
+        si.p = p
+        return volume.eval_1(si)
+
+    def gradient(p, t):
+        return grid_gradient(voxels, medium.voxel_resolution(), to_grid, p).x
+
+    def classify(p, t):
+        u = dr.fma(fx, 0.5, t * 0.5)
+        return tf.eval_extinction(u) + tf.eval_colour(u).x
+
+    def shade(p, t):
+        n_ = dr.normalize(mi.Vector3f(fx - 0.5, fy - 0.5, t + 0.1))
+        return shading.shade(mi.Color3f(0.5, 0.6, 0.7), -n_ * 3.0, p, ctx, True).x
+
+    def composite(p, t):
+        emitted, tr = step_terms(mi.Float(1.0) - t * 0.5, t + fx, mi.Color3f(fy, 0.5, t), 1 / 512)
+        return emitted.x + tr
+
+    nothing = _timed(loop(lambda p, t: p.x + t))
+    parts = {}
+    for name, body in (("lookup", lookup), ("gradient", gradient), ("classify", classify), ("shade", shade),
+                       ("composite", composite)):
+        parts[name] = max(_timed(loop(body)) - nothing, 0.0) / (n * K)     # seconds per sample per... all cores
+    cores = os.cpu_count() or 1
+    need = {"unshaded": ("lookup", "classify", "composite"),
+            "shaded": ("lookup", "classify", "gradient", "shade", "composite")}
+    rows = {}
+    for name in ("unshaded", "shaded"):
+        per_step = sum(parts[p] for p in need[name])
+        rows[name] = {"steps": steps[name], "frame_s": frames[name], "roofline_s": steps[name] * per_step,
+                      "per_step_ns": frames[name] / steps[name] * 1e9, "parts_ns": per_step * 1e9}
+    return {"machine": machine.describe(), "lanes": lanes, "cores": cores, "loop_s": nothing / (n * K),
+            "parts_s": parts, "rows": rows}
+
+
+def fragment(results: list[dict]) -> str:
+    from benchmarks.common.machine import markdown
+    lines = ["## The limit: a roofline of the peer frame", "", markdown(results[0]["machine"]), "",
+             "Each part of a march step timed alone (a kernel doing only that part 64 times for every ray of "
+             "the 512² frame, less the same loop doing nothing), in nanoseconds per sample of the whole "
+             "machine (2 cores: a core takes twice as long). The roofline is the frame's steps (the "
+             "`n:steps` AOV summed) times the parts it needs: the frame time of a march with no loop control, "
+             "empty-space leaps, masks or divergence. Width 8 is forced on the same CPU "
+             "(`benchmarks/common/width.py`), standing in for an AVX2 CPU.", "",
+             "| lanes | lookup | gradient (27 voxels) | classify | shade | composite | empty loop |",
+             "|---|---|---|---|---|---|---|"]
+    for r in results:
+        p = r["parts_s"]
+        lines.append(f"| {r['lanes']} | " + " | ".join(f"{p[k] * 1e9:.2f} ns" for k in
+                                                       ("lookup", "gradient", "classify", "shade", "composite"))
+                     + f" | {r['loop_s'] * 1e9:.2f} ns |")
+    lines += ["", "| lanes | frame | steps | measured | per step | roofline | measured / roofline |",
+              "|---|---|---|---|---|---|---|"]
+    for r in results:
+        for name, row in r["rows"].items():
+            lines.append(f"| {r['lanes']} | {name} | {row['steps'] / 1e6:.1f} M | {row['frame_s'] * 1e3:.0f} ms | "
+                         f"{row['per_step_ns']:.2f} ns | {row['roofline_s'] * 1e3:.0f} ms | "
+                         f"{row['frame_s'] / row['roofline_s']:.2f}× |")
+    return "\n".join(lines + [""])
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks"))
+    ap.add_argument("--width", help=argparse.SUPPRESS)                    # the child's width
+    ap.add_argument("--json", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.width:
+        Path(args.json).write_text(json.dumps(measure(args.width)))
+        return 0
+    results = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for width in ("native", "8"):
+            path = os.path.join(tmp, f"{width}.json")
+            subprocess.run([sys.executable, __file__, "--width", width, "--json", path], check=True)
+            results.append(json.loads(Path(path).read_text()))
+            if results[-1]["lanes"] == 8:
+                break                                  # an 8-wide CPU: one run is both
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "roofline.json").write_text(json.dumps(results, indent=1))
+    (out / "31-roofline.md").write_text(fragment(results))
+    print(fragment(results))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
