@@ -1183,6 +1183,11 @@ def test_a_posed_volume_is_offered_no_plane_and_no_iso_surface(scenes):
         r = render(v, {"mode": {"name": "iso"}})
         assert r.status == 400 and "a posed volume takes no iso-surface" in r.json()["error"]
         shown = decode_png(render(v).body)
+        # A lit preset: the pose refuses the scene loaded anew, and the scene before stays
+        r = render(v, {"transfer": {"preset": "mr-default"}})
+        assert r.status == 500 and "pose_rotation/pose_translation with a lit volume" in r.json()["error"]
+        assert api(v, "api/state").json()["state"]["transfer"]["preset"] is None
+        np.testing.assert_array_equal(decode_png(render(v).body), shown)
         assert api(v, "api/save", "POST", {"path": "ml-posed-saved.xml"}).status == 200
         saved = os.path.join(scenes, "ml-posed-saved.xml")
         np.testing.assert_array_equal(srgb8(mi.render(mi.load_file(saved))), shown)

@@ -214,19 +214,21 @@ class RenderService:
         self._adopt(mi.load_file(path, **(defines or {})))
 
     def _adopt(self, scene) -> None:
-        """Find what the viewer edits in ``scene``."""
+        """Find what the viewer edits in ``scene``. Nothing of it is kept unless all of
+        it passes: a scene loaded anew that its integrator refuses (a combination it
+        does not take) leaves the one before in place."""
         if not isinstance(scene, mi.Scene) or not scene.sensors():
             raise ValueError(f"scene = {type(scene).__name__} is invalid: expected an mi.Scene with a sensor")
-        self.scene = scene
-        self.sensor = self.scene.sensors()[0]
-        self.sensor_params = mi.traverse(self.sensor)
-        if "to_world" not in self.sensor_params:
+        sensor = scene.sensors()[0]
+        sensor_params = mi.traverse(sensor)
+        if "to_world" not in sensor_params:
             raise ValueError(f"scene {self._given_path!r}: its sensor has no to_world: the viewer cannot move it")
-        integrator = self.scene.integrator()
+        integrator = scene.integrator()
         if hasattr(integrator, "prepare_scene"):
             # Resolves raymarch's default step size (in place) now, not at the first
             # render: the viewer shows it and writes it into its state before rendering.
-            integrator.prepare_scene(self.scene)
+            integrator.prepare_scene(scene)
+        self.scene, self.sensor, self.sensor_params = scene, sensor, sensor_params
         self.integrator_params = mi.traverse(integrator)
         self.marches = "step_size" in self.integrator_params
         # raymarch's modes and cuts (other integrators have neither). By name: mitvol
