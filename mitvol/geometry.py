@@ -128,31 +128,37 @@ def grid_follows_box(volume, box_to_world: np.ndarray, samples: int = 512) -> bo
     # The volume is looked up at the float32 points: place exactly those in the box
     local = (points.astype(np.float64) - box_to_world[:3, 3]) @ np.linalg.inv(box_to_world[:3, :3]).T
 
+    # Mitsuba maps the point to the grid in float32: a few ulps of the coordinates, in
+    # voxels, times the interpolant's slope (a box far from the origin, where those ulps
+    # are large, would otherwise look misplaced and lose its skipping)
+    shift = 8.0 * np.spacing(np.float32(np.abs(points).max() + 1.0)) * np.abs(np.linalg.inv(box_to_world[:3, :3])).sum(1)
+    shift_voxels = float((shift * 0.5 * res).max())
+    if shift_voxels > 0.05:
+        return False      # float32 cannot place the voxels this finely here: no bricks, every step sampled
+
     g = (local + 1.0) * 0.5 * res - 0.5                        # voxel coordinates, texel centres at i
     i0 = np.floor(g).astype(np.int64)
     f = g - i0
     expected = np.zeros((samples, nc))
     slope = np.zeros((samples, nc))                            # Σ_k |∂v/∂g_k|: how far a shift moves it
     with dr.suspend_grad():
+        corners = []                                           # (bits, voxels (samples, nc)): gathered once
         for corner in range(8):
             bits = np.array([(corner >> k) & 1 for k in range(3)])
             idx = np.clip(i0 + bits, 0, res - 1)
-            factors = np.where(bits, f, 1.0 - f)
-            w = np.prod(factors, axis=1)
             flat = ((idx[:, 2] * ny + idx[:, 1]) * nx + idx[:, 0]) * nc
-            for c in range(nc):
-                voxels = dr.gather(mi.Float, tensor.array, mi.UInt32((flat + c).astype(np.uint32))).numpy()
-                expected[:, c] += w * voxels
+            voxels = np.stack([dr.gather(mi.Float, tensor.array, mi.UInt32((flat + c).astype(np.uint32))).numpy()
+                               for c in range(nc)], axis=1)
+            corners.append((bits, voxels))
+        factors = [np.stack([1.0 - f[:, k], f[:, k]]) for k in range(3)]     # weight of bit 0 / 1 per axis
+        for bits, voxels in corners:
+            w = [factors[k][bits[k]] for k in range(3)]
+            expected += (w[0] * w[1] * w[2])[:, None] * voxels
         for k in range(3):                                     # ∂v/∂g_k of the trilinear interpolant
             d = np.zeros((samples, nc))
-            for corner in range(8):
-                bits = np.array([(corner >> j) & 1 for j in range(3)])
-                idx = np.clip(i0 + bits, 0, res - 1)
-                others = np.prod([np.where(bits[j], f[:, j], 1.0 - f[:, j]) for j in range(3) if j != k], axis=0)
-                flat = ((idx[:, 2] * ny + idx[:, 1]) * nx + idx[:, 0]) * nc
-                for c in range(nc):
-                    voxels = dr.gather(mi.Float, tensor.array, mi.UInt32((flat + c).astype(np.uint32))).numpy()
-                    d[:, c] += (1.0 if bits[k] else -1.0) * others * voxels
+            for bits, voxels in corners:
+                others = np.prod([factors[j][bits[j]] for j in range(3) if j != k], axis=0)
+                d += ((1.0 if bits[k] else -1.0) * others)[:, None] * voxels
             slope += np.abs(d)
         it = dr.zeros(mi.Interaction3f, samples)
         it.p = mi.Point3f(points.T)
@@ -162,13 +168,6 @@ def grid_follows_box(volume, box_to_world: np.ndarray, samples: int = 512) -> bo
             got = np.array(volume.eval(it), np.float64).T[:, :nc]
     keep = np.all(np.isfinite(got), axis=1) & np.all(np.isfinite(expected), axis=1)
     size = max(float(np.abs(np.where(np.isfinite(expected), expected, 0)).max()), 1e-30)
-    # Mitsuba maps the point to the grid in float32: a few ulps of the coordinates, in
-    # voxels, times the interpolant's slope (a box far from the origin, where those ulps
-    # are large, would otherwise look misplaced and lose its skipping)
-    shift = 8.0 * np.spacing(np.float32(np.abs(points).max() + 1.0)) * np.abs(np.linalg.inv(box_to_world[:3, :3])).sum(1)
-    shift_voxels = float((shift * 0.5 * res).max())
-    if shift_voxels > 0.05:
-        return False      # float32 cannot place the voxels this finely here: no bricks, every step sampled
     tolerance = 1e-4 * size + slope * shift_voxels
     return bool(keep.mean() > 0.5 and np.all(np.abs(got[keep] - expected[keep]) <= tolerance[keep]))
 
