@@ -1185,7 +1185,9 @@ def test_a_posed_volume_is_offered_no_plane_and_no_iso_surface(scenes):
         shown = decode_png(render(v).body)
         # A lit preset: the pose refuses the scene loaded anew, and the scene before stays
         r = render(v, {"transfer": {"preset": "mr-default"}})
-        assert r.status == 500 and "pose_rotation/pose_translation with a lit volume" in r.json()["error"]
+        assert r.status == 400 and r.json()["parameter"] == "transfer.preset"
+        assert r.json()["error"].startswith('transfer.preset = "mr-default" is invalid: expected a combination this '
+                                            "scene takes: raymarch: pose_rotation/pose_translation with a lit volume")
         assert api(v, "api/state").json()["state"]["transfer"]["preset"] is None
         np.testing.assert_array_equal(decode_png(render(v).body), shown)
         assert api(v, "api/save", "POST", {"path": "ml-posed-saved.xml"}).status == 200

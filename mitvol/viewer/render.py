@@ -41,7 +41,7 @@ from .camera import camera_from_sensor, look_at_transform
 from .modes import ModeAdapter
 from .refine import LEVELS, Plan, RefinementController, level_plan
 from .scenexml import SceneDocument
-from .state import Schema, StateFile
+from .state import Schema, StateError, StateFile
 
 
 #: The ``raymarch`` plugin's class, by module and name.
@@ -243,7 +243,13 @@ class RenderService:
         with tempfile.TemporaryDirectory(prefix="mitvol-view-") as tmp:
             path = os.path.join(tmp, os.path.basename(self.scene_path))
             self.document.write_scene(path, state["camera"], state["render"], self._xml_edit(state, viewer=True))
-            self._load(path, None)
+            try:
+                self._load(path, None)
+            except (ValueError, RuntimeError) as e:
+                # A combination the scene's plugins refuse (a lit preset on a posed
+                # volume): the request is at fault, and the scene before stays.
+                name, value = self._structural_change(state)
+                raise StateError(name, value, f"a combination this scene takes: {one_line(str(e))}") from None
         if self.transfer is not None:
             self.transfer = self._transfer_factory(self, previous=self.transfer,
                                                    shading=state["transfer"].get("shading"),
@@ -260,6 +266,19 @@ class RenderService:
             if self.modes is not None:
                 self.modes.edit_xml(root, state, viewer)
         return edit
+
+    def _structural_change(self, state: dict) -> tuple[str, object]:
+        """The first of ``state``'s structural fields that differs from the loaded
+        scene's, as (name, value): what a refused reload is reported as."""
+        names = [("transfer.classification", "transfer.shading", "transfer.preset"), ("mode.name", "clip", "clip")]
+        changed = [(name, a) for part, (wanted, loaded) in enumerate(zip(self._structure(state), self._structure()))
+                   for name, a, b in zip(names[part], wanted or (), loaded or ()) if a != b]
+        # A preset brings its shading: the preset is what was asked for
+        changed.sort(key=lambda c: c[0] != "transfer.preset")
+        if not changed:
+            return "state", None
+        name, value = changed[0]
+        return name, (state["clip"] if name == "clip" else value)
 
     def _structure(self, state: dict | None = None) -> tuple:
         """What of ``state`` (default: the loaded scene) is fixed when the scene loads."""
