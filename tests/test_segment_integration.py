@@ -107,3 +107,26 @@ def test_refusals():
                        "box": classified_volume(data, tf_dict(), classification="pre")})
     with pytest.raises(Exception, match='needs classification = "post"'):
         sc.integrator().prepare_scene(sc)
+
+
+def test_gradients_of_the_segment_rule_are_refused_by_name():
+    # Not differentiable yet (docs/inverse.md): a gradient render says so instead of
+    # returning zeros
+    import drjit as dr
+    sc = mi.load_dict({"type": "scene",
+                       "integrator": {"type": "raymarch", "jitter": False, "integration": "segments"},
+                       "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 8, "height": 8},
+                                  "to_world": T().look_at([0, -3, 0], [0, 0, 0], [0, 0, 1])},
+                       "box": classified_volume(field("smooth"), tf_dict(), to_world=BOX, value_range=(0, 1)),
+                       "env": {"type": "constant", "radiance": 1.0}})
+    params = mi.traverse(sc)
+    key = next(k for k in params.keys() if k.endswith("opacity_values"))
+    dr.enable_grad(params[key])
+    params.update()
+    image = mi.render(sc, params, spp=1)
+    with pytest.raises(Exception) as refused:
+        dr.backward(dr.mean(image))
+    cause = refused.value
+    while cause.__cause__ is not None:
+        cause = cause.__cause__
+    assert 'integration = "segments" is not differentiable' in str(cause)
