@@ -99,7 +99,9 @@ export function createModes(root) {
     });
     $("plane").checked = c.plane;
     for (const id of ["crop-reset", ...AXES.flatMap((a) => [`crop-min-${a}`, `crop-max-${a}`])]) $(id).disabled = !info.crop;
-    $("plane").disabled = !info.plane;
+    for (const id of ["plane", "plane-flip", ...AXES.flatMap((a) => [`plane-point-${a}`, `plane-normal-${a}`])]) {
+      $(id).disabled = !info.plane;
+    }
   }
 
   // A typed number: sent as typed (the server names a bad one).
