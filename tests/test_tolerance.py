@@ -245,3 +245,24 @@ def test_the_slope_bound_of_constant_data_and_of_a_ramp():
     assert points[1].tolist() == [0.5, 0.0, 0.0, pytest.approx(5.9), 0.0]    # a jump, no kink
     pieces, points = tol.tf_pieces([0.2, 0.6], [0.0, 2.0], np.zeros((2, 3)))
     assert pieces[:, 2].tolist() == [0.0, 5.0, 0.0] and points[:, 1].tolist() == [0.0, 5.0, 5.0, 0.0]
+
+
+def test_opacity_given_as_alpha():
+    # opacity_unit = "alpha": σ = -ln(1 - α)/Δt₀ of a linear α is steeper than its
+    # chord between the control points; the bound samples it
+    opacity = ([0.0, 0.4, 1.0], [0.0, 0.0, 0.9])
+    tf = dict(tf_dict(opacity), opacity_unit="alpha", unit_distance=0.05)
+    o, d = rays(BOX)
+    data = smooth_field()
+    sc = mi.load_dict({"type": "scene", "integrator": {"type": "raymarch", "tolerance": 1e-3},
+                       "box": classified_volume(data, tf, to_world=BOX, value_range=(0, 1)),
+                       "env": {"type": "constant", "radiance": 1.0}})
+    L, _ = march(sc, o, d)
+    errors = []
+    for n in (401, 1601):           # the reference's TF: the extinction sampled at n points
+        u = np.linspace(0, 1, n)
+        σ = -np.log1p(-np.interp(u, *opacity)) / 0.05
+        ref = R.integrate(R.ClassifiedMedium(data, to_matrix(BOX), R.TransferFunction(u, σ, *COLOUR),
+                                             data_range=(0, 1)), o, d, background=1.0)
+        errors.append(np.abs(L - ref.L).max())
+    assert errors[1] <= 1e-3 and abs(errors[1] - errors[0]) < 1e-4      # the reference's own error apart

@@ -278,11 +278,33 @@ def _medium_field(medium):
     if table is not None:                                  # classified: u = (v - lo)/(hi - lo)
         lo, hi = float(dr.slice(medium.range_min)), float(dr.slice(medium.range_max))
         u, σ, c = (np.array(x, np.float64) for x in table)
+        table = (u, σ, c.reshape(len(u), -1))
+        if getattr(getattr(medium.transfer_function, "opacity", None), "unit", None) == "alpha":
+            table = _sampled(medium, table)
         return ((lambda: (dr.detach(data).numpy().astype(np.float64) - lo) / (hi - lo)),
-                (u, σ, c.reshape(len(u), -1)), (data.array.index, lo, hi))
+                table, (data.array.index, lo, hi))
     params = mi.traverse(medium.medium)
     scale = float(dr.slice(params["scale"])) if "scale" in params.keys() else 1.0
     return (lambda: dr.detach(data).numpy().astype(np.float64) * scale), None, (data.array.index, scale)
+
+
+#: Samples of ``σ(u)`` between the breakpoints where it is not linear between them.
+ALPHA_SAMPLES = 511
+
+
+def _sampled(medium, table):
+    """``table`` with ``σ`` sampled between the breakpoints as well: with
+    ``opacity_unit = "alpha"`` the extinction ``-ln(1 - α)/Δt₀`` of a linear ``α`` is
+    convex between two points, steeper than its chord (a fixed number of samples: the
+    evaluation compiles once)."""
+    tf = medium.transfer_function
+    x = np.linspace(0.0, 1.0, ALPHA_SAMPLES + 2)[1:-1]
+    scale = float(dr.slice(medium.scale))
+    σx = np.array(tf.eval_extinction(mi.Float(x)), np.float64) * scale
+    cx = np.array(tf.eval_colour(mi.Float(x)), np.float64).T
+    u, σ, c = table
+    order = np.lexsort((np.r_[np.zeros(len(u)), np.ones(len(x))], np.r_[u, x]))    # a jump's rows first
+    return np.r_[u, x][order], np.r_[σ, σx][order], np.vstack([c, cx])[order]
 
 
 def choose(volumes, tolerance: float, L_bg: float, cache: dict) -> Choice:
