@@ -13,7 +13,10 @@ Printed and written as ``scaling.json``:
 * **sort-last**: a ``2·size``³ uint8 volume in an OME-Zarr store of ``size``³ chunks
   (8 bricks), ``size``² pixels, after a warm-up frame: frame time, the bricks' and the
   tree's compute (summed over workers), the compositing part, bytes of partial images
-  moved into the tree per frame, tree depth.
+  sent into the tree per frame (``bytes_partial``, what the tree would move if no ``over``
+  ran where its inputs are) and bytes the workers actually sent per frame
+  (``bytes_moved``: Dask's own count of what each worker sent to other workers and to
+  the client, the image included), the median brick's time, tree depth.
 
 This machine has two cores shared with other work: beyond two workers the ideal is two,
 not four (the efficiency is reported against both).
@@ -62,9 +65,11 @@ def sortlast_run(client, store: str, size: int) -> dict:
                     width=size, height=size, transfer_function=tf, value_range=(0, 255), scale=2.0)
               for a in np.linspace(0, 2 * np.pi, 6, endpoint=False)]
     renderer.render(frames[0])                    # warm-up: bricks read, kernels traced
-    stats = []
+    stats, moved = [], []
     for f in frames[1:]:
+        before = sum(client.run(sent).values())
         renderer.render(f)
+        moved.append(sum(client.run(sent).values()) - before)
         stats.append(renderer.last)
     renderer.close()
 
@@ -72,7 +77,12 @@ def sortlast_run(client, store: str, size: int) -> dict:
         return float(np.median([getattr(s, key) for s in stats]))
     return {"bricks": len(renderer.layout.indices()), "frame_s": median("seconds"), "compute_s": median("compute"),
             "composite_s": median("composite"), "bytes_partial": int(median("bytes_partial")),
-            "levels": stats[-1].levels}
+            "bytes_moved": int(np.median(moved)), "brick_s": median("brick_median"), "levels": stats[-1].levels}
+
+
+def sent(dask_worker) -> int:
+    """Bytes this worker has sent to other processes (workers and the client)."""
+    return int(dask_worker.transfer_outgoing_bytes_total)
 
 
 def main(argv=None) -> int:
@@ -110,14 +120,15 @@ def main(argv=None) -> int:
     base = results["runs"][0]["batch"]["frames_per_s"] / results["runs"][0]["workers"]
     cores = os.cpu_count() or 1
     print(f"\n{'workers':>7} {'frames/s':>9} {'eff(ideal w)':>12} {'eff(ideal min(w,cores))':>23} "
-          f"{'compute/wall':>12} | {'sort-last s':>11} {'compute s':>9} {'composite s':>11} {'bytes':>9}")
+          f"{'compute/wall':>12} | {'sort-last s':>11} {'compute s':>9} {'composite s':>11} {'brick s':>8} "
+          f"{'bytes in':>9} {'bytes sent':>10}")
     for run in results["runs"]:
         b, s, w = run["batch"], run["sortlast"], run["workers"]
         run["batch"]["efficiency"] = b["frames_per_s"] / (base * w)
         run["batch"]["efficiency_cores"] = b["frames_per_s"] / (base * min(w, cores))
         print(f"{w:>7} {b['frames_per_s']:>9.2f} {b['efficiency']:>12.2f} {b['efficiency_cores']:>23.2f} "
               f"{b['compute_s'] / b['wall_s']:>12.2f} | {s['frame_s']:>11.3f} {s['compute_s']:>9.3f} "
-              f"{s['composite_s']:>11.4f} {s['bytes_partial']:>9}")
+              f"{s['composite_s']:>11.4f} {s['brick_s']:>8.4f} {s['bytes_partial']:>9} {s['bytes_moved']:>10}")
     with open(os.path.join(args.out, "scaling.json"), "w") as f:
         json.dump(results, f, indent=1)
     return 0

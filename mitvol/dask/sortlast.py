@@ -508,7 +508,7 @@ class FrameStats:
     into the tree), ``levels`` of the tree, ``bricks`` rendered and ``empty`` left out,
     ``new_kernels``: JIT kernels the bricks' marches launched that their workers had not
     launched before (after a first frame: 0, also for a brick whose grid was converted
-    again)."""
+    again), ``brick_median``: the median of the marched bricks' own times (seconds)."""
 
     seconds: float
     compute: float
@@ -518,6 +518,7 @@ class FrameStats:
     bricks: int
     empty: int
     new_kernels: int = 0
+    brick_median: float = 0.0
 
 
 class SortLastRenderer:
@@ -578,7 +579,8 @@ class SortLastRenderer:
         image = image_future.result()
         self.last = FrameStats(time.perf_counter() - t0, top[1], top[3], sum(s[0] for s in sizes), levels,
                                sum(1 for s in sizes if s[2]), sum(1 for s in sizes if not s[2]),
-                               sum(s[4] for s in sizes))
+                               sum(s[4] for s in sizes),
+                               float(np.median([s[1] for s in sizes if s[2]] or [0.0])))
         return image
 
     def close(self):

@@ -127,7 +127,8 @@ class RayMarchIntegrator(RBIntegrator):
          the cut), so that the parts of a partition, composited front to back
          (premultiplied ``L`` and the ``opacity`` AOV's transmittance), equal the whole.
          Composite mode, one volume; set ``opacity_threshold`` to 1 (early termination
-         belongs to the whole ray). (Default: all of it)
+         belongs to the whole ray). Only the steps from one before the part's entry to
+         one past its exit are marched. (Default: all of it)
      * - pose_rotation, pose_translation
        - |vector|
        - A rigid motion of the scene's one volume, box and grid together, about its box
