@@ -16,7 +16,7 @@ from ..shading.lights import SceneLights
 from ..skipping import leap
 from .aovs import AOV_CHANNELS, aov_names, aov_values, parse_aovs
 from .segment_integration import check_segment_medium, march_segments
-from .tolerance import FLOAT32_FLOOR, background_bound, choose
+from .tolerance import FLOAT32_FLOOR, background_bound, choose, rays_start_outside
 from .modes import ModeSettings, march_iso, march_projection
 from .pose import Pose
 from .segments import (Clipping, colour_to_spectrum, distance_to_hit, is_null, owned, sample_media, scene_volumes,
@@ -367,7 +367,10 @@ class RayMarchIntegrator(RBIntegrator):
             if getattr(v.medium, "shading", None) is not None:
                 raise ValueError(f"raymarch: tolerance = {tolerance:g} bounds unshaded media: volume "
                                  f"{v.shape.id()!r} has shading (expected none)")
-        self.choice = choose(volumes, tolerance, background_bound(scene, self.hide_emitters), self._bounds)
+        # Where rays may start or be cut inside a volume, the bound's end terms hold anywhere in it
+        anywhere = (not rays_start_outside(scene, volumes) or self.cuts.active is not None
+                    or self.cuts.own is not None or getattr(self, "pose", None) is not None)
+        self.choice = choose(volumes, tolerance, background_bound(scene, self.hide_emitters), self._bounds, anywhere)
         for target, value in ((self.step_size, self.choice.step), (self.opacity_threshold, self.choice.threshold)):
             if float(dr.slice(target)) != float(np.float32(value)):
                 mi.set_property(target, mi.Float(value))

@@ -168,17 +168,18 @@ def brick_rates(lo, hi, G, table, C):
 def line_maxima(per_brick, per_length, σ_min, brick_to_world):
     """The largest sums along a line through the brick grid, in any of the 26 lattice
     directions from any brick, of each array of ``per_brick`` (a term per crossing of a
-    brick) and of each of ``per_length`` times ``ℓ``, the line's length in a brick; each
-    brick weighted by the least transmittance in front of it, ``exp(-Σ σ_min ℓ)``.
-    Sums by doubling: the sum over ``2k`` bricks from ``b`` is that over ``k`` plus,
-    attenuated, that over the ``k`` from ``b + k·v``."""
+    brick) and of each ``f(ℓ)`` of ``per_length`` (functions of ``ℓ``, the line's length
+    in a brick, giving an array of bricks); each brick weighted by the least
+    transmittance in front of it, ``exp(-Σ σ_min ℓ)``. Sums by doubling: the sum over
+    ``2k`` bricks from ``b`` is that over ``k`` plus, attenuated, that over the ``k``
+    from ``b + k·v``."""
     n = max(σ_min.shape)
     best = np.zeros(len(per_brick) + len(per_length))
     for v in itertools.product((-1, 0, 1), repeat=3):         # (z, y, x) steps
         if v == (0, 0, 0):
             continue
         ℓ = float(np.linalg.norm(brick_to_world @ np.array(v[::-1], np.float64)))
-        sums = [np.asarray(p, np.float64) for p in per_brick] + [np.asarray(p, np.float64) * ℓ for p in per_length]
+        sums = [np.asarray(p, np.float64) for p in per_brick] + [np.asarray(f(ℓ), np.float64) for f in per_length]
         through = np.exp(-σ_min * ℓ)                          # transmittance across k bricks
         k = 1
         while k < n:
@@ -254,16 +255,29 @@ class VolumeBound:
         J = np.asarray(box_to_world, np.float64)[:3, :3] * (2.0 / np.array(self.shape[::-1], np.float64))
         self.brick_to_world = J * BRICK_SIZE
 
-    def coefficients(self, table, C):
+    def coefficients(self, table, C, entry_anywhere=True):
         """``(a, b, D)`` under the classification ``table``: the step terms (see
         :func:`brick_rates` and the module's docstring) and the length ``D`` over which
         float32 round-off accumulates, the transmittance-weighted length of the
         longest line through bricks that are not empty (a step of zero extinction
-        rounds nothing: ``α = 0``, ``e⁰ = 1``)."""
+        rounds nothing: ``α = 0``, ``e⁰ = 1``).
+
+        The end terms are taken over the bricks on the box's faces, where rays enter
+        and leave, unless ``entry_anywhere`` (a camera inside, a cut): then over all.
+        ``∫ T σ·σ|c'| dt`` is at most ``max σ|c'|`` (as ``∫ T σ ≤ 1``) and at most the
+        sum along the line of ``σ|c'|·(1 - e^{-σ_max ℓ})`` per brick, attenuated in front."""
         slope_σ, slope_c, kinks, jumps, σ_min, σ_max = brick_rates(self.lo, self.hi, self.G, table, C)
-        kink, jump, D = line_maxima([kinks, jumps], [σ_max > 0.0], σ_min, self.brick_to_world)
-        ends = float(np.max(slope_σ + slope_c))
-        return (2.0 * ends + float(np.max(slope_c))) / 24.0 + kink / 12.0, jump, D
+        occupied = σ_max > 0.0
+        kink, jump, D, inside = line_maxima(
+            [kinks, jumps], [lambda ℓ: occupied * ℓ, lambda ℓ: slope_c * -np.expm1(-σ_max * ℓ)],
+            σ_min, self.brick_to_world)
+        ends = slope_σ + slope_c
+        if not entry_anywhere:
+            faces = np.zeros(ends.shape, bool)
+            faces[[0, -1]] = faces[:, [0, -1]] = faces[:, :, [0, -1]] = True
+            ends = ends[faces]
+        smooth = 2.0 * float(np.max(ends)) + min(float(np.max(slope_c)), inside)
+        return smooth / 24.0 + kink / 12.0, jump, D
 
 
 def _medium_field(medium):
@@ -307,11 +321,12 @@ def _sampled(medium, table):
     return np.r_[u, x][order], np.r_[σ, σx][order], np.vstack([c, cx])[order]
 
 
-def choose(volumes, tolerance: float, L_bg: float, cache: dict) -> Choice:
+def choose(volumes, tolerance: float, L_bg: float, cache: dict, entry_anywhere: bool = True) -> Choice:
     """The step and threshold for ``volumes`` (``raymarch``'s, of one render) to meet
-    ``tolerance`` in front of a background of at most ``L_bg``. ``cache`` keeps each
-    medium's :class:`VolumeBound` across renders (until its data, range or box change)
-    and the coefficients of each transfer function seen with it."""
+    ``tolerance`` in front of a background of at most ``L_bg``; ``entry_anywhere``: rays
+    may start or be cut inside a volume (see :meth:`VolumeBound.coefficients`). ``cache``
+    keeps each medium's :class:`VolumeBound` across renders (until its data, range or
+    box change) and the coefficients of each transfer function seen with it."""
     fields = []
     for v in volumes:
         field = _medium_field(v.medium)
@@ -333,9 +348,9 @@ def choose(volumes, tolerance: float, L_bg: float, cache: dict) -> Choice:
         if id(v.medium) not in cache or cache[id(v.medium)][0] != key:    # new data: a new bound
             cache[id(v.medium)] = (key, VolumeBound(voxels(), v.to_world), {})
         _, bound, per_tf = cache[id(v.medium)]
-        terms = (None if table is None else tuple(np.asarray(t).tobytes() for t in table), C)
+        terms = (None if table is None else tuple(np.asarray(t).tobytes() for t in table), C, entry_anywhere)
         if terms not in per_tf:                            # the transfer function's side, per edit
-            per_tf[terms] = bound.coefficients(table, C)
+            per_tf[terms] = bound.coefficients(table, C, entry_anywhere)
         av, bv, Dv = per_tf[terms]
         a, b, D = a + av, b + bv, D + Dv * C        # F was measured at C = 1: round-off scales with C
         max_step = min(max_step, MAX_STEP_VOXELS * 2.0 * v.default_step)
@@ -347,6 +362,26 @@ def choose(volumes, tolerance: float, L_bg: float, cache: dict) -> Choice:
                          f"floor (the bound reaches {least:.3g} at best): expected tolerance >= {least:.3g}")
     bound = _bound(a, b, D, step) + ε_end
     return Choice(step, threshold, a, b, C, D, bound)
+
+
+def rays_start_outside(scene, volumes) -> bool:
+    """Whether every camera ray of ``scene`` starts outside every volume's box: the
+    sensors are perspective cameras whose eye is farther from each box than ten times
+    their near clip (rays start up to ``near_clip / cos`` beyond the eye)."""
+    for sensor in scene.sensors():
+        if sensor.class_name() != "PerspectiveCamera":
+            return False
+        eye = np.array(sensor.world_transform().translation(), np.float64).ravel()
+        reach = 10.0 * float(sensor.near_clip())
+        for v in volumes:
+            if v.to_world is None:
+                return False
+            m = np.asarray(v.to_world, np.float64)
+            local = np.linalg.solve(m[:3, :3], eye - m[:3, 3])
+            # a point at local distance g beyond the faces is at least g·σ_min(M) away in the world
+            if (np.max(np.abs(local)) - 1.0) * np.linalg.svd(m[:3, :3], compute_uv=False).min() <= reach:
+                return False
+    return True
 
 
 def background_bound(scene, hidden: bool) -> float:
