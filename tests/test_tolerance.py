@@ -266,3 +266,26 @@ def test_opacity_given_as_alpha():
                                              data_range=(0, 1)), o, d, background=1.0)
         errors.append(np.abs(L - ref.L).max())
     assert errors[1] <= 1e-3 and abs(errors[1] - errors[0]) < 1e-4      # the reference's own error apart
+
+
+def test_a_camera_inside_the_volume():
+    # Rays start inside: the bound's end terms are taken over the whole volume, not its
+    # faces (a smaller step than for the same volume seen from outside)
+    data = smooth_field()
+    opacity = ([0.0, 0.5, 1.0], [2.0, 9.0, 3.0])
+    choices = []
+    for eye in ([0.1, -3.0, 0.2], [0.1, -0.05, 0.2]):
+        sc = mi.load_dict({"type": "scene", "integrator": {"type": "raymarch", "tolerance": 1e-3},
+                           "sensor": {"type": "perspective", "to_world": T().look_at(eye, [0.1, 2, 0.2], [0, 0, 1])},
+                           "box": classified_volume(data, tf_dict(opacity), to_world=BOX, value_range=(0, 1)),
+                           "env": {"type": "constant", "radiance": 1.0}})
+        rng = np.random.default_rng(5)
+        o = np.tile(eye, (200, 1))
+        d = rng.normal(size=(200, 3))
+        o, d = float32_rays(o, d)
+        L, _ = march(sc, o, d)
+        ref = R.integrate(R.ClassifiedMedium(data, to_matrix(BOX), R.TransferFunction(*opacity, *COLOUR),
+                                             data_range=(0, 1)), o, d, background=1.0)
+        choices.append(sc.integrator().choice)
+        assert np.abs(L - ref.L).max() <= 1e-3
+    assert choices[1].step < choices[0].step, choices
