@@ -14,10 +14,11 @@ Two sections of a state::
 What is fixed when the scene loads: the mode (a new mode is loaded anew from the
 edited scene file and compiles once; Dr.Jit's cache has it on a revisit) and which
 cuts exist. So that a crop or plane edit never compiles, the viewer's own copy of
-the scene always has a crop box and plane 0: the box [0, 1]³ and, while the plane is
-off, a plane beyond the volumes that keeps all of them (both cut nothing: the
-segments, and so the image, are those of a scene without them, bit for bit). The
-saved scene carries a crop box or a plane only where they cut.
+the scene always has a crop box and plane 0 (:func:`add_cuts`, from its first load):
+the box [0, 1]³ and, while the plane is off, a plane that keeps everything
+(:func:`off_plane`). Both cut nothing: the segments, and so the image, are those of a
+scene without them, bit for bit. The saved scene carries a crop box or a plane only
+where they cut.
 """
 
 from __future__ import annotations
@@ -39,6 +40,40 @@ CUT_PROPERTIES = ("crop_min", "crop_max", "clip_point_0", "clip_normal_0")
 FULL_BOX = ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
 #: Window and iso-values: any finite number a float32 holds comfortably.
 VALUE_BOUND = 1e30
+
+
+#: How far behind the origin the viewer's "off" plane lies, along its normal.
+OFF_DISTANCE = 1e30
+
+
+def off_plane(normal) -> list[float]:
+    """A point for a plane of ``normal`` that keeps everything: ``OFF_DISTANCE`` behind
+    the origin. Scenes (and cameras) lie within float32's precise range, far inside
+    it; along any ray the plane's distance is then about ±1e30, and cutting a
+    volume's segment by it (max/min) leaves the segment as it was, bit for bit."""
+    n = np.asarray(normal, np.float64)
+    return [float(x) for x in -OFF_DISTANCE * n / np.linalg.norm(n)]
+
+
+def add_cuts(root) -> bool:
+    """Give the scene document's ``raymarch`` a crop box and plane 0 where it has none
+    (the whole box; a plane that keeps everything, :func:`off_plane`), so that the
+    viewer's copy of the scene has them from its first load. False where there is
+    nothing to add (no ``raymarch``, or it has both)."""
+    integrator = root.find("integrator")
+    if integrator is None or integrator.get("type") != "raymarch":
+        return False
+    names = {child.get("name") for child in integrator}
+    added = False
+    if not names & {"crop_min", "crop_max"}:
+        set_property(integrator, "vector", "crop_min", _vec(FULL_BOX[0]))
+        set_property(integrator, "vector", "crop_max", _vec(FULL_BOX[1]))
+        added = True
+    if not names & {"clip_point_0", "clip_normal_0"}:
+        set_property(integrator, "point", "clip_point_0", _vec(off_plane([1.0, 0.0, 0.0])))
+        set_property(integrator, "vector", "clip_normal_0", _vec([1.0, 0.0, 0.0]))
+        added = True
+    return added
 
 
 def crops(clip: dict) -> bool:
@@ -138,7 +173,8 @@ class ModeAdapter:
                 "plane_point": _vector(p["clip_point_0"]) if self.has_plane else list(self.center),
                 "plane_normal": _vector(p["clip_normal_0"]) if self.has_plane else [1.0, 0.0, 0.0]}
         if self.has_plane and not self._cuts(clip["plane_point"], clip["plane_normal"]):
-            clip["plane"] = False        # a plane beyond the volumes cuts nothing: it is off
+            # A plane beyond the volumes cuts nothing (the viewer's own, or the file's): off
+            clip["plane"], clip["plane_point"] = False, list(self.center)
         return {"mode": mode, "clip": clip}
 
     def structure(self, state: dict | None = None) -> tuple:
@@ -221,16 +257,13 @@ class ModeAdapter:
         n = n / np.linalg.norm(n)
         return float(np.dot(np.asarray(self.center) - np.asarray(point), n)) < 0.75 * self.extent
 
-    def plane_written(self, clip: dict) -> tuple[list[float], list[float]]:
-        """Plane 0 as the viewer's scene holds it: the state's, or, while it is off, one
-        with the state's normal a volume diagonal behind the volumes' centre, which
-        keeps every volume (each lies within half a diagonal of the centre)."""
+    @staticmethod
+    def plane_written(clip: dict) -> tuple[list[float], list[float]]:
+        """Plane 0 as the viewer's scene holds it: the state's, or, while it is off,
+        :func:`off_plane` with the state's normal."""
         if clip["plane"]:
             return clip["plane_point"], clip["plane_normal"]
-        n = np.asarray(clip["plane_normal"], np.float64)
-        n = n / np.linalg.norm(n)
-        point = np.asarray(self.center) - self.extent * n
-        return [float(x) for x in point], clip["plane_normal"]
+        return off_plane(clip["plane_normal"]), clip["plane_normal"]
 
     def apply(self, state: dict) -> None:
         """Write the state's window, iso-surface and cuts into the integrator (what changed)."""
@@ -294,7 +327,7 @@ class ModeAdapter:
                          "iso_value": 0.5 * (self.data_span[0] + self.data_span[1]), "iso_colour": [1.0, 1.0, 1.0],
                          "iso_opacity": 1.0},
                 "clip": {"crop_min": list(FULL_BOX[0]), "crop_max": list(FULL_BOX[1]), "plane": False,
-                         "plane_point": list(self.center), "plane_normal": [1.0, 0.0, 0.0]}}
+                         "plane_point": [0.0, 0.0, 0.0], "plane_normal": [1.0, 0.0, 0.0]}}
 
     def edit_xml(self, root, state: dict, viewer: bool) -> None:
         """Write the mode and the cuts into the scene document's ``raymarch``;

@@ -38,7 +38,7 @@ import numpy as np
 
 from ..io.images import write_image_atomic
 from .camera import camera_from_sensor, look_at_transform
-from .modes import ModeAdapter
+from .modes import ModeAdapter, add_cuts
 from .refine import LEVELS, Plan, RefinementController, level_plan
 from .scenexml import SceneDocument
 from .state import Schema, StateError, StateFile
@@ -175,7 +175,7 @@ class RenderService:
             self.document = SceneDocument(scene_path, defines)      # messages name the path as given
             self._given_path = scene_path
             try:
-                self._load(self.scene_path, defines)
+                self._load_first(defines)
             except RuntimeError as e:
                 # Mitsuba's loader speaks in RuntimeErrors, some over several lines.
                 given = "".join(f" -D {k}={v}" for k, v in (defines or {}).items())
@@ -208,6 +208,23 @@ class RenderService:
         self._stopping = False
         self._worker = threading.Thread(target=self._run, name="mitvol-view-render", daemon=True)
         self._worker.start()
+
+    def _load_first(self, defines: dict[str, str] | None) -> None:
+        """The scene, loaded once: the viewer's own copy where it adds raymarch's crop
+        box and plane 0 (see :mod:`.modes`), else the user's file. Where the copy does
+        not load, the user's file is loaded, and names its own errors (or loads
+        without the plane: a posed volume takes none)."""
+        root = self.document.copy_root()
+        if add_cuts(root):
+            with tempfile.TemporaryDirectory(prefix="mitvol-view-") as tmp:
+                path = os.path.join(tmp, os.path.basename(self.scene_path))
+                self.document.write_root(path, root)
+                try:
+                    self._load(path, None)
+                    return
+                except (RuntimeError, ValueError):
+                    pass
+        self._load(self.scene_path, defines)
 
     def _load(self, path: str, defines: dict[str, str] | None) -> None:
         """Load the scene file at ``path`` and find what the viewer edits in it."""

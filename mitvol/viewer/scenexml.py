@@ -94,6 +94,16 @@ class SceneDocument:
         ET.indent(root, space="    ")
         return ET.tostring(root, encoding="unicode") + "\n"
 
+    def copy_root(self) -> ET.Element:
+        """A copy of the document (``$name`` references resolved) to edit."""
+        return copy.deepcopy(self.tree.getroot())
+
+    def write_root(self, path: str, root: ET.Element) -> None:
+        """Write ``root`` (an edited :meth:`copy_root`) to ``path``, its relative file
+        names rewritten to be valid from there."""
+        _relocate_files(root, self.folder, os.path.dirname(os.path.abspath(path)))
+        write_text_atomic(path, ET.tostring(root, encoding="unicode") + "\n")
+
     def write_scene(self, path: str, camera: dict, render: dict, edit_extra=None) -> None:
         """Write :meth:`scene_xml` to ``path`` atomically (a temporary file, then a rename)."""
         folder = os.path.dirname(os.path.abspath(path))
