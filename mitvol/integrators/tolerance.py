@@ -31,8 +31,9 @@ function's largest slope over the brick's values, ``G``: the value's largest slo
 along a ray, :func:`value_slopes`) and sums over lines through the brick grid in the 26
 lattice directions, each brick weighted by the least transmittance in front of it
 (:func:`line_maxima`), counting one crossing per brick and control point in its value
-range (an assumption: data oscillating within a brick crosses a level more often). :func:`largest_step` solves for the step; the threshold takes
-:data:`TERMINATION_SHARE` of the tolerance.
+range (an assumption: data oscillating within a brick crosses a level more often).
+:func:`largest_step` solves for the step; the threshold takes :data:`TERMINATION_SHARE`
+of the tolerance.
 """
 
 from __future__ import annotations
@@ -138,6 +139,10 @@ def tf_pieces(u, σ, c):
     return pieces, np.array(points).reshape(-1, 5)
 
 
+#: Bricks × pieces evaluated at once by :func:`brick_rates` (its temporaries' size).
+CHUNK = 1 << 22
+
+
 def brick_rates(lo, hi, G, table, C):
     """Per brick with values in ``[lo, hi]`` and ``|ds/dt| ≤ G``: ``(C|σ'|, σ|c'|,
     kinks, jumps, σ_min, σ_max)``, bounds of the terms of the module's docstring.
@@ -147,6 +152,11 @@ def brick_rates(lo, hi, G, table, C):
     if table is None:                      # σ = s, c = 0
         return C * G, zero, zero, zero, np.maximum(lo, 0.0), np.maximum(hi, 0.0)
     pieces, points = tf_pieces(*table)
+    if lo.size * len(pieces) > CHUNK:      # bricks × pieces temporaries: in parts
+        k = max(CHUNK // len(pieces), 1)
+        parts = [brick_rates(lo.ravel()[i:i + k], hi.ravel()[i:i + k], G.ravel()[i:i + k], table, C)
+                 for i in range(0, lo.size, k)]
+        return tuple(np.concatenate(p).reshape(lo.shape) for p in zip(*parts))
     u, σ = np.asarray(table[0], np.float64), np.asarray(table[1], np.float64)
     a, b = np.clip(lo, 0.0, 1.0)[..., None], np.clip(hi, 0.0, 1.0)[..., None]
     over = (pieces[:, 0] <= b) & (pieces[:, 1] >= a)                      # pieces the brick's values reach
