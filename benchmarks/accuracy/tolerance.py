@@ -52,16 +52,35 @@ def errors(scene, width: int, tolerance: float, ref, factors=(1.0, 2.0)) -> dict
     return out
 
 
+def alternate(first, second, min_pairs: int = 7, max_pairs: int = 41, budget_s: float = 2.0):
+    """Median wall times of two scenes rendered in turn, and the median of their
+    per-pair ratios (``first`` over ``second``): renders next to each other see the
+    same load on shared cores."""
+    import statistics
+    import time
+
+    from benchmarks.common.timing import time_frame
+    time_frame(first)                     # compiles
+    time_frame(second)
+    t_first, t_second, ratios = [], [], []
+    start = time.perf_counter()
+    while len(ratios) < max_pairs and (len(ratios) < min_pairs or time.perf_counter() - start < budget_s):
+        a = time_frame(first, seed=len(ratios) + 1)[1]["wall_s"]
+        b = time_frame(second, seed=len(ratios) + 1)[1]["wall_s"]
+        t_first.append(a)
+        t_second.append(b)
+        ratios.append(a / b)
+    return statistics.median(t_first), statistics.median(t_second), statistics.median(ratios)
+
+
 def contract(scene, width: int, tolerance: float, ref) -> dict:
-    """:func:`errors`, timed, with the best hand-picked step: the fastest of the
-    chosen step × ``FACTOR``^k (k = -4 … 16) that meets the tolerance."""
-    from benchmarks.common.timing import time_render
+    """:func:`errors`, with the best hand-picked step (the fastest of the chosen step ×
+    ``FACTOR``^k, k = -4 … 16, that meets the tolerance) and the two timed in turn."""
     row = errors(scene, width, tolerance, ref, factors=())
     s = _scene(scene, width, {"type": "raymarch", "tolerance": float(tolerance)})
-    _, t = time_render(s, runs=None)
-    row["time_s"] = t["wall_s"]
-    if not np.isfinite(row["step"]):
-        row.update(best_step=row["step"], best_time_s=row["time_s"], ratio=1.0, best_error=row["max_error"])
+    if not np.isfinite(row["step"]):      # one exact step per segment: nothing to pick by hand
+        t, _, _ = alternate(s, s)
+        row.update(best_step=row["step"], best_time_s=t, time_s=t, ratio=1.0, best_error=row["max_error"])
         return row
     hand = _scene(scene, width, {"type": "raymarch", "jitter": False, "step_size": row["step"],
                                  "opacity_threshold": row["threshold"]})
@@ -75,15 +94,12 @@ def contract(scene, width: int, tolerance: float, ref) -> dict:
         if e <= tolerance:
             best = (h, e)                 # the largest step that meets it (the fastest)
     if best is None:
-        row.update(best_step=None, best_time_s=None, ratio=None, best_error=None)
+        row.update(best_step=None, best_time_s=None, ratio=None, best_error=None, time_s=alternate(s, s)[0])
         return row
     params["integrator.step_size"] = best[0]
     params.update()
-    _, tb = time_render(hand, runs=None)
-    s2 = _scene(scene, width, {"type": "raymarch", "tolerance": float(tolerance)})
-    _, t2 = time_render(s2, runs=None)    # again after the hand step: the load may have moved
-    row["time_s"] = min(row["time_s"], t2["wall_s"])
-    row.update(best_step=best[0], best_error=best[1], best_time_s=tb["wall_s"], ratio=row["time_s"] / tb["wall_s"])
+    t, tb, ratio = alternate(s, hand)
+    row.update(time_s=t, best_step=best[0], best_error=best[1], best_time_s=tb, ratio=ratio)
     return row
 
 
@@ -97,8 +113,8 @@ def fragment(rows, machine: str, width: int) -> str:
         "the float64 reference through the pixel centres (`python -m benchmarks.accuracy.tolerance`). "
         "*Achieved*: the largest error over the covered pixels and channels. *Best by hand*: the fastest "
         "step among the chosen one × 2^(k/4), k = −4…16, that meets the tolerance, at the same opacity "
-        "threshold. Times are medians of repeated renders; the ratio is the tolerance's time over the best "
-        "hand step's (the contract: at most 2).",
+        "threshold. The two are rendered in turn (at least 7 pairs, 2 s); times are medians, the ratio the "
+        "median of the pairs' ratios, the tolerance's time over the best hand step's (the contract: at most 2).",
         "",
         "| scene | tolerance | achieved | bound | chosen step | threshold | best step by hand | its error | "
         "time | best hand time | ratio |",
