@@ -50,12 +50,12 @@ def test_the_error_is_within_the_tolerance_on_every_small_benchmark_scene(contra
 
 
 def test_the_step_is_not_needlessly_small_where_the_bound_is_tight(contract):
-    # transmittance: a grid medium whose bound is its end terms (2C·max|σ'|Δ²/24):
-    # four times the chosen step reaches at least half the tolerance (measured
-    # 0.89, 0.75 and 0.70 of it); everywhere the error grows with the step
+    # transmittance: a grid medium (no transfer function: no kinks) whose bound is its
+    # end terms and the clamped half voxels' kinks: twice the chosen step reaches at
+    # least half the tolerance (measured 1.8, 0.88 and 1.2 times it)
     for t in TOLERANCES:
         r = contract["transmittance", t]
-        assert r["by_hand"][4.0] >= 0.5 * t, (t, r)
+        assert r["by_hand"][2.0] >= 0.5 * t, (t, r)
         assert r["by_hand"][4.0] > r["by_hand"][2.0] > r["max_error"], (t, r)
 
 

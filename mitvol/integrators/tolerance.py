@@ -106,6 +106,45 @@ def value_slopes(v: np.ndarray, box_to_world: np.ndarray) -> np.ndarray:
     return G
 
 
+def face_slopes(v: np.ndarray, box_to_world: np.ndarray) -> list:
+    """Per face of the box (``(axis, side)``, axis 0, 1, 2 for x, y, z), per brick on it
+    (arrays with one brick along the axis): ``(axis, lo, hi, G_along, g_across)``, the
+    range of the face's voxel layer, the largest slope along the face (a unit-speed
+    ray's, world units) and the largest difference across it, between the face's
+    layer and the next (per index step).
+
+    Lookups clamp: within half a voxel of a face the interpolant is constant across
+    it, so where a chord ends on a face its value moves only along the face; and a ray
+    crossing that half voxel's inner edge meets a kink, the slope across the face
+    switching from 0 to the difference between the layers."""
+    v = np.asarray(v, np.float64)
+    J = np.asarray(box_to_world, np.float64)[:3, :3] * (2.0 / np.array(v.shape[::-1], np.float64))
+    inverse = np.linalg.inv(J)
+    reduce = lambda x, how=np.maximum: dilated_brick_reduce(x, BRICK_SIZE, how)
+    faces = []
+    for axis in range(3):
+        ax = 2 - axis                                  # its array axis (z, y, x order)
+        n = v.shape[ax]
+        for side, inner in ((0, min(1, n - 1)), (n - 1, max(n - 2, 0))):
+            layer = np.take(v, [side], axis=ax)
+            across = np.abs(np.take(v, [inner], axis=ax) - layer)
+            g = []
+            for other in range(3):                     # x, y, z
+                oax = 2 - other
+                if other == axis or v.shape[oax] == 1:
+                    g.append(np.zeros(reduce(layer).shape))
+                    continue
+                width = [(0, 0)] * 3
+                width[oax] = (0, 1)
+                g.append(reduce(np.pad(np.abs(np.diff(layer, axis=oax)), width)))
+            along = np.zeros(g[0].shape)
+            for sy, sz in itertools.product((1.0, -1.0), repeat=2):
+                along = np.maximum(along, np.linalg.norm(np.stack([g[0], sy * g[1], sz * g[2]], -1) @ inverse,
+                                                         axis=-1))
+            faces.append((axis, reduce(layer, np.minimum), reduce(layer), along, reduce(across)))
+    return faces
+
+
 # ------------------------------------------------------------------ the transfer function
 
 def tf_pieces(u, σ, c):
@@ -264,6 +303,11 @@ class VolumeBound:
         self.hi = dilated_brick_reduce(voxels.max(axis=3), BRICK_SIZE, np.maximum)
         J = np.asarray(box_to_world, np.float64)[:3, :3] * (2.0 / np.array(self.shape[::-1], np.float64))
         self.brick_to_world = J * BRICK_SIZE
+        self.index_per_world = np.linalg.inv(J)
+        per_channel = [face_slopes(voxels[..., k], box_to_world) for k in range(voxels.shape[3])]
+        self.faces = [(f[0][0], np.min([c[1] for c in f], axis=0), np.max([c[2] for c in f], axis=0),
+                       np.max([c[3] for c in f], axis=0), np.max([c[4] for c in f], axis=0))
+                      for f in zip(*per_channel)]
 
     def coefficients(self, table, C, entry_anywhere=True):
         """``(a, b, D)`` under the classification ``table``: the step terms (see
@@ -272,22 +316,32 @@ class VolumeBound:
         longest line through bricks that are not empty (a step of zero extinction
         rounds nothing: ``α = 0``, ``e⁰ = 1``).
 
-        The end terms are taken over the bricks on the box's faces, where rays enter
-        and leave, unless ``entry_anywhere`` (a camera inside, a cut): then over all.
-        ``∫ T σ·σ|c'| dt`` is at most ``max σ|c'|`` (as ``∫ T σ ≤ 1``) and at most the
-        sum along the line of ``σ|c'|·(1 - e^{-σ_max ℓ})`` per brick, attenuated in front."""
+        The end terms are taken on the box's faces, where rays enter and leave (the
+        slopes along the faces, :func:`face_slopes`), unless ``entry_anywhere`` (a
+        camera inside, a cut): then over all bricks. Every chord's ends also cross the
+        clamped half voxels' kinks, up to three at each end. ``∫ T σ·σ|c'| dt`` is at
+        most ``max σ|c'|`` (as ``∫ T σ ≤ 1``) and at most the sum along the line of
+        ``σ|c'|·(1 - e^{-σ_max ℓ})`` per brick, attenuated in front."""
         slope_σ, slope_c, kinks, jumps, σ_min, σ_max = brick_rates(self.lo, self.hi, self.G, table, C)
         occupied = σ_max > 0.0
         kink, jump, D, inside = line_maxima(
             [kinks, jumps], [lambda ℓ: occupied * ℓ, lambda ℓ: slope_c * -np.expm1(-σ_max * ℓ)],
             σ_min, self.brick_to_world)
-        ends = slope_σ + slope_c
+        ends = float(np.max(slope_σ + slope_c))
+        across = np.zeros(3)                   # per axis: (C|σ_TF'| + σ|c_TF'|)·(difference across)
+        along = 0.0
+        for axis, lo, hi, G_along, g_across in self.faces:
+            rates = brick_rates(lo, hi, G_along, table, C)
+            along = max(along, float(np.max(rates[0] + rates[1])))
+            rates = brick_rates(lo, hi, g_across, table, C)
+            across[axis] = max(across[axis], float(np.max(rates[0] + rates[1])))
         if not entry_anywhere:
-            faces = np.zeros(ends.shape, bool)
-            faces[[0, -1]] = faces[:, [0, -1]] = faces[:, :, [0, -1]] = True
-            ends = ends[faces]
-        smooth = 2.0 * float(np.max(ends)) + min(float(np.max(slope_c)), inside)
-        return smooth / 24.0 + kink / 12.0, jump, D
+            ends = along
+        # the kinks at one end: Σ_a across_a·|w_a|, w = J⁻¹d, at most max over signs ‖J⁻ᵀ(±across)‖
+        clamp = max(float(np.linalg.norm(across * np.array([1.0, sy, sz]) @ self.index_per_world))
+                    for sy, sz in itertools.product((1.0, -1.0), repeat=2))
+        smooth = 2.0 * ends + min(float(np.max(slope_c)), inside)
+        return smooth / 24.0 + (2.0 * clamp + kink) / 12.0, jump, D
 
 
 def _medium_field(medium):
