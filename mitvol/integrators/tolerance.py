@@ -19,11 +19,12 @@ leading error, integrated by parts along the ray, is
 
     \frac{Δ^2}{24}\Big\{\big[T\,(σ c' - σ'(I - c))\big]_0^D - \int_0^D T σ^2 c'\,dt\Big\}
 
-plus, per crossing of a transfer-function kink (slope jump ``J``), a deviation of at
-most ``Δ²/12·(C J_σ + σ J_c)|s'|`` from its mean, and per crossing of a jump (height
-``K``) at most ``Δ/2·(C K_σ + σ K_c)``. So
+plus, per crossing of a transfer-function kink (slope jump ``J``) or of a clamped half
+voxel's inner edge at the faces, a deviation of at most ``Δ²/12·(C J_σ + σ J_c)|s'|``
+from its mean, and per crossing of a jump (height ``K``) at most
+``Δ/2·(C K_σ + σ K_c)``. So
 
-* ``a = (2 max(C|σ'| + σ|c'|) + max σ|c'|)/24 + max_lines Σ T·kinks/12``,
+* ``a = (2 max_ends(C|σ'| + σ|c'|) + max σ|c'|)/24 + (2·clamp + max_lines Σ T·kinks)/12``,
 * ``b = max_lines Σ T·jumps``,
 
 with ``σ' = S_σ G``, ``c' = S_c G`` per brick of 8³ voxels (``S``: the transfer
