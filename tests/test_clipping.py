@@ -125,3 +125,23 @@ def test_editing_the_cut_compiles_nothing(kernel_history):
 def test_bad_cuts_are_refused_by_name(props, match):
     with pytest.raises(Exception, match=match):
         mi.load_dict({"type": "raymarch", **props})
+
+
+def test_cuts_that_keep_every_box_whole_cut_nothing():
+    """The viewer keeps a crop box of [0, 1]³ and a plane far behind the volume so that
+    editing them compiles nothing: such cuts cut nothing (the tolerance's bound then
+    keeps its end terms at the boxes' faces), and any that reach into a box do."""
+    import types
+    from mitvol.integrators.segments import Clipping
+    box = types.SimpleNamespace(to_world=np.array(mi.ScalarTransform4f().translate([0.2, 0, 0]).rotate(
+        [0, 0, 1], 30).scale([0.5, 0.4, 0.3]).matrix, np.float64))
+    whole = (mi.Vector3f(0.0), mi.Vector3f(1.0))
+    far = (mi.Point3f(0.0, 0.0, -1e30), mi.Vector3f(0.0, 0.0, 1.0))
+    assert not Clipping(whole, [far]).cuts_into([box])
+    assert Clipping((mi.Vector3f(0.0), mi.Vector3f(1.0, 1.0, 0.99)), [far]).cuts_into([box])
+    assert Clipping(whole, [(mi.Point3f(0.2, 0.0, 0.25), mi.Vector3f(0.0, 0.0, -1.0))]).cuts_into([box])
+    # a plane just outside the box's rotated corner keeps it whole; moved in past it, cuts
+    corner = float(np.max(np.array([[x, y, z, 1] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
+                          @ box.to_world.T @ [1.0, 0.0, 0.0, 0.0]))
+    assert not Clipping(whole, [(mi.Point3f(corner + 1e-3, 0, 0), mi.Vector3f(-1.0, 0, 0))]).cuts_into([box])
+    assert Clipping(whole, [(mi.Point3f(corner - 1e-3, 0, 0), mi.Vector3f(-1.0, 0, 0))]).cuts_into([box])

@@ -405,6 +405,33 @@ def test_saved_scene_renders_the_shown_image(viewer, scenes):
     assert not [f for f in os.listdir(scenes) if f.endswith(".tmp")]
 
 
+def test_a_scene_whose_tolerance_chooses_the_step_is_shown_and_saved_with_it(scenes):
+    """raymarch refuses a step_size edit when its tolerance chooses the step: the viewer
+    leaves the step to it, and the saved scene keeps the tolerance (no step, no jitter)."""
+    text = open(os.path.join(scenes, "ct_like.xml")).read()
+    assert '<boolean name="jitter" value="false"/>' in text
+    with open(os.path.join(scenes, "tolerance.xml"), "w") as f:
+        f.write(text.replace('<boolean name="jitter" value="false"/>', '<float name="tolerance" value="0.01"/>'))
+    v = mitvol.viewer.serve(os.path.join(scenes, "tolerance.xml"), defines={"res": "32"}, state_path=False,
+                            block=False, quiet=True)
+    try:
+        assert api(v, "api/state").json()["marches"] is False
+        state = {"camera": {"origin": [2.4, -1.9, 1.3]}}
+        r = render(v, state)
+        assert r.status == 200, r.body
+        shown = decode_png(r.body)
+        assert render(v, state, preview=True).status == 200
+        saved = api(v, "api/save", "POST", {"state": state, "path": "tolerance_saved.xml"})
+        assert saved.status == 200, saved.body
+    finally:
+        v.stop()
+    path = os.path.join(scenes, "tolerance_saved.xml")
+    xml = open(path).read()
+    assert 'name="tolerance"' in xml and 'name="step_size"' not in xml and 'name="jitter"' not in xml
+    np.testing.assert_array_equal(srgb8(mi.render(mi.load_file(path))), shown)
+    assert shown.std() > 5                                  # the scan is seen
+
+
 def test_saved_images_png_and_exr(viewer, scenes):
     state = {"render": {"width": 36, "height": 20}}
     shown = decode_png(render(viewer, state).body)

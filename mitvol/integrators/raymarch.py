@@ -368,7 +368,7 @@ class RayMarchIntegrator(RBIntegrator):
                 raise ValueError(f"raymarch: tolerance = {tolerance:g} bounds unshaded media: volume "
                                  f"{v.shape.id()!r} has shading (expected none)")
         # Where rays may start or be cut inside a volume, the bound's end terms hold anywhere in it
-        anywhere = (not rays_start_outside(scene, volumes) or self.cuts.active is not None
+        anywhere = (not rays_start_outside(scene, volumes) or self.cuts.cuts_into(volumes)
                     or self.cuts.own is not None or getattr(self, "pose", None) is not None)
         self.choice = choose(volumes, tolerance, background_bound(scene, self.hide_emitters), self._bounds, anywhere)
         for target, value in ((self.step_size, self.choice.step), (self.opacity_threshold, self.choice.threshold)):

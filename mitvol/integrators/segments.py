@@ -201,6 +201,25 @@ class Clipping:
     def parameters_changed(self, keys):
         self._check()
 
+    def cuts_into(self, volumes) -> bool:
+        """Whether, with the values held now, the crop box or a plane cuts into a volume
+        (a box [0, 1]³ and planes that keep every box whole cut nothing: the viewer keeps
+        such inert cuts so that editing them compiles nothing)."""
+        if self.crop is not None:
+            lo, hi = (np.array(v, np.float64).ravel() for v in self.crop)
+            if np.any(lo > 0.0) or np.any(hi < 1.0):
+                return True
+        corners = np.array([[x, y, z, 1.0] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
+        for point, normal in self.planes:
+            p, n = (np.array(v, np.float64).ravel() for v in (point, normal))
+            for v in volumes:
+                if v.to_world is None:
+                    return True                   # a shape of its own: its extent is not checked here
+                world = corners @ np.asarray(v.to_world, np.float64).T
+                if np.any((world[:, :3] - p) @ n < 0.0):
+                    return True
+        return False
+
     def check_scene(self, volumes, mode: str):
         if self.own is not None and (len(volumes) != 1 or volumes[0].to_world is None or mode != "composite"):
             raise ValueError(f'raymarch: own_min/own_max (sort-last parts) need one box volume and mode = '

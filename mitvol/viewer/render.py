@@ -247,7 +247,9 @@ class RenderService:
             integrator.prepare_scene(scene)
         self.scene, self.sensor, self.sensor_params = scene, sensor, sensor_params
         self.integrator_params = mi.traverse(integrator)
-        self.marches = "step_size" in self.integrator_params
+        # A step the viewer may set: raymarch's, unless its tolerance chooses it (then
+        # refined frames take the tolerance's step and previews only fewer pixels)
+        self.marches = "step_size" in self.integrator_params and "tolerance" not in self.integrator_params
         # raymarch's modes and cuts (other integrators have neither). By name: mitvol
         # reloads its plugin modules when the variant changes (new classes each time),
         # and the module needs a variant to be imported at all.

@@ -83,7 +83,9 @@ class SceneDocument:
         root = copy.deepcopy(self.tree.getroot())
         _edit_sensor(root.find("sensor"), camera, render["width"], render["height"], render["spp"])
         integrator = root.find("integrator")
-        if integrator is not None and integrator.get("type") == "raymarch":
+        # A tolerance chooses raymarch's step and needs jitter off: both are left to it
+        chosen = integrator is not None and integrator.find("*[@name='tolerance']") is not None
+        if integrator is not None and integrator.get("type") == "raymarch" and not chosen:
             set_property(integrator, "float", "step_size", _num(render["step_size"]))
             set_property(integrator, "boolean", "jitter", "true" if render["jitter"] else "false")
         if edit_extra is not None:
