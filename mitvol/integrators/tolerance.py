@@ -202,7 +202,9 @@ def brick_rates(lo, hi, G, table, C):
     over = (pieces[:, 0] <= b) & (pieces[:, 1] >= a)                      # pieces the brick's values reach
     S_σ = np.max(np.where(over, pieces[:, 2], 0.0), axis=-1)
     S_c = np.max(np.where(over, pieces[:, 3], 0.0), axis=-1)
-    inside = (points[:, 0] >= a) & (points[:, 0] <= b)
+    # A breakpoint is crossed only where the value passes it: strictly inside the brick's
+    # range (the data's maximum touching 1, the top of the range, crosses nothing)
+    inside = (points[:, 0] > lo[..., None]) & (points[:, 0] < hi[..., None])
     kink_σ, kink_c, jump_σ, jump_c = (np.sum(np.where(inside, points[:, k], 0.0), axis=-1) for k in range(1, 5))
     # σ over [lo, hi]: at its ends and at the breakpoints inside (both sides of a jump)
     at_ends = np.stack([np.interp(a[..., 0], u, σ), np.interp(b[..., 0], u, σ)], -1)
