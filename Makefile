@@ -59,6 +59,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/data/dicom_load.py
 	$(BIN)/python benchmarks/inverse/density_fit.py
 	$(BIN)/python benchmarks/inverse/backward_memory.py
+	$(BIN)/python benchmarks/inverse/registration.py
 	$(BIN)/python benchmarks/common/report.py
 
 bench-quick: $(STAMP)
