@@ -41,11 +41,12 @@ if __package__ in (None, ""):               # run as a script: import the suite 
     sys.path.insert(0, str(ROOT))
 
 K = 64            # repetitions of a part per ray in its kernel
-RUNS = 5
+RUNS = 9
 
 
 def _timed(fn) -> float:
-    """Median seconds of ``fn()`` (evaluated, synchronised) after a warm-up run."""
+    """The least seconds of ``fn()`` (evaluated, synchronised) over ``RUNS`` after a
+    warm-up run: the best case is what a shared machine lets through unchanged."""
     import drjit as dr
     dr.eval(fn())
     dr.sync_thread()
@@ -55,7 +56,7 @@ def _timed(fn) -> float:
         dr.eval(fn())
         dr.sync_thread()
         times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+    return min(times)
 
 
 def measure(width: str) -> dict:
@@ -84,7 +85,7 @@ def measure(width: str) -> dict:
     frames, steps = {}, {}
     for name, scene in (("unshaded", unshaded), ("shaded", shaded)):
         time_frame(scene)
-        frames[name] = statistics.median(time_frame(scene, seed=i)[1]["wall_s"] for i in range(RUNS))
+        frames[name] = min(time_frame(scene, seed=i)[1]["wall_s"] for i in range(RUNS))
         counting = mi.load_dict({"type": "raymarch", "step_size": 1 / 512, "jitter": False,
                                  "opacity_threshold": 0.99, "aovs": "n:steps"})
         img = mi.render(scene, integrator=counting)
@@ -164,7 +165,8 @@ def fragment(results: list[dict]) -> str:
     from benchmarks.common.machine import markdown
     lines = ["## The limit: a roofline of the peer frame", "", markdown(results[0]["machine"]), "",
              "Each part of a march step timed alone (a kernel doing only that part 64 times for every ray of "
-             "the 512² frame, less the same loop doing nothing), in nanoseconds per sample of the whole "
+             "the 512² frame, less the same loop doing nothing; the best of 9 runs, frames too, as the "
+             "machine is shared), in nanoseconds per sample of the whole "
              "machine (2 cores: a core takes twice as long). The roofline is the frame's steps (the "
              "`n:steps` AOV summed) times the parts it needs: the frame time of a march with no loop control, "
              "empty-space leaps, masks or divergence. Width 8 is forced on the same CPU "
