@@ -4,6 +4,7 @@ largest pixel error, against the float64 reference (pixel centres, jitter off).
 The benchmark (benchmarks/accuracy/tolerance.py) runs the same contract on the
 full-size scenes with times; here small versions of its scenes and hard cases."""
 
+import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
@@ -289,3 +290,30 @@ def test_a_camera_inside_the_volume():
         choices.append(sc.integrator().choice)
         assert np.abs(L - ref.L).max() <= 1e-3
     assert choices[1].step < choices[0].step, choices
+
+
+def test_an_rgb_grid_medium_before_an_environment_map():
+    # Mitsuba's heterogeneous medium with per-channel extinction, and an envmap whose
+    # brightest texel bounds the background
+    rng = np.random.default_rng(2)
+    axes = [(np.arange(n) + 0.5) / n * 2 - 1 for n in SHAPE]
+    z, y, x = np.meshgrid(*axes, indexing="ij")
+    base = np.exp(-2.0 * (x * x + y * y + z * z))
+    data = np.stack([base, base ** 2, 0.5 * base], -1).astype(np.float32)
+    box = to_matrix(BOX)
+    texels = rng.uniform(0.2, 1.5, (16, 32, 3)).astype(np.float32)
+    env = mi.load_dict({"type": "envmap", "bitmap": mi.Bitmap(texels)})
+    grid = {"type": "gridvolume", "grid": mi.VolumeGrid(data), "to_world": T(R.default_grid_to_world(box))}
+    sc = mi.load_dict({"type": "scene", "integrator": {"type": "raymarch", "tolerance": 1e-3},
+                       "box": {"type": "cube", "to_world": BOX, "bsdf": {"type": "null"},
+                               "interior": {"type": "heterogeneous", "albedo": 0.0, "scale": 3.0, "sigma_t": grid}},
+                       "env": env})
+    o, d = rays(BOX)
+    L, _ = march(sc, o, d)
+    si = dr.zeros(mi.SurfaceInteraction3f, len(d))
+    si.wi = mi.Vector3f(*(-d.T.astype(np.float32)))
+    background = np.array(sc.environment().eval(si)).T
+    ref = R.integrate(R.GridMedium(data, box, 3.0), o, d, background=background)
+    choice = sc.integrator().choice
+    assert choice.C == pytest.approx(float(texels.max()), rel=1e-6)
+    assert np.abs(L - ref.L).max() <= 1e-3, (np.abs(L - ref.L).max(), choice)
