@@ -7,11 +7,11 @@ A pixel's error (jitter off, the midpoint rule) is bounded by three terms,
 
     |L - L_Δ| \le \underbrace{a Δ^2 + b Δ}_{\text{step}}
                + \underbrace{(1 - θ)\,C}_{\text{termination}}
-               + \underbrace{F\,D/Δ}_{\text{float32}},
+               + \underbrace{F\,C\,D/Δ}_{\text{float32}},
 
 ``C = max(c_max, L_bg)``, ``D/Δ`` the steps that round (in bricks that are not empty,
 weighted by the transmittance in front) along the longest line, ``F`` the float32
-error per step (:data:`FLOAT32_PER_STEP`, measured). docs/raymarch.md
+error per step at ``C = 1`` (:data:`FLOAT32_PER_STEP`, measured). docs/raymarch.md
 ("Choosing the step from a tolerance") derives the step terms: the midpoint rule's
 leading error, integrated by parts along the ray, is
 
