@@ -3,9 +3,10 @@ uint8 volume in Zarr, 640 MiB as the float32 grid a single process renders, on f
 worker processes of 512 MiB each. The bricks stay resident in uint8 and each worker
 converts a brick to float32 when it renders it (keeping PART_SHARE of its limit of such
 grids: one brick here); the images of two frames equal the single-process render to
-1e-5, no worker's peak resident memory (VmHWM, over its whole life) reaches its limit,
-none restarts, none spills a brick to disk. Measured: peaks of 316-414 MiB (the
-mitsuba + mitvol worker itself takes about 200 MiB once it has traced a march).
+1e-5, no worker's peak resident memory (VmHWM, over its whole life) reaches 80 % of its
+limit (where Dask would pause it), none restarts, none spills a brick to disk. Measured:
+peaks of 250-268 MiB (a mitsuba + mitvol worker that has traced a march holds about
+200 MiB before any brick).
 
 The heavier variant the issue names (1024³ uint8 on 768 MiB workers) is
 benchmarks/dask/beyond_memory.py."""
@@ -76,7 +77,7 @@ def test_a_volume_beyond_each_worker_s_memory(tmp_path):
     assert len(peaks) == 4 and stats[0].bricks == 20
     assert stats[1].new_kernels == 0, stats[1]
     for address, peak in peaks.items():
-        assert peak < LIMIT, (address, peak / 2 ** 20)
+        assert peak < 0.8 * LIMIT, (address, peak / 2 ** 20)
     # a worker keeps at most one brick as a float32 grid: the others are converted per frame
     assert PART_SHARE * LIMIT < 2 * 4 * np.prod(BRICK)
 

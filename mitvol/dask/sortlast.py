@@ -62,6 +62,7 @@ other points than the whole volume does; ``own_min``/``own_max`` keep the whole 
 from __future__ import annotations
 
 import dataclasses
+import gc
 import math
 import threading
 import time
@@ -229,6 +230,7 @@ class Partial:
 _LOCK = threading.Lock()
 _PARTS: dict = {}                    # brick key -> _Part (most recently used last)
 _KERNELS: set = set()                # hashes of the JIT kernels this worker's bricks launched
+_DROPPED = [0]                       # bytes of grids dropped since the last collection
 _FRAMES: dict = {}                   # frame geometry key -> the frame's scene (sensor, rays)
 LOADS = {"bricks": 0, "bytes": 0}    # what this worker read from the store (diagnostics)
 
@@ -271,6 +273,23 @@ def frame_rays(frame: Frame):
         sampler, _ = integrator.prepare(sensor=sensor, seed=frame.seed, spp=frame.spp, aovs=[])
         ray, weight, pos = integrator.sample_rays(scene, sensor, sampler)
     return scene, sampler, ray, weight, pos
+
+
+#: The share of a worker's ``memory_limit`` its bricks' float32 grids may take (the
+#: bricks themselves stay resident in the store's type; a brick beyond it is converted
+#: again when it is next rendered).
+PART_SHARE = 0.1
+
+
+def part_budget() -> float:
+    """Bytes of float32 grids this worker keeps between frames: ``PART_SHARE`` of its
+    Dask ``memory_limit``, unbounded without one."""
+    try:
+        from distributed import get_worker
+        limit = get_worker().memory_manager.memory_limit
+    except (ImportError, ValueError, AttributeError):
+        limit = None
+    return math.inf if not limit else PART_SHARE * float(limit)
 
 
 class _Part:
@@ -359,7 +378,15 @@ def _part(brick: Brick, frame: Frame, to_world, step: float) -> _Part:
         # beyond the budget
         need, budget = 4 * int(brick.data.size), part_budget()
         while _PARTS and sum(p.nbytes for p in _PARTS.values()) + need > budget:
-            _PARTS.pop(next(iter(_PARTS)))
+            _DROPPED[0] += _PARTS.pop(next(iter(_PARTS))).nbytes
+        if _DROPPED[0] > budget / 2:
+            # A scene holds reference cycles: its grid waits for Python's next cyclic
+            # collection, which counts objects, not bytes, so a worker converting bricks
+            # frame after frame would pile up dropped grids (measured: Dask paused
+            # 768 MiB workers 14 times in two frames). Collected here after half the
+            # budget's worth (a collection costs ~0.1 s in a busy worker).
+            gc.collect()
+            _DROPPED[0] = 0
         part = _Part(brick, frame, to_world, step)
     _PARTS[key] = part
     return part
@@ -376,23 +403,6 @@ def brick_is_empty(brick: Brick, frame: Frame) -> bool:
     u1 = min(max((brick.vmax - lo) / (hi - lo), 0.0), 1.0)
     tf = mi.load_dict(frame.transfer_function)
     return float(tf.max_extinction(u0, u1)) == 0.0
-
-
-#: The share of a worker's ``memory_limit`` its bricks' float32 grids may take (the
-#: bricks themselves stay resident in the store's type; a brick beyond it is converted
-#: again when it is next rendered).
-PART_SHARE = 0.1
-
-
-def part_budget() -> float:
-    """Bytes of float32 grids this worker keeps between frames: ``PART_SHARE`` of its
-    Dask ``memory_limit``, unbounded without one."""
-    try:
-        from distributed import get_worker
-        limit = get_worker().memory_manager.memory_limit
-    except (ImportError, ValueError, AttributeError):
-        limit = None
-    return math.inf if not limit else PART_SHARE * float(limit)
 
 
 def render_brick(brick: Brick, frame: Frame, to_world, step: float, rank: int) -> Partial | None:
