@@ -224,6 +224,21 @@ class Partial:
         return int(self.L.nbytes + self.T.nbytes)
 
 
+def _register_sizes():
+    """Tell Dask what a brick and a partial image weigh (their arrays): its default for
+    an object is ``sys.getsizeof``, a few dozen bytes, which would hide the bricks from
+    its memory accounting and make moving them look free to its work stealing."""
+    try:
+        from dask.sizeof import sizeof
+    except ImportError:           # Dask not installed: nothing to tell it
+        return
+    sizeof.register(Brick)(lambda b: int(b.data.nbytes) + 512)
+    sizeof.register(Partial)(lambda p: p.nbytes + 256)
+
+
+_register_sizes()
+
+
 # ----------------------------------------------------------------- on the workers
 
 
@@ -440,8 +455,8 @@ def over(front: Partial | None, back: Partial | None) -> Partial | None:
     L = front.L + front.T[:, None] * back.L
     T = front.T * back.T
     dt = time.perf_counter() - t0
-    return Partial(L, T, front.bricks + back.bricks, front.seconds + back.seconds + dt,
-                   front.composite + back.composite + dt)
+    return Partial(L, T, front.bricks + back.bricks, seconds=front.seconds + back.seconds + dt,
+                   composite=front.composite + back.composite + dt)
 
 
 def finish(partial: Partial | None, frame: Frame) -> np.ndarray:
