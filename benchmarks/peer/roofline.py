@@ -185,6 +185,23 @@ def fragment(results: list[dict]) -> str:
             lines.append(f"| {r['lanes']} | {name} | {row['steps'] / 1e6:.1f} M | {row['frame_s'] * 1e3:.0f} ms | "
                          f"{row['per_step_ns']:.2f} ns | {row['roofline_s'] * 1e3:.0f} ms | "
                          f"{row['frame_s'] / row['roofline_s']:.2f}× |")
+    lines += ["", "**Reading it.** At 16 lanes the unshaded march runs at about 1.7× the sum of its parts and "
+              "the shaded one near it (the roofline counts shading on every step; the march shades only where "
+              "σ > 0). At 8 lanes an iteration of the march costs about what it costs at 16 (one core: about "
+              "163 ns against 147 ns, measured on the march kernel's own time), so a step costs twice as much. "
+              "The cause, in the compiled code: for the 8-lane AVX2 target (`haswell`; LLVM gives `broadwell`, "
+              "`znver2` and `znver3` the same treatment) LLVM turns every masked gather into per-lane branches "
+              "and loads, as its cost model rates those CPUs' gather instructions slow: the unshaded loop is 1133 "
+              "instructions with 147 branches at 8 lanes against 443 with 4 at 16 (shaded: 3562 and 562 against "
+              "1044 and 5). Compiled for `skylake` or `alderlake` the same IR keeps real gathers (about 550 "
+              "instructions, 4 branches); adding `+fast-gather` to the forced target, a diagnostic only, makes "
+              "the 8-lane frames 11 % (unshaded) and 25 % (shaded) faster. Register spills (36 per iteration at "
+              "8 lanes, 5 at 16) are a small effect; checking the brick only on entering a new one, dropping the "
+              "symbolic branch, fused multiply-adds and planning the next step ahead were tried and gave 0-4 %. "
+              "So the forced width-8 figures stand for an AMD Zen 2/3 or an older Intel AVX2 CPU, not for an "
+              "Intel AVX2 CPU from Skylake on. What would cut them: voxel reads that do not depend on the "
+              "target's gathers (Dr.Jit's packet gathers of 2 or 4 adjacent values compile without branches at "
+              "8 lanes), above all for the shaded gradient's 27.", ""]
     return "\n".join(lines + [""])
 
 
