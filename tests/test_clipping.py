@@ -106,10 +106,10 @@ def test_editing_the_cut_compiles_nothing(kernel_history):
                        "env": {"type": "constant", "radiance": 1.0}})
     params = mi.traverse(sc)
     first = np.array(mi.render(sc, spp=1))
-    params["integrator.crop_max"] = mi.Vector3f(0.7, 0.9, 0.5)
-    params["integrator.clip_normal_0"] = mi.Vector3f(-0.3, 1.0, 0.2)
-    params.update()
-    with kernel_history() as kernels:
+    with kernel_history() as kernels:          # the edit too: checking a literal value compiled a kernel
+        params["integrator.crop_max"] = mi.Vector3f(0.7, 0.9, 0.5)
+        params["integrator.clip_normal_0"] = mi.Vector3f(-0.3, 1.0, 0.2)
+        params.update()
         second = np.array(mi.render(sc, spp=1))
     assert not new_kernels(kernels)
     assert not np.array_equal(first, second)

@@ -266,6 +266,7 @@ class ModeSettings:
         return [self.window_min, self.window_max, self.attenuation] + [v for _, vs in self.surfaces for v in vs]
 
     def _check(self):
+        dr.make_opaque(*self._values())     # first: reading a colour literal would compile a kernel per edit
         lo, hi = float(dr.slice(self.window_min)), float(dr.slice(self.window_max))
         if not all(self.auto_window) and not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
             raise ValueError(f"raymarch: window [{lo:.7g}, {hi:.7g}] is invalid: expected finite "
@@ -279,7 +280,6 @@ class ModeSettings:
                 raise ValueError(f"raymarch: {opacity} = {o} is invalid: expected a value in [0, 1]")
             if not math.isfinite(v):
                 raise ValueError(f"raymarch: {value} = {v} is invalid: expected a finite value")
-        dr.make_opaque(*self._values())
 
     def traverse(self, cb):
         if self.mode == "composite":

@@ -178,6 +178,11 @@ class Clipping:
         return self if (self.crop is not None or self.planes) else None
 
     def _check(self):
+        # Opaque first: reading a literal (what params.update() writes) would compile a
+        # kernel holding its value, a new one for every edit
+        values = list(self.crop or ()) + [x for plane in self.planes for x in plane] + list(self.own or ())
+        if values:
+            dr.make_opaque(*values)
         if self.crop is not None:
             _check_unit_box(self.crop, "crop box", ("crop_min", "crop_max"))
         for i, (point, normal) in enumerate(self.planes):
@@ -186,9 +191,6 @@ class Clipping:
                     and np.all(np.isfinite(np.array(point, np.float64)))):
                 raise ValueError(f"raymarch: clip plane {i} (point {np.array(point).ravel().tolist()}, normal "
                                  f"{n.tolist()}) is invalid: expected a finite point and a non-zero normal")
-        values = list(self.crop or ()) + [x for plane in self.planes for x in plane] + list(self.own or ())
-        if values:
-            dr.make_opaque(*values)
 
     def traverse(self, cb):
         if self.crop is not None:
