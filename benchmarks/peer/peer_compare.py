@@ -252,8 +252,8 @@ def fragment_peer(res: dict) -> str:
             lines.append(f"| {peer_label(r)}, {lanes} lanes | {r['mitvol_s'] * 1e3:.0f} ms | "
                          f"{r['vtk_s'] * 1e3:.0f} ms | **{r['speedup']:.2f}×** | {r['mean_abs_diff']:.4f} | "
                          f"{r['rmse']:.4f} |")
-    lines += ["", "Shading uses the gradient of the interpolated intensity: by central differences (six lookups "
-              "per shaded sample, mitvol's default: mean normal error 0.3° on a sampled ball) or forward "
+    lines += ["", "Shading uses the gradient of the interpolated intensity: by central differences (the 27 "
+              "voxels around the sample read once, mitvol's default: mean normal error 0.3° on a sampled ball) or forward "
               "differences (`<string name=\"gradient\" value=\"forward\"/>`, three lookups: 2.4°); VTK "
               "precomputes central-difference gradients per voxel and quantises their directions.", "",
               "![unshaded: mitvol left, VTK right](benchmarks/peer_unshaded.png)", "",
