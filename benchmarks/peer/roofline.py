@@ -199,9 +199,11 @@ def fragment(results: list[dict]) -> str:
               "8 lanes, 5 at 16) are a small effect; checking the brick only on entering a new one, dropping the "
               "symbolic branch, fused multiply-adds and planning the next step ahead were tried and gave 0-4 %. "
               "So the forced width-8 figures stand for an AMD Zen 2/3 or an older Intel AVX2 CPU, not for an "
-              "Intel AVX2 CPU from Skylake on. What would cut them: voxel reads that do not depend on the "
-              "target's gathers (Dr.Jit's packet gathers of 2 or 4 adjacent values compile without branches at "
-              "8 lanes), above all for the shaded gradient's 27.", ""]
+              "Intel AVX2 CPU from Skylake on. Tried for the lookup alone (best of 15, same process): Dr.Jit's "
+              "packet gathers of aligned voxel pairs, which compile without branches at 8 lanes, are slower "
+              "(2.34 against 1.54 ns at 16 lanes, 5.53 against 3.07 at 8); a trilinear lookup written from the "
+              "grid's frame (as the 27-voxel gradient) is 13-14 % faster than Mitsuba's at both widths, about "
+              "4 % of a frame, not adopted yet.", ""]
     return "\n".join(lines + [""])
 
 
