@@ -143,6 +143,30 @@ def check_count(value, parameter: str, minimum: int, path: str) -> int:
     return number
 
 
+def check_index(value, parameter: str, n: int, path: str, data: str, axis: str = "",
+                missing: str | None = None) -> int:
+    """The index ``value`` picks among the ``n`` channels or time points of ``data`` (a
+    description: ``"TIFF axes TZCYX (shape …)"``), 0 where none is given and ``n`` is 1;
+    a one-line refusal otherwise. ``axis`` names the axis in the messages where the
+    format names axes; ``missing`` is given where ``data`` has no such axis (then only
+    0 or none is accepted) and is what the refusal calls it."""
+    what = "channels" if parameter == "channel" else "time points"
+    on = f" on axis {axis}" if axis else ""
+    if value is None:
+        if n == 1:
+            return 0
+        raise ValueError(f"{path}: {data} hold {n} {what}{on}: expected {parameter}= to pick one "
+                         f"(0 to {n - 1})")
+    index = check_count(value, parameter, 0, path)
+    if missing is not None and index != 0:
+        raise ValueError(f"{path}: {parameter} = {value!r} is invalid: the {data} have no {missing} "
+                         f"axis: expected {parameter} 0 or none")
+    if index >= n:
+        raise ValueError(f"{path}: {parameter} = {value!r} is invalid: the {data} have {n}{on}: "
+                         f"expected 0 to {n - 1}")
+    return index
+
+
 def describe_bytes(n: int) -> str:
     """``n`` bytes for a message: exact, with a readable size where it helps."""
     for unit, size in (("GiB", 1 << 30), ("MiB", 1 << 20), ("KiB", 1 << 10)):

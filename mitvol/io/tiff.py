@@ -64,7 +64,7 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 
-from .files import CHUNK_BYTES, atomic_write, check_count, describe_bytes, in_file, require_file, to_native
+from .files import CHUNK_BYTES, atomic_write, check_index, describe_bytes, in_file, require_file, to_native
 from .limits import check_allocation
 from .volume_data import VolumeData, VolumeInfo, check_spacing, dtype_name
 
@@ -180,24 +180,6 @@ def _axes_text(axes: str, shape) -> str:
     return f"axes {axes} (shape {'×'.join(str(n) for n in shape)})"
 
 
-def _choice(path, value, parameter, n, axis, described):
-    """The index ``value`` of an axis of length ``n``, or a one-line refusal."""
-    if value is None:
-        if n == 1:
-            return 0
-        what = "channels" if parameter == "channel" else "time points"
-        raise ValueError(f"{path}: TIFF {described} hold {n} {what} on axis {axis}: expected "
-                         f"{parameter}= to pick one (0 to {n - 1})")
-    index = check_count(value, parameter, 0, path)
-    if not axis and index != 0:
-        raise ValueError(f"{path}: {parameter} = {value!r} is invalid: the TIFF {described} have no "
-                         f"{'C or S' if parameter == 'channel' else 'T'} axis: expected {parameter} 0 or none")
-    if index >= n:
-        raise ValueError(f"{path}: {parameter} = {value!r} is invalid: the TIFF {described} have {n} on "
-                         f"axis {axis}: expected 0 to {n - 1}")
-    return index
-
-
 def _layout(path: str, series, channel, time) -> _Layout:
     axes = series.get_axes(False)
     shape = tuple(int(n) for n in series.get_shape(False))
@@ -229,14 +211,15 @@ def _layout(path: str, series, channel, time) -> _Layout:
     select = [0] * len(axes)
     for i in role:
         select[i] = slice(None)
+    data = f"TIFF {described}"
     if channels:
-        select[channels[0]] = _choice(path, channel, "channel", shape[channels[0]], axes[channels[0]], described)
+        select[channels[0]] = check_index(channel, "channel", shape[channels[0]], path, data, axes[channels[0]])
     else:
-        _choice(path, channel, "channel", 1, "", described)
+        check_index(channel, "channel", 1, path, data, missing="C or S")
     if times:
-        select[times[0]] = _choice(path, time, "time", shape[times[0]], "T", described)
+        select[times[0]] = check_index(time, "time", shape[times[0]], path, data, "T")
     else:
-        _choice(path, time, "time", 1, "", described)
+        check_index(time, "time", 1, path, data, missing="T")
 
     # The leading axes that enumerate the pages: those whose product is the page count,
     # the rest making up one page. Only the pages of the choice are then decoded.

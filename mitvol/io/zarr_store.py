@@ -79,7 +79,7 @@ import warnings
 
 import numpy as np
 
-from .files import CHUNK_BYTES, check_count, check_file_name, in_file, to_native
+from .files import CHUNK_BYTES, check_count, check_file_name, check_index, in_file, to_native
 from .limits import check_allocation
 from .volume_data import VolumeData, VolumeInfo, check_spacing, dtype_name
 
@@ -183,23 +183,6 @@ def _roles(path: str, axes: list[_Axis], shape: tuple) -> tuple[list, str]:
             raise ValueError(f"{path}: Zarr {described}: more than one {what} axis: which one {what}= "
                              "picks is ambiguous")
     return roles, described
-
-
-def _choice(path, value, parameter, n, described, present):
-    if value is None:
-        if n == 1:
-            return 0
-        what = "channels" if parameter == "channel" else "time points"
-        raise ValueError(f"{path}: Zarr {described} hold {n} {what}: expected {parameter}= to pick one "
-                         f"(0 to {n - 1})")
-    index = check_count(value, parameter, 0, path)
-    if not present and index != 0:
-        raise ValueError(f"{path}: {parameter} = {value!r} is invalid: the Zarr {described} have no "
-                         f"{parameter} axis: expected {parameter} 0 or none")
-    if index >= n:
-        raise ValueError(f"{path}: {parameter} = {value!r} is invalid: the Zarr {described} have {n}: "
-                         f"expected 0 to {n - 1}")
-    return index
 
 
 def _ome_metadata(path: str, attrs: dict):
@@ -461,18 +444,19 @@ def _plain(path, array, attrs, level, channel, time, spacing) -> ZarrVolume:
 
 def _volume(path, array, axes, channel, time, spacing, origin, unit, source, level, levels) -> ZarrVolume:
     roles, described = _roles(path, axes, tuple(array.shape))
+    data = f"Zarr {described}"
     select = []
     for r, n in zip(roles, array.shape):
         if r == "c":
-            select.append(_choice(path, channel, "channel", n, described, True))
+            select.append(check_index(channel, "channel", n, path, data))
         elif r == "t":
-            select.append(_choice(path, time, "time", n, described, True))
+            select.append(check_index(time, "time", n, path, data))
         else:
             select.append(0 if r is None else slice(None))
     if "c" not in roles:
-        _choice(path, channel, "channel", 1, described, False)
+        check_index(channel, "channel", 1, path, data, missing="channel")
     if "t" not in roles:
-        _choice(path, time, "time", 1, described, False)
+        check_index(time, "time", 1, path, data, missing="time")
     return ZarrVolume(path, array, roles, select, spacing, origin, unit, source, level, levels)
 
 
