@@ -38,6 +38,20 @@ def new_kernels(kernels):
 
 
 @pytest.fixture(scope="module")
+def client():
+    """A Dask client on a ``distributed.LocalCluster`` of two worker processes, one thread
+    each, one per test module (the Dask tests'; Dask is imported only where it is used)."""
+    import distributed
+
+    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                       dashboard_address=None, silence_logs=40)
+    c = distributed.Client(cluster)
+    yield c
+    c.close()
+    cluster.close()
+
+
+@pytest.fixture(scope="module")
 def chromium():
     """Debian's Chromium driven by Playwright, headless, one per test module."""
     from playwright.sync_api import sync_playwright

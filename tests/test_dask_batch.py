@@ -14,8 +14,6 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-import distributed  # noqa: E402
-
 from mitvol.dask import batch as batch_module  # noqa: E402
 from mitvol.dask.batch import render_many, worker_state  # noqa: E402
 from mitvol.dask.spec import load_spec, parse_spec  # noqa: E402
@@ -23,16 +21,6 @@ from mitvol.dask.spec import load_spec, parse_spec  # noqa: E402
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
 SCENE = os.path.join(ROOT, "scenes", "tf_three_colour.xml")
 TF = "head.interior_medium.transfer_function"
-
-
-@pytest.fixture(scope="module")
-def client():
-    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                       dashboard_address=None, silence_logs=40)
-    c = distributed.Client(cluster)
-    yield c
-    c.close()
-    cluster.close()
 
 
 def reference(job) -> np.ndarray:

@@ -8,7 +8,6 @@ import signal
 import threading
 import time
 
-import distributed
 import mitsuba as mi
 import numpy as np
 import pytest
@@ -22,16 +21,6 @@ TF = {"type": "piecewise", "colour": "0 0.2 0.3 1, 0.5 1 0.8 0.4, 1 1 0.1 0.1",
       "opacity": "0 0, 0.2 0, 0.5 2, 1 6"}
 #: The box: not centred, not a cube; its local planes x = 0 and z = 0 lie at world x = 0.1, z = -0.05
 BOX = np.array([[0.8, 0, 0, 0.1], [0, 0.6, 0, 0.0], [0, 0, 0.7, -0.05], [0, 0, 0, 1]])
-
-
-@pytest.fixture(scope="module")
-def client():
-    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                       dashboard_address=None, silence_logs=40)
-    c = distributed.Client(cluster)
-    yield c
-    c.close()
-    cluster.close()
 
 
 @pytest.fixture(scope="module")
