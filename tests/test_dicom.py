@@ -26,6 +26,7 @@ from dicomtools import (AXIAL, CORONAL, SAGITTAL, decimal, ds_string, enhanced_c
 from mitvol import io
 from mitvol.cli import main
 from mitvol.volumes.procedural import ct_like
+from test_volume_plugins import RES, project
 
 ORIENTATIONS = {"axial": AXIAL, "coronal": CORONAL, "sagittal": SAGITTAL, "oblique": oblique()}
 PIXEL_SPACING = (0.8, 0.6)                 # DICOM order: between rows (y), between columns (x)
@@ -82,22 +83,8 @@ def test_series_in_every_orientation_is_placed_and_valued_by_its_tags(tmp_path, 
 
 # -------------------------------------------------------------- marker renders
 
-RES = 64
 MARKER = (2, 7, 5)                          # (column i, row j, slice k) near a corner
 MARKER_DIMS = (12, 10, 8)                   # X, Y, Z
-
-
-def project(p, eye, target, up=(0.0, 0.0, 1.0), fov=40.0, res=RES):
-    """Pixel ``(column, row)`` of world point ``p`` for a pinhole camera: image
-    right = forward × up, rows grow downwards, ``fov`` across the width."""
-    f = np.asarray(target, float) - eye
-    f /= np.linalg.norm(f)
-    r = np.cross(f, up)
-    r /= np.linalg.norm(r)
-    u = np.cross(r, f)
-    q = np.asarray(p, float) - eye
-    t = np.tan(np.radians(fov) / 2.0)
-    return np.array([res / 2 * (1 + (q @ r) / (q @ f) / t), res / 2 * (1 - (q @ u) / (q @ f) / t)])
 
 
 def marker_stored(index=MARKER, dims=MARKER_DIMS):
