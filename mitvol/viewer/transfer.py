@@ -67,43 +67,42 @@ def check_number(name: str, value, lo: float, hi: float) -> float:
     return float(value)
 
 
+def _point_rows(value, width: int) -> list[list[float]] | None:
+    """``value`` as 1 to MAX_POINTS rows of ``width`` finite numbers whose first, the
+    position ``u``, is in [0, 1] and non-decreasing with at most two rows at one
+    ``u`` (a step); None where it is not that."""
+    if not (isinstance(value, list) and 1 <= len(value) <= MAX_POINTS and all(
+            isinstance(p, list) and len(p) == width and all(
+                not isinstance(x, bool) and isinstance(x, (int, float)) and math.isfinite(x) for x in p)
+            for p in value)):
+        return None
+    rows = [[float(x) for x in p] for p in value]
+    u = [p[0] for p in rows]
+    if all(0.0 <= x <= 1.0 for x in u) and all(b >= a for a, b in zip(u, u[1:])) \
+            and all(c > a for a, c in zip(u, u[2:])):
+        return rows
+    return None
+
+
 def check_opacity(name: str, value, v_max: float) -> list[list[float]]:
     """Control points ``[[u, value], ...]``: 1 to MAX_POINTS, ``u`` in [0, 1] and
     non-decreasing with at most two points at one position (a step), values in
     ``[0, v_max]``."""
-    expected = (f"1 to {MAX_POINTS} points [u, value] with u in [0, 1] non-decreasing "
-                f"(at most two at one u) and value in [0, {v_max:g}]")
-    ok = isinstance(value, list) and 1 <= len(value) <= MAX_POINTS and all(
-        isinstance(p, list) and len(p) == 2 and all(
-            not isinstance(x, bool) and isinstance(x, (int, float)) and math.isfinite(x) for x in p)
-        for p in value)
-    if ok:
-        u = [float(p[0]) for p in value]
-        v = [float(p[1]) for p in value]
-        ok = (all(0.0 <= x <= 1.0 for x in u) and all(0.0 <= x <= v_max for x in v)
-              and all(b >= a for a, b in zip(u, u[1:]))
-              and all(c > a for a, c in zip(u, u[2:])))
-    if not ok:
-        raise StateError(name, value, expected)
-    return [[a, b] for a, b in zip(u, v)]
+    rows = _point_rows(value, 2)
+    if rows is None or not all(0.0 <= v <= v_max for _, v in rows):
+        raise StateError(name, value, f"1 to {MAX_POINTS} points [u, value] with u in [0, 1] non-decreasing "
+                                      f"(at most two at one u) and value in [0, {v_max:g}]")
+    return rows
 
 
 def check_colour_points(name: str, value) -> list[list[float]]:
     """Colour control points ``[[u, r, g, b], ...]``: 1 to MAX_POINTS, ``u`` in [0, 1]
     non-decreasing with at most two points at one position, linear RGB in [0, 100]."""
-    expected = (f"1 to {MAX_POINTS} points [u, r, g, b] with u in [0, 1] non-decreasing "
-                "(at most two at one u) and r, g, b in [0, 100]")
-    ok = isinstance(value, list) and 1 <= len(value) <= MAX_POINTS and all(
-        isinstance(p, list) and len(p) == 4 and all(
-            not isinstance(x, bool) and isinstance(x, (int, float)) and math.isfinite(x) for x in p)
-        for p in value)
-    if ok:
-        u = [float(p[0]) for p in value]
-        ok = (all(0.0 <= x <= 1.0 for x in u) and all(0.0 <= float(c) <= 100.0 for p in value for c in p[1:])
-              and all(b >= a for a, b in zip(u, u[1:])) and all(c > a for a, c in zip(u, u[2:])))
-    if not ok:
-        raise StateError(name, value, expected)
-    return [[float(x) for x in p] for p in value]
+    rows = _point_rows(value, 4)
+    if rows is None or not all(0.0 <= c <= 100.0 for p in rows for c in p[1:]):
+        raise StateError(name, value, f"1 to {MAX_POINTS} points [u, r, g, b] with u in [0, 1] non-decreasing "
+                                      "(at most two at one u) and r, g, b in [0, 100]")
+    return rows
 
 
 def _opaque(value):
