@@ -46,21 +46,28 @@ def decimal(values):
     return [ds_string(v) for v in values]
 
 
-def image_dataset(stored, *, series, study, position, orientation, pixel_spacing=(0.8, 0.6),
-                  slope=1.0, intercept=-1024.0, bits_stored=12, signed=False, bits=16,
-                  instance=1, description="test series", number=1, thickness=9.0):
-    """One CT image: ``stored`` (rows, columns) are its stored pixel values."""
-    stored = np.asarray(stored)
+def ct_dataset(sop_class):
+    """A CT dataset of ``sop_class`` with its file meta (explicit VR little endian) and a
+    new SOPInstanceUID."""
     meta = FileMetaDataset()
-    meta.MediaStorageSOPClassUID = uid.CTImageStorage
+    meta.MediaStorageSOPClassUID = sop_class
     sop = uid.generate_uid()
     meta.MediaStorageSOPInstanceUID = sop
     meta.TransferSyntaxUID = uid.ExplicitVRLittleEndian
     ds = Dataset()
     ds.file_meta = meta
-    ds.SOPClassUID = uid.CTImageStorage
+    ds.SOPClassUID = sop_class
     ds.SOPInstanceUID = sop
     ds.Modality = "CT"
+    return ds
+
+
+def image_dataset(stored, *, series, study, position, orientation, pixel_spacing=(0.8, 0.6),
+                  slope=1.0, intercept=-1024.0, bits_stored=12, signed=False, bits=16,
+                  instance=1, description="test series", number=1, thickness=9.0):
+    """One CT image: ``stored`` (rows, columns) are its stored pixel values."""
+    stored = np.asarray(stored)
+    ds = ct_dataset(uid.CTImageStorage)
     ds.PatientName = "Test^Tree"
     ds.PatientID = "T1"
     ds.StudyInstanceUID = study
@@ -148,16 +155,7 @@ def enhanced_ct(stored, positions, orientation, pixel_spacing, *, slope, interce
     ``order`` (a permutation of the slices). ``frames`` overrides NumberOfFrames."""
     n = len(stored)
     order = list(range(n)) if order is None else list(order)
-    meta = FileMetaDataset()
-    meta.MediaStorageSOPClassUID = uid.EnhancedCTImageStorage
-    sop = uid.generate_uid()
-    meta.MediaStorageSOPInstanceUID = sop
-    meta.TransferSyntaxUID = uid.ExplicitVRLittleEndian
-    ds = Dataset()
-    ds.file_meta = meta
-    ds.SOPClassUID = uid.EnhancedCTImageStorage
-    ds.SOPInstanceUID = sop
-    ds.Modality = "CT"
+    ds = ct_dataset(uid.EnhancedCTImageStorage)
     ds.StudyInstanceUID = uid.generate_uid()
     ds.SeriesInstanceUID = series or uid.generate_uid()
     ds.SeriesDescription = "enhanced"
