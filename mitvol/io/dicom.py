@@ -59,6 +59,7 @@ import zlib
 
 import numpy as np
 
+from .files import describe_bytes
 from .placement import space_to_ras
 from .volume_data import VolumeData, VolumeInfo
 
@@ -99,13 +100,6 @@ def _pydicom():
 def _line(error) -> str:
     """An exception's message on one line (pydicom's may span several)."""
     return " ".join(str(error).split()) or type(error).__name__
-
-
-def _describe_bytes(n: int) -> str:
-    for unit, size in (("GiB", 1 << 30), ("MiB", 1 << 20), ("KiB", 1 << 10)):
-        if n >= size:
-            return f"{n} bytes ({n / size:.1f} {unit})"
-    return f"{n} bytes"
 
 
 class _Refusal(ValueError):
@@ -423,7 +417,7 @@ def _inflate(fp, path):
                 break
             out += inflater.decompress(chunk, DEFLATE_LIMIT + 1 - len(out))
             if len(out) > DEFLATE_LIMIT or inflater.unconsumed_tail:
-                raise _Refusal(f"{path}: deflated dataset inflates to more than {_describe_bytes(DEFLATE_LIMIT)}: "
+                raise _Refusal(f"{path}: deflated dataset inflates to more than {describe_bytes(DEFLATE_LIMIT)}: "
                                  "expected a DICOM file that size at most (decompression stopped there)")
         out += inflater.flush()
     except zlib.error as e:
@@ -553,12 +547,12 @@ def _file_frames(path: str, named: bool) -> list[_Frame] | None:
     if length is not None:
         need = frames * frame_bytes
         if length < need:
-            raise ValueError(f"{where}: PixelData holds {_describe_bytes(length)}, but NumberOfFrames = {frames} "
-                             f"of {columns}x{rows} pixels of {bits} bits need {_describe_bytes(need)}: "
+            raise ValueError(f"{where}: PixelData holds {describe_bytes(length)}, but NumberOfFrames = {frames} "
+                             f"of {columns}x{rows} pixels of {bits} bits need {describe_bytes(need)}: "
                              "expected the header's frames (the file is truncated or the header is wrong)")
         if offset + need > os.path.getsize(path) and syntax != _DEFLATED:
-            raise ValueError(f"{where}: PixelData needs {_describe_bytes(need)} from byte {offset}, but the file "
-                             f"holds {_describe_bytes(os.path.getsize(path))}: the file is truncated")
+            raise ValueError(f"{where}: PixelData needs {describe_bytes(need)} from byte {offset}, but the file "
+                             f"holds {describe_bytes(os.path.getsize(path))}: the file is truncated")
     else:
         table, count = fragments
         if count < frames or (table and table < frames):
