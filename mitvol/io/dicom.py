@@ -759,8 +759,7 @@ def _geometry(source: str, frames: list[_Frame], resample: bool) -> _Geometry:
                              f"{_fmt(regular)} mm (steps from {_fmt(float(steps.min()))} to "
                              f"{_fmt(float(steps.max()))} mm): expected regular positions (pass resample=True "
                              "to resample onto a regular grid)")
-        return _Geometry(frames, t, shift, (X, Y, n), (sx, sy, regular), frames[0].position, axes, False)
-    if not (tilt or irregular or off_grid):
+    if not (tilt or irregular or off_grid):     # always so here without resample: refused above
         return _Geometry(frames, t, shift, (X, Y, n), (sx, sy, regular), frames[0].position, axes, False)
     count = int(round(span / step)) + 1
     sz = span / (count - 1)
