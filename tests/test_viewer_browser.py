@@ -14,9 +14,8 @@ import time
 import mitsuba as mi
 import numpy as np
 import pytest
-from viewer_tools import api, copy_scenes, decode_png, shown_image, srgb8
+from viewer_tools import api, copy_scenes, decode_png, serve, shown_image, srgb8
 
-import mitvol.viewer
 from mitvol.viewer.refine import LEVELS
 
 RES = 64
@@ -31,10 +30,8 @@ def scenes(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def viewer(scenes):
-    v = mitvol.viewer.serve(os.path.join(scenes, "heterogeneous_box.xml"), defines={"res": str(RES)},
-                            block=False, quiet=True)
-    yield v
-    v.stop()
+    with serve(scenes, "heterogeneous_box.xml", RES) as v:
+        yield v
 
 
 
@@ -334,10 +331,8 @@ def test_the_page_without_the_token_explains_and_drives_nothing(browser, viewer)
 
 @pytest.fixture(scope="module")
 def classified(scenes):
-    v = mitvol.viewer.serve(os.path.join(scenes, "marschner_lobb.xml"), defines={"res": str(RES)},
-                            block=False, quiet=True, state_path=False)
-    yield v
-    v.stop()
+    with serve(scenes, "marschner_lobb.xml", RES, state_path=False) as v:
+        yield v
 
 
 @pytest.fixture
@@ -744,10 +739,8 @@ def test_opacity_points_are_added_and_deleted_by_double_click_and_keys(cpage, cl
 
 @pytest.fixture(scope="module")
 def pw_viewer(scenes):
-    v = mitvol.viewer.serve(os.path.join(scenes, "tf_piecewise.xml"), defines={"res": str(RES)},
-                            block=False, quiet=True, state_path=False)
-    yield v
-    v.stop()
+    with serve(scenes, "tf_piecewise.xml", RES, state_path=False) as v:
+        yield v
 
 
 def test_piecewise_colour_points_are_added_deleted_and_saved(browser, pw_viewer, scenes):

@@ -20,7 +20,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
-from viewer_tools import api, copy_scenes, decode_png, request, srgb8
+from viewer_tools import api, copy_scenes, decode_png, request, serve, srgb8
 
 import mitvol.viewer
 from mitvol.viewer.refine import LEVELS, fitted_fov
@@ -38,10 +38,8 @@ def scenes(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def viewer(scenes):
-    v = mitvol.viewer.serve(os.path.join(scenes, "heterogeneous_box.xml"), defines={"res": str(RES)},
-                            state_path=False, block=False, quiet=True)
-    yield v
-    v.stop()
+    with serve(scenes, "heterogeneous_box.xml", RES, state_path=False) as v:
+        yield v
 
 
 def render(viewer, state=None, preview=False, **options):
@@ -722,10 +720,8 @@ def test_kernel_history_flag_is_restored():
 
 @pytest.fixture(scope="module")
 def classified(scenes):
-    v = mitvol.viewer.serve(os.path.join(scenes, "marschner_lobb.xml"), defines={"res": str(RES)},
-                            state_path=False, block=False, quiet=True)
-    yield v
-    v.stop()
+    with serve(scenes, "marschner_lobb.xml", RES, state_path=False) as v:
+        yield v
 
 
 def test_transfer_state_comes_from_the_scene(classified):
@@ -885,10 +881,8 @@ def test_the_histogram_comes_with_the_datas_percentiles(classified):
 
 @pytest.fixture(scope="module")
 def piecewise(scenes):
-    v = mitvol.viewer.serve(os.path.join(scenes, "tf_piecewise.xml"), defines={"res": "32"},
-                            state_path=False, block=False, quiet=True)
-    yield v
-    v.stop()
+    with serve(scenes, "tf_piecewise.xml", 32, state_path=False) as v:
+        yield v
 
 
 def test_piecewise_colour_points_are_state_reach_the_plugin_and_are_saved(piecewise, scenes):
@@ -930,10 +924,8 @@ def test_a_threecolour_function_has_no_colour_points_to_send(classified):
 @pytest.fixture(scope="module")
 def marched(scenes):
     """The Marschner–Lobb scene for mode and cut edits (each new mode loads the scene anew)."""
-    v = mitvol.viewer.serve(os.path.join(scenes, "marschner_lobb.xml"), defines={"res": "32"},
-                            state_path=False, block=False, quiet=True)
-    yield v
-    v.stop()
+    with serve(scenes, "marschner_lobb.xml", 32, state_path=False) as v:
+        yield v
 
 
 def test_mode_and_cut_state_comes_from_the_scene(marched, scenes):

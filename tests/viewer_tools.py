@@ -22,6 +22,15 @@ def copy_scenes(folder) -> str:
     return dst
 
 
+def serve(scenes, name: str, res, **options):
+    """The viewer of ``scenes/name`` with ``-D res=res``, in the background and quiet;
+    ``options`` go to :func:`mitvol.viewer.serve` (``state_path=False``). Use it as
+    ``with serve(...) as viewer:`` (it stops at the end)."""
+    import mitvol.viewer
+    return mitvol.viewer.serve(os.path.join(scenes, name), defines={"res": str(res)}, block=False, quiet=True,
+                               **options)
+
+
 class Response:
     def __init__(self, status: int, headers, body: bytes):
         self.status, self.headers, self.body = status, headers, body
