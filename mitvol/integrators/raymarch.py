@@ -348,8 +348,7 @@ class RayMarchIntegrator(RBIntegrator):
             check_segment_medium(volumes)
         self.cuts.check_scene(volumes, self.mode)
         if self.pose is not None:
-            shaded = any(getattr(v.medium, "shading", None) is not None for v in volumes)
-            self.pose.check_scene(volumes, self.cuts, shaded, self.mode)
+            self.pose.check_scene(volumes, self.cuts, _lit(volumes), self.mode)
         self._volumes = volumes
         self._lights = SceneLights(scene)    # Python-side: traced only by a medium that shades
         if self.mode != "composite":
@@ -364,12 +363,12 @@ class RayMarchIntegrator(RBIntegrator):
             raise ValueError(f"raymarch: tolerance = {tolerance:g} bounds volumes before an environment: the scene "
                              "has visible surfaces or a nested integrator (expected neither)")
         for v in volumes:
-            if getattr(v.medium, "shading", None) is not None:
+            if _lit([v]):
                 raise ValueError(f"raymarch: tolerance = {tolerance:g} bounds unshaded media: volume "
                                  f"{v.shape.id()!r} has shading (expected none)")
         # Where rays may start or be cut inside a volume, the bound's end terms hold anywhere in it
         anywhere = (not rays_start_outside(scene, volumes) or self.cuts.cuts_into(volumes)
-                    or self.cuts.own is not None or getattr(self, "pose", None) is not None)
+                    or self.cuts.own is not None or self.pose is not None)
         self.choice = choose(volumes, tolerance, background_bound(scene, self.hide_emitters), self._bounds, anywhere)
         for target, value in ((self.step_size, self.choice.step), (self.opacity_threshold, self.choice.threshold)):
             if float(dr.slice(target)) != float(np.float32(value)):
@@ -413,6 +412,25 @@ class RayMarchIntegrator(RBIntegrator):
             return film.develop()
 
     # ------------------------------------------------------------------ light transport
+
+    def begin(self, scene, ray, active):
+        """What every march starts from: the volumes (set up at the first render traced
+        without ``render()``), the ray and mask as copies, and the first visible surface
+        ``si`` with its distance (None and inf in a scene without surfaces)."""
+        if self._volumes is None:
+            self.prepare_scene(scene)
+        ray, active = mi.Ray3f(ray), mi.Bool(active)
+        si_bg, t_surface = None, math.inf
+        if self._has_surfaces:
+            si_bg, t_surface = self.first_surface(scene, ray, active)
+        return self._volumes, ray, active, si_bg, t_surface
+
+    def aov_points(self, world_ray, o, d, t_begin, u):
+        """The entry and exit points the AOVs show: ``o`` and ``o + u·d`` in the frame of
+        the march, taken along the world's ray where a pose moved the march's frame."""
+        if self.pose is not None:
+            return world_ray(t_begin), world_ray(t_begin + u)
+        return o, o + u * d
 
     @dr.syntax
     def first_surface(self, scene: mi.Scene, ray: mi.Ray3f, active: mi.Bool):
@@ -484,18 +502,9 @@ class RayMarchIntegrator(RBIntegrator):
                 raise ValueError(f'raymarch: mode = "{self.mode}", integration = "{self.integration}" is not '
                                  'differentiable: gradients need mode = "composite", integration = "midpoint"')
             return self.sample_mode(scene, sampler, ray, active)
-        if self._volumes is None:
-            self.prepare_scene(scene)
-        volumes = self._volumes
-
-        ray = mi.Ray3f(ray)
-        active = mi.Bool(active)
-
         # --------------------- What lies behind the volumes ----------------------
 
-        si_bg, t_surface = None, math.inf
-        if self._has_surfaces:
-            si_bg, t_surface = self.first_surface(scene, ray, active)
+        volumes, ray, active, si_bg, t_surface = self.begin(scene, ray, active)
 
         # -------- Segments: each volume's [t_enter, t_exit] clipped to [0, t_surface]
 
@@ -589,9 +598,7 @@ class RayMarchIntegrator(RBIntegrator):
         # --------------------- Background and outputs ----------------------
 
         T_mean = T if grey else dr.mean(T)
-        entry, exit = o, o + u * ray.d
-        if dr.hint(self.pose is not None, mode="scalar"):
-            entry, exit = world_ray(t_begin), world_ray(t_begin + u)    # AOVs in the world
+        entry, exit = self.aov_points(world_ray, o, ray.d, t_begin, u)
         aovs = aov_values(self.aovs, u_end > 0.0, t_begin, entry, exit, T_mean, n_steps)
         if dr.hint(primal, mode="scalar"):
             L_bg, opaque = self.background(scene, sampler, world_ray, si_bg, active)
@@ -607,14 +614,8 @@ class RayMarchIntegrator(RBIntegrator):
 
     def sample_mode(self, scene, sampler, ray, active):
         """A projection or iso-surface mode (:mod:`mitvol.integrators.modes`)."""
-        if self._volumes is None:
-            self.prepare_scene(scene)
-        volume = self._volumes[0]
-        ray = mi.Ray3f(ray)
-        active = mi.Bool(active)
-        si_bg, t_surface = None, math.inf
-        if self._has_surfaces:
-            si_bg, t_surface = self.first_surface(scene, ray, active)
+        volumes, ray, active, si_bg, t_surface = self.begin(scene, ray, active)
+        volume = volumes[0]
         ξ = dr.select(self.jitter, sampler.next_1d(active), 0.5)
         L_bg, opaque = self.background(scene, sampler, ray, si_bg, active)
         world_ray = ray
@@ -626,9 +627,7 @@ class RayMarchIntegrator(RBIntegrator):
                                                           self.opacity_threshold, self.cuts.active)
             L = L_v + T * L_bg
             alpha = dr.select(opaque, 1.0, 1.0 - T)
-            entry, exit = o, o + u * ray.d
-            if self.pose is not None:
-                entry, exit = world_ray(t_begin), world_ray(t_begin + u)    # AOVs in the world
+            entry, exit = self.aov_points(world_ray, o, ray.d, t_begin, u)
             aovs = aov_values(self.aovs, u_end > 0.0, t_begin, entry, exit, T, mi.UInt32(0))
             if self._with_alpha:
                 aovs.append(alpha)
@@ -662,6 +661,11 @@ class RayMarchIntegrator(RBIntegrator):
         return (f"RayMarchIntegrator[step_size={self.step_size}, "
                 f"opacity_threshold={self.opacity_threshold}, jitter={self.jitter}, "
                 f"aovs={self.aovs}, nested={self.nested}]")
+
+
+def _lit(volumes) -> bool:
+    """Whether a volume's medium shades (its samples depend on the lights)."""
+    return any(getattr(v.medium, "shading", None) is not None for v in volumes)
 
 
 mi.register_integrator("raymarch", lambda props: RayMarchIntegrator(props))
