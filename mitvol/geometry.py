@@ -108,6 +108,16 @@ def box_edge_lengths(to_world: np.ndarray) -> np.ndarray:
     return 2.0 * np.linalg.norm(np.asarray(to_world)[:3, :3], axis=0)
 
 
+def box_to_index(box_to_world, resolution) -> np.ndarray:
+    """The 4×4 map from world points to voxel coordinates of a grid that fills the box
+    ``box_to_world·[-1, 1]³`` (texel centres at integers): ``s = (u + 1)·n/2 - ½``."""
+    n = np.asarray(resolution, np.float64)
+    scale = np.eye(4)
+    scale[:3, :3] = np.diag(0.5 * n)
+    scale[:3, 3] = 0.5 * n - 0.5
+    return scale @ np.linalg.inv(np.asarray(box_to_world, np.float64))
+
+
 def grid_follows_box(volume, box_to_world: np.ndarray, samples: int = 512) -> bool:
     """Whether a grid volume's voxels fill the box ``box_to_world·[-1, 1]³`` (so that
     bricks of its data are bricks of the box).
@@ -125,8 +135,6 @@ def grid_follows_box(volume, box_to_world: np.ndarray, samples: int = 512) -> bo
     res = np.array([nx, ny, nz])
     local = np.random.default_rng(0).uniform(-1.0, 1.0, (samples, 3))
     points = (local @ box_to_world[:3, :3].T + box_to_world[:3, 3]).astype(np.float32)
-    # The volume is looked up at the float32 points: place exactly those in the box
-    local = (points.astype(np.float64) - box_to_world[:3, 3]) @ np.linalg.inv(box_to_world[:3, :3]).T
 
     # Mitsuba maps the point to the grid in float32: a few ulps of the coordinates, in
     # voxels, times the interpolant's slope (a box far from the origin, where those ulps
@@ -136,7 +144,9 @@ def grid_follows_box(volume, box_to_world: np.ndarray, samples: int = 512) -> bo
     if shift_voxels > 0.05:
         return False      # float32 cannot place the voxels this finely here: no bricks, every step sampled
 
-    g = (local + 1.0) * 0.5 * res - 0.5                        # voxel coordinates, texel centres at i
+    # The volume is looked up at the float32 points: place exactly those in the grid
+    to_index = box_to_index(box_to_world, res)
+    g = points.astype(np.float64) @ to_index[:3, :3].T + to_index[:3, 3]
     i0 = np.floor(g).astype(np.int64)
     f = g - i0
     expected = np.zeros((samples, nc))

@@ -12,8 +12,8 @@ import pytest
 import mitvol.media.classified as classified
 import mitvol.transfer as transfer
 from mitvol.io.scene_dict import classified_volume
-from mitvol.shading.gradient import (box_to_index, central_difference_gradient, grid_gradient, half_voxel,
-                                     index_weights)
+from mitvol.geometry import box_to_index
+from mitvol.shading.gradient import central_difference_gradient, grid_gradient, half_voxel, index_weights
 
 T = mi.ScalarTransform4f
 

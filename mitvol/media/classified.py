@@ -9,10 +9,10 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..geometry import grid_follows_box
+from ..geometry import box_to_index, grid_follows_box
 from ..io.finite import finite_tensor
 from ..shading.blinn_phong import headlight
-from ..shading.gradient import box_to_index, gradient, grid_gradient
+from ..shading.gradient import gradient, grid_gradient
 from ..skipping import BRICK_SIZE, BrickGrid, brick_slices, dilated_brick_reduce
 from ..transfer import presets
 from .classification import CLASSIFICATIONS, normalise
@@ -303,6 +303,11 @@ class ClassifiedMedium(mi.Medium):
                 params["data"] = clean
                 params.update()
 
+    def _data(self):
+        """The grid's voxels (a ``TensorXf``), or None for a volume without them."""
+        params = mi.traverse(self.volume)
+        return params["data"] if "data" in params.keys() else None
+
     def _check_scale(self, scale):
         if not (math.isfinite(scale) and scale >= 0.0):
             raise ValueError(f"{self.plugin}: scale = {scale} is invalid: expected a finite value >= 0")
@@ -412,8 +417,7 @@ class ClassifiedMedium(mi.Medium):
         scheme = self.shading.gradient if v is not None else "central"
         if ctx.to_grid is not None and scheme == "central":
             # The same central differences, from the 27 voxels around p read once
-            data = mi.traverse(self.volume)["data"]
-            g = grid_gradient(data.array, self.voxel_resolution(), ctx.to_grid, p, shaded)
+            g = grid_gradient(self._data().array, self.voxel_resolution(), ctx.to_grid, p, shaded)
         else:
             g = gradient(self.volume, p, shaded, scheme=scheme, value=v)
         return self.shading.shade(c, g / Δu, p, ctx, shaded)
@@ -437,7 +441,7 @@ class ClassifiedMedium(mi.Medium):
             return None
         key = np.asarray(box_to_world, np.float64).tobytes()
         if key not in self._bricks:
-            shape = mi.traverse(self.volume)["data"].shape
+            shape = self._data().shape
             if float(dr.slice(self.scale)) == 0.0:
                 occupied = np.zeros([-(-n // BRICK_SIZE) for n in shape[:3]], bool)
             else:
@@ -459,7 +463,7 @@ class ClassifiedMedium(mi.Medium):
 
     def _fills_box(self, box_to_world) -> bool:
         """Whether the grid's voxels fill the box (its placement is fixed: checked once)."""
-        if box_to_world is None or "data" not in mi.traverse(self.volume).keys():
+        if box_to_world is None or self._data() is None:
             return False
         key = np.asarray(box_to_world, np.float64).tobytes()
         if key not in self._fills:
@@ -470,7 +474,7 @@ class ClassifiedMedium(mi.Medium):
         """Per brick (z, y, x): the raw intensity's ``(min, max)`` over its trilinear
         footprint (float64). Depends on the data only, so it is kept across
         transfer-function edits (re-classifying is then a few array operations)."""
-        data = mi.traverse(self.volume)["data"]
+        data = self._data()
         key = data.array.index
         if self._ranges is None or self._ranges[0] != key:
             v = dr.detach(data).numpy()[..., 0]    # a view of the float32 voxels (finite: see _replace_nonfinite)
@@ -531,10 +535,10 @@ class ClassifiedMedium(mi.Medium):
         return self._segment_table
 
     def read_brick(self, index, halo: int = 1):
-        params = mi.traverse(self.volume)
-        if "data" not in params.keys():
+        data = self._data()
+        if data is None:
             return None
-        data = dr.detach(params["data"]).numpy()
+        data = dr.detach(data).numpy()
         return np.array(data[brick_slices(index, data.shape[:3], BRICK_SIZE, halo)])
 
     # ------------------------------------------------------------------ Mitsuba medium interface

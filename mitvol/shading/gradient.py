@@ -143,13 +143,3 @@ def grid_gradient(data, resolution, to_index, p, active=True):
     g_s = (along_z(V[2], dv), along_z(V[2], vd), along_z(D[2], vv))
     return mi.Vector3f([to_index[0][k] * g_s[0] + to_index[1][k] * g_s[1] + to_index[2][k] * g_s[2]
                         for k in range(3)])
-
-
-def box_to_index(box_to_world, resolution) -> np.ndarray:
-    """The 4×4 map from world points to voxel coordinates of a grid that fills the box
-    ``box_to_world·[-1, 1]³`` (texel centres at integers): ``s = (u + 1)·n/2 - ½``."""
-    n = np.asarray(resolution, np.float64)
-    scale = np.eye(4)
-    scale[:3, :3] = np.diag(0.5 * n)
-    scale[:3, 3] = 0.5 * n - 0.5
-    return scale @ np.linalg.inv(np.asarray(box_to_world, np.float64))
