@@ -94,6 +94,33 @@ def test_a_posed_volume_renders_as_the_volume_moved(ω, t):
     np.testing.assert_allclose(a[..., 3:], b[..., 3:], atol=2e-5)      # depth and entry in the world
 
 
+def test_a_posed_odd_grid_seen_from_inside_renders_as_the_volume_moved():
+    """A 13×7×11 grid (odd, prime sizes), the camera inside the posed box: the rays
+    start in the volume, in the rest frame as in the world."""
+    z, y, x = np.meshgrid(*[np.linspace(-1, 1, n) for n in (11, 7, 13)], indexing="ij")
+    data = (0.8 * np.exp(-(x ** 2 / 0.3 + y ** 2 / 0.2 + z ** 2 / 0.25))).astype(np.float32).astype(np.float64)
+    ω, t = (0.2, -0.1, 0.3), (0.04, 0.02, -0.03)
+    moved = pose_matrix(ω, t, CENTRE) @ G.BOX
+    inside = mi.load_dict({"type": "perspective", "fov": 70,
+                           "to_world": T().look_at((CENTRE + np.asarray(t) + [0.05, 0.0, 0.0]).tolist(),
+                                                   (CENTRE + [1.0, 0.3, 0.2]).tolist(), [0, 0, 1]),
+                           "film": {"type": "hdrfilm", "width": 24, "height": 24, "rfilter": {"type": "box"}},
+                           "sampler": {"type": "independent", "sample_count": 1}})
+
+    def render(ω, t, box):
+        sc = G.scene(dict(MODEL, data=data, box=box), 0.01)
+        props = {"type": "raymarch", "jitter": False, "step_size": 0.01, "opacity_threshold": 1.0}
+        if ω is not None:
+            props.update(pose_rotation=list(ω), pose_translation=list(t))
+        sc = mi.load_dict({"type": "scene", "integrator": props, **{s.id(): s for s in sc.shapes()},
+                           "env": {"type": "constant", "radiance": {"type": "rgb", "value": G.BACKGROUND.tolist()}}})
+        return np.array(mi.render(sc, sensor=inside), np.float64)
+
+    a, b = render(ω, t, G.BOX), render(None, None, moved)
+    assert np.abs(b - G.BACKGROUND).max() > 0.05                        # the blob is seen from inside
+    np.testing.assert_allclose(a, b, atol=2e-5)
+
+
 def test_pose_edits_compile_nothing_and_move_the_image(kernel_history):
     sc = posed_scene(0.01)
     params = mi.traverse(sc)
