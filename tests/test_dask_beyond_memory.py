@@ -11,12 +11,11 @@ peaks of 250-268 MiB (a mitsuba + mitvol worker that has traced a march holds ab
 The heavier variant the issue names (1024³ uint8 on 768 MiB workers) is
 benchmarks/dask/beyond_memory.py."""
 
-import re
-
 import distributed
 import mitsuba as mi
 import numpy as np
 
+from benchmarks.dask.beyond_memory import peak_rss, spilled, volume
 from mitvol.dask.sortlast import PART_SHARE, Frame, SortLastRenderer, VolumeSource, single_process_scene
 from mitvol.io import zarr_store
 from mitvol.io.volume_data import VolumeData
@@ -28,30 +27,8 @@ TF = {"type": "piecewise", "colour": "0 0.2 0.3 1, 0.5 1 0.8 0.4, 1 1 0.1 0.1",
       "opacity": "0 0, 0.25 0, 0.6 3, 1 8"}
 
 
-def volume() -> np.ndarray:
-    """A pyramid of three tent profiles with a tiled 16³ noise block, built in uint8
-    (no float64 volume on the way)."""
-    tents = [np.minimum(np.arange(n), np.arange(n)[::-1]) * 215 // (n // 2) for n in SHAPE]
-    data = np.minimum(np.minimum(tents[0][:, None, None], tents[1][None, :, None]),
-                      tents[2][None, None, :]).astype(np.uint8)
-    noise = np.random.default_rng(1).integers(0, 40, (16, 16, 16), dtype=np.uint8)
-    view = data.reshape(SHAPE[0] // 16, 16, SHAPE[1] // 16, 16, SHAPE[2] // 16, 16)
-    view += noise[None, :, None, :, None, :]
-    return data
-
-
-def peak_rss() -> int:
-    """This process's peak resident memory (Linux: VmHWM, exact, since the process began)."""
-    with open("/proc/self/status") as f:
-        return int(re.search(r"VmHWM:\s+(\d+) kB", f.read()).group(1)) * 1024
-
-
-def spilled(dask_worker) -> int:
-    return len(dask_worker.data.disk) if hasattr(dask_worker.data, "disk") else 0
-
-
 def test_a_volume_beyond_each_worker_s_memory(tmp_path):
-    data = volume()
+    data = volume(SHAPE)                                # the benchmark's volume, smaller
     assert 4 * data.size > LIMIT                         # the float32 grid: beyond any one worker
     store = str(tmp_path / "big.zarr")
     zarr_store.write(store, VolumeData(data, (1.0, 1.0, 1.0)), chunks=128)

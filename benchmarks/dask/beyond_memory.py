@@ -30,7 +30,9 @@ if __package__ in (None, ""):
 
 
 def volume(shape):
-    """Three tent profiles and a tiled 16³ noise block, in uint8 (as the test's)."""
+    """A pyramid of three tent profiles with a tiled 16³ noise block, built in uint8 (no
+    float64 volume on the way); ``shape`` in multiples of 16. tests/test_dask_beyond_memory.py
+    renders it too."""
     import numpy as np
     tents = [np.minimum(np.arange(n), np.arange(n)[::-1]) * 215 // (n // 2) for n in shape]
     data = np.minimum(np.minimum(tents[0][:, None, None], tents[1][None, :, None]),
@@ -42,11 +44,13 @@ def volume(shape):
 
 
 def peak_rss() -> int:
+    """This process's peak resident memory (Linux: VmHWM, exact, since the process began)."""
     with open("/proc/self/status") as f:
         return int(re.search(r"VmHWM:\s+(\d+) kB", f.read()).group(1)) * 1024
 
 
 def spilled(dask_worker) -> int:
+    """How many keys this Dask worker has spilled to disk."""
     return len(dask_worker.data.disk) if hasattr(dask_worker.data, "disk") else 0
 
 
