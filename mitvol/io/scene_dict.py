@@ -62,20 +62,22 @@ def transform(matrix) -> mi.ScalarTransform4f:
     return mi.ScalarTransform4f(np.ascontiguousarray(matrix, np.float32))
 
 
-def volume_grid(volume, normalize="none") -> mi.VolumeGrid:
-    """The voxels of ``volume`` as a ``mi.VolumeGrid`` (float32, ``(Z, Y, X, C)``)."""
+def _voxels(volume, normalize) -> np.ndarray:
+    """The voxels of ``volume``, normalised, as a contiguous float32 ``(Z, Y, X, C)`` array."""
     data = normalized(volume.data, normalize, volume.source)
     if data.ndim == 3:
         data = data[..., None]
-    return mi.VolumeGrid(np.ascontiguousarray(data))
+    return np.ascontiguousarray(data)
+
+
+def volume_grid(volume, normalize="none") -> mi.VolumeGrid:
+    """The voxels of ``volume`` as a ``mi.VolumeGrid`` (float32, ``(Z, Y, X, C)``)."""
+    return mi.VolumeGrid(_voxels(volume, normalize))
 
 
 def volume_tensor(volume, normalize="none") -> mi.TensorXf:
     """The voxels of ``volume`` as a ``mi.TensorXf`` (float32, ``(Z, Y, X, C)``)."""
-    data = normalized(volume.data, normalize, volume.source)
-    if data.ndim == 3:
-        data = data[..., None]
-    return mi.TensorXf(np.ascontiguousarray(data))
+    return mi.TensorXf(_voxels(volume, normalize))
 
 
 def gridvolume_dict(volume, normalize="none", anchor="center", to_world=None,
