@@ -173,3 +173,17 @@ def test_a_turned_box_is_shaded_close_to_the_axis_aligned_one():
     b = _np(mi.render(_scene(box, data, turn=T().rotate(unit([1, 1, 0.2]), 40))))
     assert np.abs(a[..., :3] - a[..., :3].mean()).max() > 0.2
     assert np.abs(a - b).max() < 1e-5
+
+
+def test_the_mni152_scan_is_shaded_as_by_the_six_lookups(monkeypatch):
+    """The real MRI (197×233×189, placed by its own affine): the 27-voxel gradient gives
+    the image of the six lookups, the grid's axes being the world's there."""
+    import os
+    path = os.path.join(os.path.dirname(__file__), "..", "scenes", "first_run_mri.xml")
+    scene = mi.load_file(path, res="64")
+    assert scene.integrator().prepare_scene(scene) is None and scene.integrator()._volumes[0].to_grid is not None
+    fast = _np(mi.render(scene))
+    monkeypatch.setattr(classified.ClassifiedMedium, "grid_frame", lambda self, box_to_world: None)
+    six = _np(mi.render(mi.load_file(path, res="64")))
+    assert six[..., :3].max() > 0.5
+    assert np.abs(fast - six).max() < 2e-4
