@@ -260,9 +260,9 @@ def load_brick(source: VolumeSource, layout: Layout, index) -> Brick:
     LOADS["bricks"] += 1
     LOADS["bytes"] += int(data.nbytes)
     core_lo, core_hi = layout.core(index)
-    values = data.astype(np.float64) if data.dtype.kind == "f" else data
+    # the range in the data's own type: a float's min and max are exact in it (no float64 copy)
     return Brick(tuple(index), lo, hi, core_lo, core_hi, tuple(layout.shape), data,
-                 float(np.nanmin(values)), float(np.nanmax(values)))
+                 float(np.nanmin(data)), float(np.nanmax(data)))
 
 
 def _frame_scene(frame: Frame):
