@@ -324,6 +324,18 @@ def test_a_single_slice_takes_its_depth_from_the_thickness_tags(tmp_path, tree):
     assert io.load(tmp_path / "s").spacing[2] == pytest.approx(2.25)
 
 
+@pytest.mark.parametrize("shape", [(3, 7, 13), (5, 1, 7), (5, 11, 1), (2, 1, 1)])
+def test_prime_and_length_one_sizes_read_in_place(tmp_path, shape):
+    """Odd sizes and a single row or column (files shuffled by write_series): every voxel
+    where it was stored, and placed by the tags."""
+    stored = np.arange(np.prod(shape), dtype=np.uint16).reshape(shape)
+    positions, _ = write_series(tmp_path / "s", stored, intercept=0)
+    v = io.load(tmp_path / "s")
+    assert v.dims == shape[::-1]
+    np.testing.assert_array_equal(v.data, stored)
+    check_placement(v, positions, AXIAL)
+
+
 def test_list_of_files_and_dicomdir(tmp_path, tree):
     from pydicom.fileset import FileSet
     positions, paths = write_series(tmp_path / "s", tree)
