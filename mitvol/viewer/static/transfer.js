@@ -230,27 +230,38 @@ export function createTransfer(root) {
   // Add a point of `kind` at `u` (value or colour interpolated there unless given);
   // returns its index, or -1 if there is no room.
   function addPoint(kind, u, value) {
-    if (kind === "opacity") {
-      const pts = t().opacity;
-      if (pts.length >= MAX_POINTS()) return -1;
-      const at = pts.findIndex((p) => p[0] > u);
-      const i = at < 0 ? pts.length : at;
-      pts.splice(i, 0, [u, value ?? opacityAt(u)]);
-      return i;
-    }
-    if (info.kind !== "piecewise") return -1;      // three colours, or a colour map's own
-    const pts = t().colour;
-    if (pts.length >= MAX_POINTS()) return -1;
+    const pts = editablePoints(kind);
+    if (!pts || pts.length >= MAX_POINTS()) return -1;
     const at = pts.findIndex((p) => p[0] > u);
     const i = at < 0 ? pts.length : at;
-    pts.splice(i, 0, [u, ...colourAt(u)]);
+    pts.splice(i, 0, kind === "opacity" ? [u, value ?? opacityAt(u)] : [u, ...colourAt(u)]);
     return i;
   }
 
   function removePoint(kind, i) {
-    const pts = kind === "opacity" ? t().opacity : (info.kind === "piecewise" ? t().colour : null);
+    const pts = editablePoints(kind);
     if (!pts || pts.length <= 1) return false;
     pts.splice(i, 1);
+    return true;
+  }
+
+  // The points of `kind` that may be added and removed: the opacity's, a piecewise
+  // function's colour points; null for three colours or a colour map's own.
+  function editablePoints(kind) {
+    return kind === "opacity" ? t().opacity : (info.kind === "piecewise" ? t().colour : null);
+  }
+
+  // A double-click on the point `i` of `kind` removes it; on no point (i < 0) adds one
+  // at `u` (and `value`), selected. False if nothing changed.
+  function toggleAt(kind, i, u, value) {
+    if (i >= 0) {
+      if (!removePoint(kind, i)) return false;
+      select(null);
+    } else {
+      const k = addPoint(kind, u, value);
+      if (k < 0) return false;
+      select({ kind, index: k });
+    }
     return true;
   }
 
@@ -349,15 +360,7 @@ export function createTransfer(root) {
     c.addEventListener("pointercancel", end);
     c.addEventListener("dblclick", (e) => {
       const [x, y] = canvasPoint(c, e);
-      const i = nearest(c, x, y);
-      if (i >= 0) {
-        if (!removePoint("opacity", i)) return;
-        select(null);
-      } else {
-        const k = addPoint("opacity", fromX(c, x), fromY(c, y));
-        if (k < 0) return;
-        select({ kind: "opacity", index: k });
-      }
+      if (!toggleAt("opacity", nearest(c, x, y), fromX(c, x), fromY(c, y))) return;
       draw();
       onChange(false);
     });
@@ -413,15 +416,7 @@ export function createTransfer(root) {
     c.addEventListener("dblclick", (e) => {
       if (info.kind !== "piecewise") return;
       const [x, y] = canvasPoint(c, e);
-      const i = nearestColour(c, x, y);
-      if (i >= 0) {
-        if (!removePoint("colour", i)) return;
-        select(null);
-      } else {
-        const k = addPoint("colour", fromX(c, x));
-        if (k < 0) return;
-        select({ kind: "colour", index: k });
-      }
+      if (!toggleAt("colour", nearestColour(c, x, y), fromX(c, x))) return;
       onChange(false);
     });
   }
