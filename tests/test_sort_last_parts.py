@@ -89,3 +89,36 @@ def test_a_part_marches_only_the_steps_around_it():
         assert np.all(n_part <= bound + 1e-3), np.max(n_part - bound)
         assert np.all(n_part[~hit_part] == 0)
         assert n_part.sum() < 0.75 * n_whole.sum()       # a part of an eighth of the box
+
+
+def _sort_last_in_process(data, brick, frame, to_world):
+    """mitvol.dask.sortlast's bricks (core and clamped halo) rendered and composited in
+    this process, without Dask: the image SortLastRenderer assembles."""
+    from mitvol.dask import sortlast as S
+    layout = S.Layout(data.shape, brick)
+    step = S.default_step(to_world, data.shape)
+    acc = None
+    for rank, index in enumerate(S.visibility_order(frame, to_world, layout)):
+        lo, hi = layout.region(index)
+        core_lo, core_hi = layout.core(index)
+        voxels = data[tuple(slice(a, b) for a, b in zip(lo, hi))]
+        b = S.Brick(index, lo, hi, core_lo, core_hi, data.shape, voxels,
+                    float(np.nanmin(voxels)), float(np.nanmax(voxels)))
+        acc = S.over(acc, S.render_brick(b, frame, to_world, step, rank))
+    return S.finish(acc, frame)
+
+
+@pytest.mark.parametrize("origin, target", [((2.5, -1.8, 1.1), (0.1, 0.0, -0.05)),     # outside
+                                            ((0.15, 0.05, 0.0), (1.0, 0.3, 0.2))])     # inside the volume
+def test_sort_last_bricks_of_a_prime_sized_volume(origin, target):
+    """A 17×13×23 volume in bricks of 8×4×11: the last brick along every axis is one voxel
+    thick (its halo clamped at the volume's face); the bricks composited equal the whole."""
+    from mitvol.dask.sortlast import Frame, single_process_scene
+    box = np.array([[0.8, 0, 0, 0.1], [0, 0.6, 0, 0.0], [0, 0, 0.7, -0.05], [0, 0, 0, 1]])
+    data = np.clip(80 * blob((17, 13, 23), empty_rim=False), 0, 255).astype(np.uint8)
+    frame = Frame(origin=origin, target=target, up=(0, 0, 1), fov=50, width=12, height=12,
+                  transfer_function=TF, value_range=(0, 255), scale=2.0, background=(0.05, 0.05, 0.08))
+    got = _sort_last_in_process(data, (8, 4, 11), frame, box)
+    want = np.array(mi.render(mi.load_dict(single_process_scene(frame, data, box))))
+    assert np.abs(want - 0.05).max() > 0.1                         # the volume is seen
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
