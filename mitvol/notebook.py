@@ -60,9 +60,8 @@ def png_bytes(image) -> bytes:
             array = array[..., 0]
         if array.dtype != np.uint8:
             array = np.nan_to_num(array.astype(np.float32), nan=0.0, posinf=1.0, neginf=0.0)
-        bitmap = mi.Bitmap(np.ascontiguousarray(array),
-                           mi.Bitmap.PixelFormat.Y if array.ndim == 2 else mi.Bitmap.PixelFormat.RGB)
         fmt = mi.Bitmap.PixelFormat.Y if array.ndim == 2 else mi.Bitmap.PixelFormat.RGB
+        bitmap = mi.Bitmap(np.ascontiguousarray(array), fmt)
         if array.dtype == np.uint8:
             bitmap.set_srgb_gamma(True)
     shown = bitmap.convert(fmt, mi.Struct.Type.UInt8, srgb_gamma=True)
