@@ -105,6 +105,12 @@ def check_colour_points(name: str, value) -> list[list[float]]:
     return rows
 
 
+def opacity_max(unit: str) -> float:
+    """The largest opacity value of a function in ``unit``: alpha values are
+    opacities; extinctions are bounded only to keep floats sane."""
+    return 1.0 if unit == "alpha" else 1e6
+
+
 def _opaque(value):
     """``value`` in memory rather than as a literal: the plugins' checks read their
     parameters back (``np.array``), and reading a literal compiles a kernel for
@@ -191,8 +197,6 @@ class TransferAdapter:
                 out["classification"] = base["classification"]
         preset = out.get("preset")
         kind, unit = ("piecewise", "alpha") if preset is not None else (self.own["kind"], self.own["unit"])
-        # Alpha values are opacities; extinctions are bounded only to keep floats sane.
-        value_max = 1.0 if unit == "alpha" else 1e6
         fields = {"kind", "opacity", "scale"} | ({*COLOURS, "mid_position"} if kind == "threecolour" else set())
         fields |= {"colour"} if kind == "piecewise" else set()
         fields |= ({"classification"} if self.classifications else set()) | \
@@ -215,7 +219,7 @@ class TransferAdapter:
             elif key == "scale":
                 out[key] = check_number(name, value, 0.0, 1e6)
             elif key == "opacity":
-                out[key] = check_opacity(name, value, value_max)
+                out[key] = check_opacity(name, value, opacity_max(unit))
             elif key == "colour":
                 out[key] = check_colour_points(name, value)
             elif key == "classification":
@@ -295,7 +299,7 @@ class TransferAdapter:
 
     def _editor(self) -> dict:
         """What of the editor depends on the kind of function: this medium's."""
-        out = {"kind": self.kind, "unit": self.unit, "value_max": 1.0 if self.unit == "alpha" else 1e6,
+        out = {"kind": self.kind, "unit": self.unit, "value_max": opacity_max(self.unit),
                "colour_points": self.kind in ("threecolour", "piecewise")}
         if self.kind != "threecolour":
             # The page draws the three-colour bar itself; others are sampled here (fixed).
@@ -314,7 +318,8 @@ class TransferAdapter:
                "range": [float(dr.slice(self.params["range_min"])), float(dr.slice(self.params["range_max"]))],
                "presets": self.menu.info() if self.menu is not None else [],
                "editors": {"scene": self.own["editor"],
-                           "preset": {"kind": "piecewise", "unit": "alpha", "value_max": 1.0, "colour_points": True}}}
+                           "preset": {"kind": "piecewise", "unit": "alpha", "value_max": opacity_max("alpha"),
+                                      "colour_points": True}}}
         return out
 
     def _colour_points(self) -> list[list[float]]:
