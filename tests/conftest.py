@@ -41,10 +41,14 @@ def new_kernels(kernels):
 def client():
     """A Dask client on a ``distributed.LocalCluster`` of two worker processes, one thread
     each, one per test module (the Dask tests'; Dask is imported only where it is used)."""
+    import dask
     import distributed
 
-    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                       dashboard_address=None, silence_logs=40)
+    # Work stealing off: a stolen sort-last brick task would compile that brick's march on
+    # another worker, and the kernel counts the tests check would depend on the timing
+    with dask.config.set({"distributed.scheduler.work-stealing": False}):
+        cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                           dashboard_address=None, silence_logs=40)
     c = distributed.Client(cluster)
     yield c
     c.close()

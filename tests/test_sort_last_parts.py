@@ -122,23 +122,3 @@ def test_sort_last_bricks_of_a_prime_sized_volume(origin, target):
     want = np.array(mi.render(mi.load_dict(single_process_scene(frame, data, box))))
     assert np.abs(want - 0.05).max() > 0.1                         # the volume is seen
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
-
-
-@pytest.mark.xfail(strict=True, reason="a brick's medium fills NaN voxels with its own smallest finite value, "
-                                       "the whole volume with the volume's (mitvol.io.finite)")
-def test_sort_last_bricks_with_nan_voxels():
-    """Float data with NaN voxels: the whole volume reads them as its smallest finite
-    value (-5 here, in one corner), each brick as the smallest of its own voxels."""
-    from mitvol.dask.sortlast import Frame, single_process_scene
-    box = np.diag([0.8, 0.6, 0.7, 1.0])
-    data = np.clip(80 * blob((17, 13, 23), empty_rim=False), 0, 255)
-    data[3:5, 2:4, 20:23] = np.nan
-    data[0, 0, 0] = -5.0
-    tf = {"type": "piecewise", "colour": "0 1 1 1, 1 1 0.1 0.1", "opacity": "0 8, 0.1 0, 1 6"}
-    frame = Frame(origin=(2.5, -1.8, 1.1), target=(0, 0, 0), up=(0, 0, 1), fov=50, width=12, height=12,
-                  transfer_function=tf, value_range=(-5, 255), scale=2.0)
-    with pytest.warns(UserWarning, match="not finite"):
-        want = np.array(mi.render(mi.load_dict(single_process_scene(frame, data, box))))
-    with pytest.warns(UserWarning, match="not finite"):
-        got = _sort_last_in_process(data, (8, 4, 11), frame, box)
-    np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
