@@ -32,7 +32,7 @@ import numpy as np
 
 from .scenexml import set_property
 from .state import StateError, number, shortest_float32, vector3
-from .transfer import check_colour
+from .transfer import check_colour, floats32, opaque
 
 #: The integrator's properties the viewer writes, and removes before writing.
 MODE_PROPERTIES = ("mode", "window_min", "window_max", "attenuation", "iso_value", "iso_colour", "iso_opacity")
@@ -81,19 +81,8 @@ def crops(clip: dict) -> bool:
     return (tuple(clip["crop_min"]), tuple(clip["crop_max"])) != FULL_BOX
 
 
-def _opaque(value):
-    """``value`` in memory rather than as a literal: the integrator's checks read it
-    back (``np.array``), and reading a literal compiles a kernel for each new value."""
-    dr.make_opaque(value)
-    return value
-
-
 def _float(x) -> float:
     return shortest_float32(dr.slice(x))
-
-
-def _vector(x) -> list[float]:
-    return [shortest_float32(v) for v in np.array(x, np.float64).ravel()]
 
 
 def _num(x) -> str:
@@ -165,13 +154,13 @@ class ModeAdapter:
                 "attenuation": _float(p["attenuation"]) if "attenuation" in p else 0.05,
                 "iso_value": (_float(p["iso_value"]) if self.loaded_mode == "iso"
                               else shortest_float32(0.5 * (self.data_span[0] + self.data_span[1]))),
-                "iso_colour": _vector(p["iso_colour"]) if "iso_colour" in p else [1.0, 1.0, 1.0],
+                "iso_colour": floats32(p["iso_colour"]) if "iso_colour" in p else [1.0, 1.0, 1.0],
                 "iso_opacity": _float(p["iso_opacity"]) if "iso_opacity" in p else 1.0}
-        clip = {"crop_min": _vector(p["crop_min"]) if self.has_crop else list(FULL_BOX[0]),
-                "crop_max": _vector(p["crop_max"]) if self.has_crop else list(FULL_BOX[1]),
+        clip = {"crop_min": floats32(p["crop_min"]) if self.has_crop else list(FULL_BOX[0]),
+                "crop_max": floats32(p["crop_max"]) if self.has_crop else list(FULL_BOX[1]),
                 "plane": self.has_plane,
-                "plane_point": _vector(p["clip_point_0"]) if self.has_plane else list(self.center),
-                "plane_normal": _vector(p["clip_normal_0"]) if self.has_plane else [1.0, 0.0, 0.0]}
+                "plane_point": floats32(p["clip_point_0"]) if self.has_plane else list(self.center),
+                "plane_normal": floats32(p["clip_normal_0"]) if self.has_plane else [1.0, 0.0, 0.0]}
         if self.has_plane and not self._cuts(clip["plane_point"], clip["plane_normal"]):
             # A plane beyond the volumes cuts nothing (the viewer's own, or the file's): off
             clip["plane"], clip["plane_point"] = False, list(self.center)
@@ -274,20 +263,20 @@ class ModeAdapter:
         if self.loaded_mode != "composite":
             for key in ("window_min", "window_max", "attenuation", "iso_value", "iso_opacity"):
                 if key in p and mode[key] != last["mode"].get(key):
-                    p[key] = _opaque(mi.Float(mode[key]))
+                    p[key] = opaque(mi.Float(mode[key]))
                     changed = True
             if "iso_colour" in p and mode["iso_colour"] != last["mode"].get("iso_colour"):
-                p["iso_colour"] = _opaque(mi.Color3f(*mode["iso_colour"]))
+                p["iso_colour"] = opaque(mi.Color3f(*mode["iso_colour"]))
                 changed = True
         if self.has_crop:
             for key in ("crop_min", "crop_max"):
                 if clip[key] != last["clip"].get(key):
-                    p[key] = _opaque(mi.Vector3f(*clip[key]))
+                    p[key] = opaque(mi.Vector3f(*clip[key]))
                     changed = True
         if self.has_plane and clip != last["clip"]:
             point, normal = self.plane_written(clip)
-            p["clip_point_0"] = _opaque(mi.Point3f(*point))
-            p["clip_normal_0"] = _opaque(mi.Vector3f(*normal))
+            p["clip_point_0"] = opaque(mi.Point3f(*point))
+            p["clip_normal_0"] = opaque(mi.Vector3f(*normal))
             changed = True
         if changed:
             self._applied = None        # until the update below succeeds
@@ -303,10 +292,10 @@ class ModeAdapter:
         out = {"mode": self.integrator.mode}
         for key in MODE_PROPERTIES[1:]:
             if key in p:
-                out[key] = _vector(p[key]) if key == "iso_colour" else _float(p[key])
+                out[key] = floats32(p[key]) if key == "iso_colour" else _float(p[key])
         for key, name in zip(CUT_PROPERTIES, ("crop_min", "crop_max", "plane_point", "plane_normal")):
             if key in p:
-                out[name] = _vector(p[key])
+                out[name] = floats32(p[key])
         return out
 
     def info(self) -> dict:

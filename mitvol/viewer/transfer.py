@@ -111,15 +111,16 @@ def opacity_max(unit: str) -> float:
     return 1.0 if unit == "alpha" else 1e6
 
 
-def _opaque(value):
+def opaque(value):
     """``value`` in memory rather than as a literal: the plugins' checks read their
     parameters back (``np.array``), and reading a literal compiles a kernel for
-    each new value."""
+    each new value (the transfer function's and the integrator's, :mod:`.modes`)."""
     dr.make_opaque(value)
     return value
 
 
-def _floats(x) -> list[float]:
+def floats32(x) -> list[float]:
+    """A parameter's values, read back, as the shortest decimals of their float32s."""
     return [shortest_float32(v) for v in np.array(x, np.float64).ravel()]
 
 
@@ -159,12 +160,12 @@ class TransferAdapter:
         state = {"kind": self.kind}
         if self.kind == "threecolour":
             for name in COLOURS:
-                state[name] = _floats(p[f"transfer_function.{name}"])
+                state[name] = floats32(p[f"transfer_function.{name}"])
             state["mid_position"] = shortest_float32(dr.slice(p["transfer_function.mid_position"]))
         if self.kind == "piecewise":
             state["colour"] = self._colour_points()
-        positions = _floats(p["transfer_function.opacity_positions"])
-        values = _floats(p["transfer_function.opacity_values"])
+        positions = floats32(p["transfer_function.opacity_positions"])
+        values = floats32(p["transfer_function.opacity_values"])
         state["opacity"] = [[u, v] for u, v in zip(positions, values)]
         state["scale"] = shortest_float32(dr.slice(p["scale"]))
         if self.classification is not None:
@@ -256,9 +257,9 @@ class TransferAdapter:
         p = self.params
         for name in COLOURS:
             if name in t and t[name] != last.get(name):
-                p[f"transfer_function.{name}"] = _opaque(mi.Color3f(*t[name]))
+                p[f"transfer_function.{name}"] = opaque(mi.Color3f(*t[name]))
         if "mid_position" in t and t["mid_position"] != last.get("mid_position"):
-            p["transfer_function.mid_position"] = _opaque(mi.Float(t["mid_position"]))
+            p["transfer_function.mid_position"] = opaque(mi.Float(t["mid_position"]))
         if "colour" in t and t["colour"] != last.get("colour"):
             p["transfer_function.colour_positions"] = mi.Float([c[0] for c in t["colour"]])
             p["transfer_function.colour_values"] = mi.Float([x for c in t["colour"] for x in c[1:]])
@@ -266,7 +267,7 @@ class TransferAdapter:
             p["transfer_function.opacity_positions"] = mi.Float([u for u, _ in t["opacity"]])
             p["transfer_function.opacity_values"] = mi.Float([v for _, v in t["opacity"]])
         if t["scale"] != last.get("scale"):
-            p["scale"] = _opaque(mi.Float(t["scale"]))
+            p["scale"] = opaque(mi.Float(t["scale"]))
         p.update()
         self._applied = copy.deepcopy(t)
 
@@ -284,12 +285,12 @@ class TransferAdapter:
         out = {"kind": self.kind}
         if self.kind == "threecolour":
             for name in COLOURS:
-                out[name] = _floats(p[f"transfer_function.{name}"])
+                out[name] = floats32(p[f"transfer_function.{name}"])
             out["mid_position"] = float(dr.slice(p["transfer_function.mid_position"]))
         if self.kind == "piecewise":
             out["colour"] = self._colour_points()
-        out["opacity_positions"] = _floats(p["transfer_function.opacity_positions"])
-        out["opacity_values"] = _floats(p["transfer_function.opacity_values"])
+        out["opacity_positions"] = floats32(p["transfer_function.opacity_positions"])
+        out["opacity_values"] = floats32(p["transfer_function.opacity_values"])
         out["scale"] = float(dr.slice(p["scale"]))
         if self.classification is not None:
             out["classification"] = self.medium.classification
@@ -324,8 +325,8 @@ class TransferAdapter:
 
     def _colour_points(self) -> list[list[float]]:
         p = self.params
-        u = _floats(p["transfer_function.colour_positions"])
-        rgb = _floats(p["transfer_function.colour_values"])
+        u = floats32(p["transfer_function.colour_positions"])
+        rgb = floats32(p["transfer_function.colour_values"])
         return [[x, *rgb[3 * k:3 * k + 3]] for k, x in enumerate(u)]
 
     def _intensity_histogram(self):
