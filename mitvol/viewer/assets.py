@@ -1,7 +1,8 @@
 """The viewer's front end as the notebook widget needs it: one ES module.
 
 The page loads ``static/page.js``, which imports ``viewer.js``, which imports
-``camera.js``, ``modes.js`` and ``transfer.js``, each from the server. A notebook
+``camera.js``, ``transfer.js`` and ``modes.js`` (which imports ``transfer.js``'s
+colour conversions), each from the server. A notebook
 widget's module comes as text over the comm channel (anywidget's ``_esm``), where
 relative imports resolve nowhere, so :func:`widget_esm` joins the same files into one module: each
 file's own code, its ``import ... from "./x.js";`` lines dropped (the names they
@@ -16,7 +17,7 @@ import re
 
 STATIC = os.path.join(os.path.dirname(__file__), "static")
 #: The widget's modules, each after those it imports.
-WIDGET_MODULES = ("camera.js", "modes.js", "transfer.js", "viewer.js", "widget.js")
+WIDGET_MODULES = ("camera.js", "transfer.js", "modes.js", "viewer.js", "widget.js")
 _LOCAL_IMPORT = re.compile(r'^import \{[^}]*\} from "\./[a-z]+\.js";\n', re.MULTILINE)
 
 

@@ -11,13 +11,10 @@
 //     refuses min >= max by name, and the view goes back to what it accepted).
 //   * Clipping plane: on/off, a point and a normal in world space (it keeps the side
 //     the normal points to), Flip.
+import { fromHex, hex } from "./transfer.js";
+
 export function createModes(root) {
   const $ = (id) => root.querySelector(`#${id}`);
-  const toSrgb = (c) => (c <= 0.0031308 ? 12.92 * c : 1.055 * Math.pow(c, 1 / 2.4) - 0.055);
-  const toLinear = (c) => (c <= 0.04045 ? c / 12.92 : Math.pow((c + 0.055) / 1.055, 2.4));
-  const hex = (rgb) => "#" + rgb.map((c) => Math.round(Math.min(1, Math.max(0, toSrgb(c))) * 255)
-    .toString(16).padStart(2, "0")).join("");
-  const fromHex = (s) => [1, 3, 5].map((i) => toLinear(parseInt(s.slice(i, i + 2), 16) / 255));
   const WINDOWED = ["mip", "minip", "average", "attenuated_mip"];
   const AXES = ["x", "y", "z"];
   const SLIDER = 1000;                 // slider positions across a range

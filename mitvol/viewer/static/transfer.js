@@ -14,14 +14,16 @@
 // point selected, Delete or Backspace removes it and + or Insert adds one beside it.
 //
 // Colours are linear RGB in the state (as the plugin holds them); colour inputs
-// and the colour bar show them sRGB-encoded, so a picked colour is the colour seen.
+// and the colour bar show them sRGB-encoded, so a picked colour is the colour seen
+// (hex and fromHex: the colour inputs' conversions, modes.js's iso colour too).
+const toSrgb = (c) => (c <= 0.0031308 ? 12.92 * c : 1.055 * Math.pow(c, 1 / 2.4) - 0.055);
+const toLinear = (c) => (c <= 0.04045 ? c / 12.92 : Math.pow((c + 0.055) / 1.055, 2.4));
+const clamp01 = (x) => Math.min(1, Math.max(0, x));
+export const hex = (rgb) => "#" + rgb.map((c) => Math.round(clamp01(toSrgb(c)) * 255).toString(16).padStart(2, "0")).join("");
+export const fromHex = (s) => [1, 3, 5].map((i) => toLinear(parseInt(s.slice(i, i + 2), 16) / 255));
+
 export function createTransfer(root) {
   const $ = (id) => root.querySelector(`#${id}`);
-  const toSrgb = (c) => (c <= 0.0031308 ? 12.92 * c : 1.055 * Math.pow(c, 1 / 2.4) - 0.055);
-  const toLinear = (c) => (c <= 0.04045 ? c / 12.92 : Math.pow((c + 0.055) / 1.055, 2.4));
-  const clamp01 = (x) => Math.min(1, Math.max(0, x));
-  const hex = (rgb) => "#" + rgb.map((c) => Math.round(clamp01(toSrgb(c)) * 255).toString(16).padStart(2, "0")).join("");
-  const fromHex = (s) => [1, 3, 5].map((i) => toLinear(parseInt(s.slice(i, i + 2), 16) / 255));
   const css = (rgb) => `rgb(${rgb.map((x) => Math.round(clamp01(toSrgb(x)) * 255)).join(",")})`;
   const lerp = (a, b, w) => a.map((x, i) => x + (b[i] - x) * w);
 
