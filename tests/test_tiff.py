@@ -265,3 +265,28 @@ def test_a_header_claiming_a_trillion_voxels_is_refused_quickly(tmp_path):
     one_line(str(e.value), "huge.tif", "1×1000000×1000000 (z × y × x) uint8 voxels need 1000000000000 bytes",
              "more than this machine's memory")
     assert elapsed < 5.0 and peak < 32 << 20, (elapsed, peak)
+
+
+@pytest.mark.parametrize("shape", [(13, 11, 1), (13, 1, 7), (1, 11, 7), (7, 1, 1), (1, 1, 5), (1, 1, 1)])
+@pytest.mark.parametrize("dtype", [np.uint8, np.float64])         # an ImageJ hyperstack, a plain stack
+def test_one_voxel_thin_volumes_round_trip_and_are_read_from_tifffile(tmp_path, shape, dtype):
+    """A volume one row, one column or one slice thin, written by mitvol (tifffile took a
+    trailing X of 1 for the samples axis and wrote an ImageJ stack as one page) and by
+    tifffile itself (the reader gave a Y of 1 to the page count and lost it): voxel for
+    voxel. A plain stack one column thin is still one page (tifffile's layout), read back
+    right by its shaped description."""
+    data = (np.arange(np.prod(shape)) % 200).astype(dtype).reshape(shape)
+    ours = tmp_path / "ours.tif"
+    io.save(ours, io.VolumeData(data, (0.5, 0.25, 2.0)))
+    theirs = tmp_path / "theirs.tif"
+    tifffile.imwrite(theirs, data, metadata={"axes": "ZYX"})
+    if dtype == np.uint8:                                          # ImageJ: one page per z slice
+        with tifffile.TiffFile(ours) as tif:
+            assert len(tif.pages) == shape[0]
+    for path in (ours, theirs):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")                        # tifffile's file states no z spacing
+            got = io.load(path)
+        assert got.data.shape == shape
+        np.testing.assert_array_equal(got.data, data)
+    np.testing.assert_allclose(io.load(ours).spacing, (0.5, 0.25, 2.0))

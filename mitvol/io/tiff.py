@@ -224,7 +224,9 @@ def _layout(path: str, series, channel, time) -> _Layout:
     # The leading axes that enumerate the pages: those whose product is the page count,
     # the rest making up one page. Only the pages of the choice are then decoded.
     npages, page_size = len(series.pages), int(series.keyframe.size)
-    split = next((k for k in range(len(shape), -1, -1) if math.prod(shape[k:]) == page_size), None)
+    # The first such split: axes of length 1 between the page count and the page (a
+    # one-row or one-column slice) belong to the page, where Y and X are
+    split = next((k for k in range(len(shape) + 1) if math.prod(shape[k:]) == page_size), None)
     if split is None or math.prod(shape[:split]) != npages:
         if math.prod(shape) > npages * page_size:
             raise ValueError(f"{path}: TIFF {described} needs {math.prod(shape) // page_size} pages, "
@@ -427,7 +429,9 @@ def write(path, volume: VolumeData, progress=None) -> None:
     ImageJ/Fiji and this reader get the spacing back. Other types (int8, uint32, int32,
     float64), which ImageJ cannot hold, become a plain multi-page TIFF with the same
     resolution tags and ``sz`` in tifffile's JSON description. TIFF has no origin or
-    axes: they are not written.
+    axes: they are not written. A plain stack one voxel wide (x = 1) is written by
+    tifffile as one page, read back right through tifffile's shaped description (other
+    tools may see one page of z × y).
     """
     tifffile = _tifffile()
     if volume.channels != 1:
@@ -436,8 +440,10 @@ def write(path, volume: VolumeData, progress=None) -> None:
     data = np.ascontiguousarray(volume.data)
     with atomic_write(path) as tmp:
         if volume.dtype_name in IMAGEJ_DTYPES:
-            tifffile.imwrite(tmp, data, imagej=True, resolution=(1.0 / sx, 1.0 / sy),
-                             metadata={"axes": "ZYX", "spacing": sz})
+            # The samples axis said outright (S = 1): tifffile would take a trailing X of
+            # length 1 for it and write the z slices as one page
+            tifffile.imwrite(tmp, data[..., None], imagej=True, resolution=(1.0 / sx, 1.0 / sy),
+                             metadata={"axes": "ZYXS", "spacing": sz})
         else:
             tifffile.imwrite(tmp, data, photometric="minisblack", resolution=(1.0 / sx, 1.0 / sy),
                              resolutionunit="NONE", metadata={"axes": "ZYX", "spacing": sz})
