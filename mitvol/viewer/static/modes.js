@@ -11,7 +11,7 @@
 //     refuses min >= max by name, and the view goes back to what it accepted).
 //   * Clipping plane: on/off, a point and a normal in world space (it keeps the side
 //     the normal points to), Flip.
-import { fromHex, hex } from "./transfer.js";
+import { el, fromHex, hex } from "./transfer.js";
 
 export function createModes(root) {
   const $ = (id) => root.querySelector(`#${id}`);
@@ -22,13 +22,6 @@ export function createModes(root) {
   let info = null, getState = null, onChange = null;
   const mode = () => getState().mode;
   const clip = () => getState().clip;
-
-  function el(tag, attrs = {}, ...children) {
-    const e = document.createElement(tag);
-    for (const [k, v] of Object.entries(attrs)) e.setAttribute(k, v);
-    e.append(...children);
-    return e;
-  }
 
   const number = (id, attrs = {}) => el("input", { id, type: "number", step: "any", ...attrs });
   const slider = (id) => el("input", { id, type: "range", min: 0, max: SLIDER, step: 1 });

@@ -22,6 +22,14 @@ const clamp01 = (x) => Math.min(1, Math.max(0, x));
 export const hex = (rgb) => "#" + rgb.map((c) => Math.round(clamp01(toSrgb(c)) * 255).toString(16).padStart(2, "0")).join("");
 export const fromHex = (s) => [1, 3, 5].map((i) => toLinear(parseInt(s.slice(i, i + 2), 16) / 255));
 
+// An element `tag` with `attrs` and `children` (the editors build their controls with it).
+export function el(tag, attrs = {}, ...children) {
+  const e = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs)) e.setAttribute(k, v);
+  e.append(...children);
+  return e;
+}
+
 export function createTransfer(root) {
   const $ = (id) => root.querySelector(`#${id}`);
   const css = (rgb) => `rgb(${rgb.map((x) => Math.round(clamp01(toSrgb(x)) * 255)).join(",")})`;
@@ -68,13 +76,6 @@ export function createTransfer(root) {
   }
 
   // ---------------------------------------------------------------- the page
-
-  function el(tag, attrs = {}, ...children) {
-    const e = document.createElement(tag);
-    for (const [k, v] of Object.entries(attrs)) e.setAttribute(k, v);
-    e.append(...children);
-    return e;
-  }
 
   function slider(id, label, min, max, step) {
     const range = el("input", { id, type: "range", min, max, step });
