@@ -518,6 +518,22 @@ def test_default_range_is_the_data_range_and_dtype_range_is_available():
     assert params["interior_medium.range_max"][0] == 65535
 
 
+def test_data_range_ignores_nan_and_refuses_a_grid_with_no_number():
+    from mitvol.media.classified import data_range
+
+    def grid(values):
+        return mi.load_dict({"type": "gridvolume", "data": mi.TensorXf(np.asarray(values, np.float32)[..., None])})
+
+    values = np.full((3, 5, 7), np.nan, np.float32)
+    values[1, 2, 3], values[2, 4, 6] = -2.5, 9.0
+    assert data_range(grid(values)) == (-2.5, 9.0)
+    with warnings.catch_warnings(record=True) as record, \
+            pytest.raises(ValueError, match="classified: the volume's data is empty or all NaN"):
+        warnings.simplefilter("always")
+        data_range(grid(np.full((2, 3, 1), np.nan)))
+    assert not [w for w in record if issubclass(w.category, RuntimeWarning)]    # no numpy noise
+
+
 def test_data_edits_move_an_automatic_range():
     shape = mi.load_dict(classified_volume(np.linspace(0, 1, 8).reshape(2, 2, 2), transfer.ThreeColour()))
     params = mi.traverse(shape)

@@ -38,9 +38,14 @@ def data_range(volume, plugin: str = "classified") -> tuple[float, float]:
         # On a view of the voxels: no copy (np.array of a Dr.Jit array copied a 512³
         # grid in seconds; a Dr.Jit reduction of a masked expression allocates it whole)
         values = dr.detach(params["data"]).numpy()
-        if values.size == 0 or np.all(np.isnan(values)):
+        if values.size == 0:
             raise ValueError(f"{plugin}: the volume's data is empty or all NaN")
-        return float(np.nanmin(values)), float(np.nanmax(values))
+        with warnings.catch_warnings():         # all NaN: nanmin warns and gives NaN, refused below
+            warnings.simplefilter("ignore", RuntimeWarning)
+            lo, hi = float(np.nanmin(values)), float(np.nanmax(values))
+        if math.isnan(lo):                      # (np.isnan over the grid would be a byte per voxel)
+            raise ValueError(f"{plugin}: the volume's data is empty or all NaN")
+        return lo, hi
     if hasattr(volume, "min"):
         return float(volume.min()), float(volume.max())
     raise ValueError(f"{plugin}: cannot find the data range of {volume.class_name()}: it has no 'data' "
