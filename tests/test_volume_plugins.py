@@ -9,6 +9,7 @@ of view.
 from __future__ import annotations
 
 import functools
+import warnings
 
 import numpy as np
 import pytest
@@ -282,3 +283,17 @@ def test_datavolume_normalize(tmp_path):
     np.testing.assert_allclose(np.array(mi.traverse(v)["data"]).ravel(), (b.ravel() + 100) / 255.0, rtol=1e-6)
     with pytest.raises(RuntimeError, match="normalize = 'dtype' needs unsigned integer voxels, found int16"):
         mi.load_dict({"type": "datavolume", "filename": str(tmp_path / "s.npy"), "normalize": "dtype"})
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.int8, np.uint16, np.int16, np.uint32, np.int32, np.uint64, np.int64, bool])
+def test_integer_voxels_convert_to_finite_float32_without_a_finiteness_pass(dtype):
+    # Integers take the fast path (no non-finite check): the extremes of every type
+    # must still come out finite and equal to float32(float64(v)), with no warning
+    from mitvol.io.scene_dict import normalized
+    info = np.iinfo(dtype) if dtype is not bool else None
+    values = np.array([0, 1] if info is None else [info.min, info.max, 0, 1], dtype).reshape(1, 1, -1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = normalized(values, "none", "x.npy")
+    assert out.dtype == np.float32 and np.all(np.isfinite(out))
+    np.testing.assert_array_equal(out, values.astype(np.float64).astype(np.float32))

@@ -42,7 +42,9 @@ def normalized(data: np.ndarray, normalize="none", source="<array>") -> np.ndarr
     conversion, so that float64 values beyond float32's range are caught too)."""
     mode = str(normalize).strip().lower()
     if mode == "none":
-        return finite_voxels(data.astype(np.float32), source)
+        converted = data.astype(np.float32)
+        # Integers (up to uint64's 1.8e19) are finite in float32: no pass to check them
+        return converted if data.dtype.kind in "uib" else finite_voxels(converted, source)
     if mode == "dtype":
         if data.dtype.kind != "u":
             raise ValueError(f"{source}: normalize = 'dtype' needs unsigned integer voxels, found "
