@@ -131,6 +131,40 @@ def test_empty_bricks_are_left_out(client, volume):
         renderer.close()
 
 
+def test_non_finite_voxels_are_filled_as_the_whole_volume_fills_them(client, tmp_path):
+    """A float32 volume with NaN, +inf and -inf voxels and one brick NaN over its whole
+    region: the fill is the volume's (its smallest and largest finite values, found from
+    the workers' counts of their bricks), the same as the single process's, for 8 bricks,
+    outside and inside; the client warns once with the volume's counts."""
+    z, y, x = np.meshgrid(*[np.linspace(-1, 1, 29)] * 3, indexing="ij")
+    data = (220.0 * np.clip(1.1 - np.sqrt(x ** 2 + 1.3 * y ** 2 + z ** 2), 0, 1)).astype(np.float32)
+    data[14:29, 14:29, 0:16] = np.nan                       # brick (1, 1, 0) of 15³ with its halo
+    data[3:6, 20:22, 25:27] = np.nan
+    data[20, 4, 22] = np.inf
+    data[5, 5, 5] = -np.inf
+    data[28, 0, 28] = -7.0                                  # the volume's smallest finite value
+    npy = str(tmp_path / "nan.npy")
+    np.save(npy, data)
+    tf = {"type": "piecewise", "colour": "0 1 1 1, 1 1 0.1 0.1", "opacity": "0 6, 0.1 0, 1 6"}
+    renderer = SortLastRenderer(client, VolumeSource(npy), BOX, 15)
+    try:
+        for i, kw in enumerate((dict(), dict(origin=(0.05, -0.1, 0.02), target=(1.0, 1.0, 0.3), fov=80))):
+            f = frame(transfer_function=tf, value_range=(-7, 230), **kw)
+            with pytest.warns(UserWarning, match="not finite") as whole:
+                want = single_process(f, data)
+            if i == 0:
+                with pytest.warns(UserWarning, match=r"^sort-last: .*nan\.npy: ") as parts:
+                    got = renderer.render(f)
+                counts = [str(w.message).split(": ", 2)[2].split(":")[0] for w in (parts[0], whole[0])]
+                assert counts[0] == counts[1], counts
+            else:
+                got = renderer.render(f)
+            assert np.all(np.isfinite(want)) and np.abs(want - np.array(f.background)).max() > 0.1
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
+    finally:
+        renderer.close()
+
+
 def test_a_killed_worker_s_bricks_are_read_again(client, volume):
     data, npy, _ = volume
     client.wait_for_workers(2, timeout=60)

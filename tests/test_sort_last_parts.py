@@ -91,20 +91,21 @@ def test_a_part_marches_only_the_steps_around_it():
         assert n_part.sum() < 0.75 * n_whole.sum()       # a part of an eighth of the box
 
 
-def _sort_last_in_process(data, brick, frame, to_world):
+def _sort_last_in_process(data, brick, frame, to_world, source="<array>"):
     """mitvol.dask.sortlast's bricks (core and clamped halo) rendered and composited in
-    this process, without Dask: the image SortLastRenderer assembles."""
+    this process, without Dask, as SortLastRenderer assembles them: the volume's fill
+    from the bricks' summaries."""
     from mitvol.dask import sortlast as S
     layout = S.Layout(data.shape, brick)
     step = S.default_step(to_world, data.shape)
+    bricks = {}
+    for index in layout.indices():
+        lo, hi = layout.region(index)
+        bricks[index] = S.Brick.of(layout, index, data[tuple(slice(a, b) for a, b in zip(lo, hi))])
+    fill = S.volume_fill([b.summary() for b in bricks.values()], f"sort-last: {source}")
     acc = None
     for rank, index in enumerate(S.visibility_order(frame, to_world, layout)):
-        lo, hi = layout.region(index)
-        core_lo, core_hi = layout.core(index)
-        voxels = data[tuple(slice(a, b) for a, b in zip(lo, hi))]
-        b = S.Brick(index, lo, hi, core_lo, core_hi, data.shape, voxels,
-                    float(np.nanmin(voxels)), float(np.nanmax(voxels)))
-        acc = S.over(acc, S.render_brick(b, frame, to_world, step, rank))
+        acc = S.over(acc, S.render_brick(bricks[index], frame, to_world, step, rank, fill))
     return S.finish(acc, frame)
 
 
@@ -122,3 +123,52 @@ def test_sort_last_bricks_of_a_prime_sized_volume(origin, target):
     want = np.array(mi.render(mi.load_dict(single_process_scene(frame, data, box))))
     assert np.abs(want - 0.05).max() > 0.1                         # the volume is seen
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
+
+
+def _warned_counts(record):
+    """The counts of the one non-finite warning recorded (``"9 of 432 voxels ... (…)"``)."""
+    import re
+    found = [re.search(r"\d+ of \d+ voxels are not finite \([^)]*\)", str(w.message)) for w in record]
+    found = [m.group(0) for m in found if m]
+    assert len(found) == 1, [str(w.message) for w in record]
+    return found[0]
+
+
+@pytest.mark.parametrize("origin, target", [((2.5, -1.8, 1.1), (0.0, 0.0, 0.0)),       # outside
+                                            ((0.15, 0.05, 0.0), (1.0, 0.3, 0.2))])     # inside the volume
+def test_sort_last_bricks_with_non_finite_voxels(origin, target):
+    """Float data with NaN, +inf and −inf voxels, one brick NaN over its whole region
+    (core and halo): the whole volume reads NaN and −inf as its smallest finite value
+    (−5 here, in a corner of another brick) and +inf as its largest; the bricks get the
+    same fill from the volume's counts (a brick's own smallest value would be another:
+    measured up to 0.046 apart when each brick filled its own), warn once with the
+    volume's counts, and equal the whole."""
+    from mitvol.dask.sortlast import Frame, single_process_scene
+    box = np.diag([0.8, 0.6, 0.7, 1.0])
+    data = np.clip(80 * blob((17, 13, 23), empty_rim=False), 0, 255)
+    data[3:5, 2:4, 20:23] = np.nan
+    data[7:17, 3:9, 0:12] = np.nan            # brick (1, 1, 0) of 8×4×11 and its halo: all NaN
+    data[12, 10, 15] = np.inf
+    data[2, 11, 5] = -np.inf
+    data[0, 0, 0] = -5.0
+    tf = {"type": "piecewise", "colour": "0 1 1 1, 1 1 0.1 0.1", "opacity": "0 8, 0.1 0, 1 6"}
+    frame = Frame(origin=origin, target=target, up=(0, 0, 1), fov=50, width=12, height=12,
+                  transfer_function=tf, value_range=(-5, 255), scale=2.0)
+    with pytest.warns(UserWarning, match="not finite") as whole_warnings:
+        want = np.array(mi.render(mi.load_dict(single_process_scene(frame, data, box))))
+    with pytest.warns(UserWarning, match="not finite") as part_warnings:
+        got = _sort_last_in_process(data, (8, 4, 11), frame, box)
+    assert _warned_counts(part_warnings) == _warned_counts(whole_warnings)
+    assert np.all(np.isfinite(want)) and want.max() > 0.1
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
+
+
+def test_sort_last_refuses_a_volume_with_no_finite_voxel():
+    from mitvol.dask.sortlast import Frame
+    data = np.full((5, 3, 7), np.nan, np.float32)
+    data[0, 0, :3] = np.inf
+    frame = Frame(origin=(3, 0, 0), target=(0, 0, 0), up=(0, 0, 1), fov=40, width=4, height=4,
+                  transfer_function=TF, value_range=(0, 1))
+    with pytest.raises(ValueError, match=r"^sort-last: v\.npy: all 105 voxels are NaN or infinite: "
+                                         r"expected at least one finite value$"):
+        _sort_last_in_process(data, (2, 2, 2), frame, np.eye(4), source="v.npy")

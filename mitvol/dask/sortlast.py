@@ -49,10 +49,13 @@ to ``PART_SHARE`` of its ``memory_limit`` (a brick beyond that is converted agai
 next rendered), writing a new transfer function's values into them in place. Partial
 images are composited by a **reduction tree** of ``over`` tasks on the workers, pairs of
 neighbours in the visibility order, ``ceil(log2 n)`` levels; only the last (one image)
-reaches the client. A brick the transfer function makes empty over its whole value range (known
-from its voxels when it was loaded) is not marched: its task returns None, which the
-tree passes through (no bytes move for it). A lost worker's
-bricks are read again elsewhere from the store (Dask's lineage).
+reaches the client. Each worker summarises the bricks it read (a few numbers each: the
+non-finite policy's counts, :class:`mitvol.io.finite.FiniteCounts`); from these the
+client finds, once per volume, the volume's fill of NaN/±inf voxels (the single
+process's: its smallest and largest finite values), which every brick's grid takes. A
+brick the transfer function makes empty over its whole value range (known from its
+voxels when it was loaded) is not marched: its task returns None, which the tree
+passes through (no bytes move for it). A lost worker's bricks are read again elsewhere from the store (Dask's lineage).
 
 Why not ``crop_min``/``crop_max``: a crop box cuts the volume's *segment* and the march
 restarts its lattice at the cut entry, so a brick rendered through it would sample at
@@ -69,6 +72,8 @@ import time
 
 import mitsuba as mi
 import numpy as np
+
+from ..io.finite import FiniteCounts, counts_fill, filled, finite_counts
 
 #: Voxels of halo around each brick: the trilinear footprint.
 HALO = 1
@@ -193,8 +198,11 @@ def single_process_scene(frame: Frame, data: np.ndarray, to_world) -> dict:
 @dataclasses.dataclass
 class Brick:
     """One brick's voxels as a worker holds them: ``data`` ``(z, y, x)`` of its region
-    (core and halo) in the store's type, ``lo``/``hi`` of that region and of its core,
-    the raw value range over the region (its trilinear footprint)."""
+    (core and halo) in the store's type (non-finite voxels as they are stored), ``lo``/
+    ``hi`` of that region and of its core, and what the non-finite policy needs of its
+    voxels read as float32 (:class:`mitvol.io.finite.FiniteCounts`): ``core`` for the
+    volume's fill (the cores partition the volume), ``region`` for the brick's value
+    range once filled (its trilinear footprint)."""
 
     index: tuple
     region_lo: tuple
@@ -203,8 +211,46 @@ class Brick:
     core_hi: tuple
     shape: tuple                 # the whole volume's (Z, Y, X)
     data: np.ndarray
-    vmin: float
-    vmax: float
+    core: FiniteCounts
+    region: FiniteCounts
+
+    @classmethod
+    def of(cls, layout: "Layout", index, data: np.ndarray) -> "Brick":
+        """Brick ``index`` of ``layout`` holding ``data``, its region's voxels."""
+        lo, hi = layout.region(index)
+        core_lo, core_hi = layout.core(index)
+        inner = data[tuple(slice(a - r, b - r) for a, b, r in zip(core_lo, core_hi, lo))]
+        # As float32, the grid's type: what the single process's fill sees
+        return cls(tuple(index), lo, hi, core_lo, core_hi, tuple(layout.shape), data,
+                   finite_counts(inner, np.float32), finite_counts(data, np.float32))
+
+    def summary(self) -> tuple:
+        """``(index, core, region)``: what the client needs of the brick (no voxel)."""
+        return self.index, self.core, self.region
+
+
+def volume_fill(bricks, source: str) -> tuple[float, float] | None:
+    """The fill of the whole volume's non-finite voxels (:mod:`mitvol.io.finite`: NaN and
+    −inf as its smallest finite value, +inf as its largest) from its bricks'
+    ``(index, core, region)`` summaries: the single process's fill, found without the
+    voxels meeting anywhere. Warns with the volume's counts; refuses a volume with no
+    finite voxel."""
+    total = None
+    for _, core, _ in bricks:
+        total = core if total is None else total | core
+    return counts_fill(total, source, stacklevel=3)
+
+
+def brick_range(region: FiniteCounts, fill) -> tuple[float, float]:
+    """The value range of a brick's region (its ``region`` counts) once its non-finite
+    voxels hold the volume's ``fill``: the values it then holds are its finite ones and
+    the fills of the kinds it had."""
+    values = [] if region.low is None else [region.low, region.high]
+    if region.nan + region.neg:
+        values.append(fill[0])
+    if region.pos:
+        values.append(fill[1])
+    return min(values), max(values)
 
 
 @dataclasses.dataclass
@@ -247,7 +293,8 @@ _PARTS: dict = {}                    # brick key -> _Part (most recently used la
 _KERNELS: set = set()                # hashes of the JIT kernels this worker's bricks launched
 _DROPPED = [0]                       # bytes of grids dropped since the last collection
 _FRAMES: dict = {}                   # frame geometry key -> the frame's scene (sensor, rays)
-LOADS = {"bricks": 0, "bytes": 0}    # what this worker read from the store (diagnostics)
+LOADS = {"bricks": 0, "bytes": 0, "grids": 0}   # what this worker read from the store, and
+                                                 # bricks it converted to float32 grids
 
 
 def load_brick(source: VolumeSource, layout: Layout, index) -> Brick:
@@ -259,10 +306,12 @@ def load_brick(source: VolumeSource, layout: Layout, index) -> Brick:
     data = read(tuple(slice(a, b) for a, b in zip(lo, hi)))
     LOADS["bricks"] += 1
     LOADS["bytes"] += int(data.nbytes)
-    core_lo, core_hi = layout.core(index)
-    # the range in the data's own type: a float's min and max are exact in it (no float64 copy)
-    return Brick(tuple(index), lo, hi, core_lo, core_hi, tuple(layout.shape), data,
-                 float(np.nanmin(data)), float(np.nanmax(data)))
+    return Brick.of(layout, index, data)
+
+
+def brick_summary(brick: Brick) -> tuple:
+    """:meth:`Brick.summary` (a Dask task: only these few numbers reach the client)."""
+    return brick.summary()
 
 
 def _frame_scene(frame: Frame):
@@ -313,9 +362,11 @@ class _Part:
     whole volume's step lattice), filled by a grid of the brick's voxels and halo over its
     region (the rest of the box is never sampled: it is not owned), with ``own_min`` /
     ``own_max`` the brick's core in the box's ``[0, 1]³``. The voxels are converted to the
-    grid's float32 here, from the brick's compact store type."""
+    grid's float32 here, from the brick's compact store type, their non-finite ones
+    replaced by the whole volume's ``fill`` (the medium would fill them with the brick's
+    own smallest and largest finite values)."""
 
-    def __init__(self, brick: Brick, frame: Frame, to_world, step: float):
+    def __init__(self, brick: Brick, frame: Frame, to_world, step: float, fill=None):
         import mitsuba as mi
 
         from ..io.scene_dict import classified_volume
@@ -325,7 +376,10 @@ class _Part:
         hi = -1.0 + 2.0 * np.array(brick.region_hi[::-1], np.float64) / n
         local = np.diag(list((hi - lo) / 2.0) + [1.0])
         local[:3, 3] = (hi + lo) / 2.0
-        volume = classified_volume(brick.data, frame.transfer_function, to_world=whole @ local,
+        data = brick.data
+        if brick.region.bad:
+            data = filled(np.asarray(data, np.float32), fill)
+        volume = classified_volume(data, frame.transfer_function, to_world=whole @ local,
                                    value_range=frame.value_range, scale=frame.scale)
         volume["to_world"] = mi.ScalarTransform4f(whole)
         # the same float32 values on every worker: a face two bricks share is one value
@@ -380,7 +434,7 @@ class _Part:
         return L, 1.0 - aovs[0]
 
 
-def _part(brick: Brick, frame: Frame, to_world, step: float) -> _Part:
+def _part(brick: Brick, frame: Frame, to_world, step: float, fill=None) -> _Part:
     """The worker's :class:`_Part` of ``brick``, built or kept (most recently used last;
     the least recently used are dropped beyond :func:`part_budget`)."""
     key = (brick.index, brick.region_lo, brick.region_hi, np.asarray(to_world, np.float64).tobytes(),
@@ -402,7 +456,8 @@ def _part(brick: Brick, frame: Frame, to_world, step: float) -> _Part:
             # budget's worth (a collection costs ~0.1 s in a busy worker).
             gc.collect()
             _DROPPED[0] = 0
-        part = _Part(brick, frame, to_world, step)
+        part = _Part(brick, frame, to_world, step, fill)
+        LOADS["grids"] += 1
     _PARTS[key] = part
     return part
 
@@ -420,16 +475,31 @@ def brick_is_empty(brick: Brick, frame: Frame) -> bool:
     return float(tf.max_extinction(u0, u1)) == 0.0
 
 
-def render_brick(brick: Brick, frame: Frame, to_world, step: float, rank: int) -> Partial | None:
+def brick_is_empty(brick: Brick, frame: Frame, fill=None) -> bool:
+    """Whether the transfer function gives zero extinction over the brick's whole value
+    range once filled (its trilinear footprint): it adds nothing to any ray."""
+    import mitsuba as mi
+    if frame.scale == 0.0:
+        return True
+    lo, hi = frame.value_range
+    vmin, vmax = brick_range(brick.region, fill)
+    u0 = min(max((vmin - lo) / (hi - lo), 0.0), 1.0)
+    u1 = min(max((vmax - lo) / (hi - lo), 0.0), 1.0)
+    tf = mi.load_dict(frame.transfer_function)
+    return float(tf.max_extinction(u0, u1)) == 0.0
+
+
+def render_brick(brick: Brick, frame: Frame, to_world, step: float, rank: int, fill=None) -> Partial | None:
     """The partial image of ``brick`` for ``frame`` (a Dask task), None when the transfer
-    function makes the brick empty. ``rank`` is its place in the visibility order."""
+    function makes the brick empty. ``rank`` is its place in the visibility order,
+    ``fill`` the volume's :func:`volume_fill`."""
     import drjit as dr
     _ensure_variant()
     with _LOCK:
         t0 = time.perf_counter()
-        if brick_is_empty(brick, frame):
+        if brick_is_empty(brick, frame, fill):
             return None
-        part = _part(brick, frame, to_world, step)
+        part = _part(brick, frame, to_world, step, fill)
         # The march's kernels only: converting a brick's voxels to its grid runs small
         # kernels of its own, whose hashes follow the numpy buffers' alignment
         dr.kernel_history()                                    # clear what came before
@@ -581,6 +651,19 @@ class SortLastRenderer:
                                                workers=[workers[k % len(workers)]], allow_other_workers=True,
                                                key=f"mitvol-brick-{'-'.join(map(str, index))}-{id(self):x}")
         self.last = None
+        self.fill = None             # the volume's non-finite fill, once the bricks are read
+        self._summarised = False
+
+    def _summarise(self):
+        """The volume's fill and every brick's value range, from the bricks' summaries
+        (a few numbers each, computed by the workers that read them; no voxel moves): a
+        reduction over the bricks, once per volume."""
+        if self._summarised:
+            return
+        summaries = self.client.gather([self.client.submit(brick_summary, self.bricks[i], pure=False)
+                                        for i in self.layout.indices()])
+        self.fill = volume_fill(summaries, f"sort-last: {self.source.path}")
+        self._summarised = True
 
     def render(self, frame: Frame) -> np.ndarray:
         """The image of ``frame``, ``(H, W, 3)`` float32 (see the module's docstring)."""
@@ -589,6 +672,7 @@ class SortLastRenderer:
                              "with min < max, the same for every brick")
         t0 = time.perf_counter()
         step = frame.step_size if frame.step_size is not None else default_step(self.to_world, self.layout.shape)
+        self._summarise()
         order = visibility_order(frame, self.to_world, self.layout)
         where = self.client.who_has([self.bricks[i] for i in order])
         partials = []
@@ -596,7 +680,7 @@ class SortLastRenderer:
             held = list(where.get(self.bricks[index].key, ()))
             place = dict(workers=held, allow_other_workers=True) if held else {}
             partials.append(self.client.submit(render_brick, self.bricks[index], frame, self.to_world,
-                                               step, rank, pure=False, **place))
+                                               step, rank, self.fill, pure=False, **place))
         root, levels = reduction_tree(self.client, partials)
         image_future = self.client.submit(finish, root, frame, pure=False)
         sizes = self.client.gather([self.client.submit(_describe, p, pure=False) for p in partials])

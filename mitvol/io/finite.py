@@ -29,9 +29,79 @@ same field from then on).
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 
 import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class FiniteCounts:
+    """What the policy needs to know of some voxels: how many there are (``size``), how
+    many are NaN, +inf and −inf, and their smallest and largest finite values (None when
+    none is finite). The counts of disjoint parts merge (``a | b``) into the counts of
+    their union, so a volume's fill can be found from its pieces' counts (the bricks of
+    sort-last rendering) without the pieces meeting in one process."""
+
+    size: int
+    nan: int = 0
+    pos: int = 0
+    neg: int = 0
+    low: float | None = None
+    high: float | None = None
+
+    @property
+    def bad(self) -> int:
+        return self.nan + self.pos + self.neg
+
+    def __or__(self, other: "FiniteCounts") -> "FiniteCounts":
+        lows = [v for v in (self.low, other.low) if v is not None]
+        highs = [v for v in (self.high, other.high) if v is not None]
+        return FiniteCounts(self.size + other.size, self.nan + other.nan, self.pos + other.pos,
+                            self.neg + other.neg, min(lows) if lows else None, max(highs) if highs else None)
+
+
+def finite_counts(values: np.ndarray, dtype=None) -> FiniteCounts:
+    """The :class:`FiniteCounts` of ``values`` (any real type; read as ``dtype`` first
+    when given, slab by slab: float64 beyond float32's range counts as ±inf in a float32
+    grid). Integer data is all finite."""
+    values = np.asarray(values)
+    counts = FiniteCounts(int(values.size))
+    for slab in _slabs(values):
+        slab = slab.astype(dtype, copy=False) if dtype is not None else slab
+        if slab.size == 0:
+            continue
+        if slab.dtype.kind != "f":
+            counts = counts | FiniteCounts(0, low=float(slab.min()), high=float(slab.max()))
+            continue
+        finite = np.isfinite(slab)
+        n_finite = int(np.count_nonzero(finite))
+        n_nan = int(np.count_nonzero(np.isnan(slab)))
+        n_pos = int(np.count_nonzero(slab == np.inf))
+        part = FiniteCounts(0, n_nan, n_pos, slab.size - n_finite - n_nan - n_pos)
+        if n_finite == slab.size:
+            part = dataclasses.replace(part, low=float(slab.min()), high=float(slab.max()))
+        elif n_finite:
+            kept = slab[finite]
+            part = dataclasses.replace(part, low=float(kept.min()), high=float(kept.max()))
+        counts = counts | part
+    return counts
+
+
+def counts_fill(counts: FiniteCounts, source: str, stacklevel: int = 2) -> tuple[float, float] | None:
+    """``(low, high)``: the finite range that replaces NaN/−inf and +inf voxels of the
+    voxels ``counts`` describes, or None when every voxel is finite. Warns with the
+    counts; refuses voxels none of which is finite."""
+    if counts.bad == 0:
+        return None
+    if counts.bad == counts.size:
+        raise ValueError(f"{source}: all {counts.size} voxels are NaN or infinite: expected "
+                         "at least one finite value")
+    warnings.warn(f"{source}: {counts.bad} of {counts.size} voxels are not finite ({counts.nan} NaN, "
+                  f"{counts.pos} +inf, {counts.neg} -inf): NaN and -inf are read as the "
+                  f"smallest finite value {counts.low:.7g}, +inf as the largest {counts.high:.7g}",
+                  stacklevel=stacklevel + 1)
+    return counts.low, counts.high
 
 
 def nonfinite_fill(values: np.ndarray, source: str) -> tuple[float, float] | None:
@@ -41,21 +111,7 @@ def nonfinite_fill(values: np.ndarray, source: str) -> tuple[float, float] | Non
     if values.dtype.kind != "f":
         return None                             # integer data is always finite
     # Slab by slab: a mask of the whole volume would cost a byte per voxel
-    n_bad = sum(int(np.count_nonzero(~np.isfinite(slab))) for slab in _slabs(values))
-    if n_bad == 0:
-        return None
-    if n_bad == values.size:
-        raise ValueError(f"{source}: all {values.size} voxels are NaN or infinite: expected "
-                         "at least one finite value")
-    finite = values[np.isfinite(values)]
-    low, high = float(finite.min()), float(finite.max())
-    n_nan = int(np.count_nonzero(np.isnan(values)))
-    n_pos = int(np.count_nonzero(values == np.inf))
-    warnings.warn(f"{source}: {n_bad} of {values.size} voxels are not finite ({n_nan} NaN, "
-                  f"{n_pos} +inf, {n_bad - n_nan - n_pos} -inf): NaN and -inf are read as the "
-                  f"smallest finite value {low:.7g}, +inf as the largest {high:.7g}",
-                  stacklevel=3)
-    return low, high
+    return counts_fill(finite_counts(values), source, stacklevel=3)
 
 
 def _slabs(values: np.ndarray, voxels: int = 1 << 22):
@@ -70,8 +126,12 @@ def finite_voxels(values: np.ndarray, source: str) -> np.ndarray:
     """``values`` with non-finite voxels replaced by the policy above (the array
     itself when every voxel is finite: no copy for clean data)."""
     fill = nonfinite_fill(values, source)
-    if fill is None:
-        return values
+    return values if fill is None else filled(values, fill)
+
+
+def filled(values: np.ndarray, fill: tuple[float, float]) -> np.ndarray:
+    """``values`` with NaN and −inf replaced by ``fill``'s low, +inf by its high (a
+    copy; the fill found for a whole volume, applied to any part of it)."""
     low, high = fill
     out = np.where(values == np.inf, high, values)
     out[~np.isfinite(out)] = low                # NaN and -inf
