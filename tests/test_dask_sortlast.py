@@ -8,6 +8,7 @@ import signal
 import threading
 import time
 
+import distributed
 import mitsuba as mi
 import numpy as np
 import pytest
@@ -72,7 +73,8 @@ def test_sort_last_equals_the_single_process_image(client, volume, bricks):
             np.testing.assert_allclose(got, want, rtol=0, atol=1e-5, err_msg=name)
             stats = renderer.last
             assert stats.bricks + stats.empty == bricks
-            assert stats.levels == int(np.ceil(np.log2(bricks))), stats        # a tree, not a chain
+            # a tree, not a chain, over the bricks marched
+            assert stats.levels == int(np.ceil(np.log2(max(stats.bricks, 1)))), stats
     finally:
         renderer.close()
 
@@ -127,6 +129,46 @@ def test_empty_bricks_are_left_out(client, volume):
         f = frame(transfer_function=dict(TF, opacity="0 0, 0.75 0, 0.85 3, 1 6"), scale=4.0)
         np.testing.assert_allclose(renderer.render(f), single_process(f, data), atol=1e-5)
         assert renderer.last.empty > 0 and renderer.last.bricks > 0, renderer.last
+    finally:
+        renderer.close()
+
+
+def test_bricks_the_transfer_function_empties_get_no_task(client, volume):
+    """The transfer function's emptiness is decided on the client, once per frame, from
+    the value ranges the workers found when they read the bricks: an empty brick gets no
+    task, is neither read again nor converted to a grid nor marched. Which bricks are empty is
+    known here from the voxels themselves: a brick whose region (core and halo) stays
+    below the opacity ramp's foot."""
+    data, npy, _ = volume
+    layout = Layout(data.shape, (8, 8, 11))
+    foot = 0.75                                          # no opacity at or below u = 0.75
+    sparse = dict(TF, opacity=f"0 0, {foot} 0, 0.85 3, 1 6")
+    empty_here = set()
+    for index in layout.indices():
+        lo, hi = layout.region(index)
+        if data[tuple(slice(a, b) for a, b in zip(lo, hi))].max() / 255.0 <= foot:
+            empty_here.add(index)
+    assert 0 < len(empty_here) < len(layout.indices())   # the test tests
+    totals = lambda: {k: sum(s[k] for s in client.run(worker_loads).values()) for k in ("bricks", "grids")}
+    before = totals()
+    renderer = SortLastRenderer(client, VolumeSource(npy), BOX, layout.brick)
+    try:
+        f1 = frame(transfer_function=sparse, scale=4.0)
+        with distributed.get_task_stream(client) as stream:
+            image = renderer.render(f1)
+        np.testing.assert_allclose(image, single_process(f1, data), atol=1e-5)
+        assert renderer.last.empty == len(empty_here), renderer.last
+        marched = [t for t in stream.data if str(t["key"]).startswith("render_brick")]
+        assert len(marched) == len(layout.indices()) - len(empty_here)          # no task for an empty one
+        after_sparse = totals()
+        assert after_sparse["bricks"] - before["bricks"] == len(layout.indices())       # each read once
+        assert after_sparse["grids"] - before["grids"] == len(layout.indices()) - len(empty_here)
+        f2 = frame(origin=(-2.0, 2.5, -1.8))                  # every brick seen: the rest converted now
+        np.testing.assert_allclose(renderer.render(f2), single_process(f2, data), atol=1e-5)
+        after_dense = totals()
+        assert after_dense["bricks"] == after_sparse["bricks"]                          # nothing read again
+        assert after_dense["grids"] - after_sparse["grids"] == len(empty_here)
+        assert renderer.last.empty == 0
     finally:
         renderer.close()
 

@@ -94,7 +94,7 @@ def test_a_part_marches_only_the_steps_around_it():
 def _sort_last_in_process(data, brick, frame, to_world, source="<array>"):
     """mitvol.dask.sortlast's bricks (core and clamped halo) rendered and composited in
     this process, without Dask, as SortLastRenderer assembles them: the volume's fill
-    from the bricks' summaries."""
+    from the bricks' summaries, the bricks the transfer function empties left out."""
     from mitvol.dask import sortlast as S
     layout = S.Layout(data.shape, brick)
     step = S.default_step(to_world, data.shape)
@@ -103,9 +103,12 @@ def _sort_last_in_process(data, brick, frame, to_world, source="<array>"):
         lo, hi = layout.region(index)
         bricks[index] = S.Brick.of(layout, index, data[tuple(slice(a, b) for a, b in zip(lo, hi))])
     fill = S.volume_fill([b.summary() for b in bricks.values()], f"sort-last: {source}")
+    order = S.visibility_order(frame, to_world, layout)
+    empty = S.empty_bricks([S.brick_range(bricks[i].region, fill) for i in order], frame)
     acc = None
-    for rank, index in enumerate(S.visibility_order(frame, to_world, layout)):
-        acc = S.over(acc, S.render_brick(bricks[index], frame, to_world, step, rank, fill))
+    for rank, index in enumerate(order):
+        if not empty[rank]:
+            acc = S.over(acc, S.render_brick(bricks[index], frame, to_world, step, rank, fill))
     return S.finish(acc, frame)
 
 

@@ -52,10 +52,10 @@ neighbours in the visibility order, ``ceil(log2 n)`` levels; only the last (one 
 reaches the client. Each worker summarises the bricks it read (a few numbers each: the
 non-finite policy's counts, :class:`mitvol.io.finite.FiniteCounts`); from these the
 client finds, once per volume, the volume's fill of NaN/±inf voxels (the single
-process's: its smallest and largest finite values), which every brick's grid takes. A
-brick the transfer function makes empty over its whole value range (known from its
-voxels when it was loaded) is not marched: its task returns None, which the tree
-passes through (no bytes move for it). A lost worker's bricks are read again elsewhere from the store (Dask's lineage).
+process's: its smallest and largest finite values) and each brick's value range. Once
+per frame it evaluates the transfer function over all the ranges at once; a brick it
+makes empty gets no task (it is neither converted nor marched, and nothing moves for
+it). A lost worker's bricks are read again elsewhere from the store (Dask's lineage).
 
 Why not ``crop_min``/``crop_max``: a crop box cuts the volume's *segment* and the march
 restarts its lattice at the cut entry, so a brick rendered through it would sample at
@@ -251,6 +251,21 @@ def brick_range(region: FiniteCounts, fill) -> tuple[float, float]:
     if region.pos:
         values.append(fill[1])
     return min(values), max(values)
+
+
+def empty_bricks(ranges: np.ndarray, frame: Frame) -> np.ndarray:
+    """Which bricks, of value ranges ``ranges`` ``(n, 2)``, the transfer function of
+    ``frame`` gives zero extinction over their whole range (the trilinear footprint of
+    brick and halo): they add nothing to any ray. The transfer function is loaded once
+    and bounds every brick at once."""
+    import mitsuba as mi
+    ranges = np.asarray(ranges, np.float64).reshape(-1, 2)
+    if frame.scale == 0.0:
+        return np.ones(len(ranges), bool)
+    lo, hi = frame.value_range
+    u = np.clip((ranges - lo) / (hi - lo), 0.0, 1.0)
+    tf = mi.load_dict(frame.transfer_function)
+    return np.atleast_1d(np.asarray(tf.max_extinction(u[:, 0], u[:, 1]), np.float64)) == 0.0
 
 
 @dataclasses.dataclass
@@ -475,30 +490,14 @@ def brick_is_empty(brick: Brick, frame: Frame) -> bool:
     return float(tf.max_extinction(u0, u1)) == 0.0
 
 
-def brick_is_empty(brick: Brick, frame: Frame, fill=None) -> bool:
-    """Whether the transfer function gives zero extinction over the brick's whole value
-    range once filled (its trilinear footprint): it adds nothing to any ray."""
-    import mitsuba as mi
-    if frame.scale == 0.0:
-        return True
-    lo, hi = frame.value_range
-    vmin, vmax = brick_range(brick.region, fill)
-    u0 = min(max((vmin - lo) / (hi - lo), 0.0), 1.0)
-    u1 = min(max((vmax - lo) / (hi - lo), 0.0), 1.0)
-    tf = mi.load_dict(frame.transfer_function)
-    return float(tf.max_extinction(u0, u1)) == 0.0
-
-
-def render_brick(brick: Brick, frame: Frame, to_world, step: float, rank: int, fill=None) -> Partial | None:
-    """The partial image of ``brick`` for ``frame`` (a Dask task), None when the transfer
-    function makes the brick empty. ``rank`` is its place in the visibility order,
-    ``fill`` the volume's :func:`volume_fill`."""
+def render_brick(brick: Brick, frame: Frame, to_world, step: float, rank: int, fill=None) -> Partial:
+    """The partial image of ``brick`` for ``frame`` (a Dask task; the client submits none
+    for a brick the transfer function makes empty: :func:`empty_bricks`). ``rank`` is its
+    place in the visibility order, ``fill`` the volume's :func:`volume_fill`."""
     import drjit as dr
     _ensure_variant()
     with _LOCK:
         t0 = time.perf_counter()
-        if brick_is_empty(brick, frame, fill):
-            return None
         part = _part(brick, frame, to_world, step, fill)
         # The march's kernels only: converting a brick's voxels to its grid runs small
         # kernels of its own, whose hashes follow the numpy buffers' alignment
@@ -652,18 +651,18 @@ class SortLastRenderer:
                                                key=f"mitvol-brick-{'-'.join(map(str, index))}-{id(self):x}")
         self.last = None
         self.fill = None             # the volume's non-finite fill, once the bricks are read
-        self._summarised = False
+        self.ranges = None           # brick index -> its value range, filled (from its first read)
 
     def _summarise(self):
         """The volume's fill and every brick's value range, from the bricks' summaries
         (a few numbers each, computed by the workers that read them; no voxel moves): a
         reduction over the bricks, once per volume."""
-        if self._summarised:
+        if self.ranges is not None:
             return
         summaries = self.client.gather([self.client.submit(brick_summary, self.bricks[i], pure=False)
                                         for i in self.layout.indices()])
         self.fill = volume_fill(summaries, f"sort-last: {self.source.path}")
-        self._summarised = True
+        self.ranges = {index: brick_range(region, self.fill) for index, _, region in summaries}
 
     def render(self, frame: Frame) -> np.ndarray:
         """The image of ``frame``, ``(H, W, 3)`` float32 (see the module's docstring)."""
@@ -674,22 +673,25 @@ class SortLastRenderer:
         step = frame.step_size if frame.step_size is not None else default_step(self.to_world, self.layout.shape)
         self._summarise()
         order = visibility_order(frame, self.to_world, self.layout)
+        # Once per frame, on the client: no task, no conversion for an empty brick
+        empty = empty_bricks([self.ranges[i] for i in order], frame)
         where = self.client.who_has([self.bricks[i] for i in order])
         partials = []
         for rank, index in enumerate(order):
+            if empty[rank]:
+                continue
             held = list(where.get(self.bricks[index].key, ()))
             place = dict(workers=held, allow_other_workers=True) if held else {}
             partials.append(self.client.submit(render_brick, self.bricks[index], frame, self.to_world,
                                                step, rank, self.fill, pure=False, **place))
-        root, levels = reduction_tree(self.client, partials)
+        root, levels = reduction_tree(self.client, partials) if partials else (None, 0)
         image_future = self.client.submit(finish, root, frame, pure=False)
         sizes = self.client.gather([self.client.submit(_describe, p, pure=False) for p in partials])
-        top = self.client.submit(_describe, root, pure=False).result()
+        top = _describe(None) if root is None else self.client.submit(_describe, root, pure=False).result()
         image = image_future.result()
         self.last = FrameStats(time.perf_counter() - t0, top[1], top[3], sum(s[0] for s in sizes), levels,
-                               sum(1 for s in sizes if s[2]), sum(1 for s in sizes if not s[2]),
-                               sum(s[4] for s in sizes),
-                               float(np.median([s[1] for s in sizes if s[2]] or [0.0])))
+                               len(partials), int(np.count_nonzero(empty)), sum(s[4] for s in sizes),
+                               float(np.median([s[1] for s in sizes] or [0.0])))
         return image
 
     def close(self):
