@@ -24,7 +24,8 @@ Where it applies: every file mitvol reads (``datavolume``, ``volumebox``,
 :func:`mitvol.classified_volume`, the ``classified`` medium's volume (at load and
 after ``params.update()``), and Mitsuba grid media under ``raymarch`` (the first
 render that sees their data replaces it in place, so that ``volpath`` renders the
-same field from then on).
+same field from then on). Sort-last bricks (:mod:`mitvol.dask.sortlast`) take the
+whole volume's fill, found from their :class:`FiniteCounts`.
 """
 
 from __future__ import annotations
