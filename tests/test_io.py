@@ -437,3 +437,78 @@ def test_written_files_get_the_usual_permissions(tmp_path):
             assert path.stat().st_mode & 0o777 == 0o644, ext
     finally:
         os.umask(umask)
+
+
+# ---------------------------------------------------------------------- progress of large reads
+
+
+class _Terminal:
+    """A stderr that says it is a terminal and keeps what is written to it."""
+
+    def __init__(self):
+        self.text = []
+
+    def isatty(self):
+        return True
+
+    def write(self, s):
+        self.text.append(s)
+
+    def flush(self):
+        pass
+
+
+def test_large_reads_and_conversions_show_a_bar_on_a_terminal_only(tmp_path, monkeypatch):
+    import sys
+
+    from mitvol.io import progress
+    from mitvol.io.scene_dict import normalized
+
+    data = (np.arange(23 * 17 * 11) % 251).astype(np.uint8).reshape(23, 17, 11)
+    for name, write in (("v.npy", lambda p: np.save(p, data)),
+                        ("v.nrrd", lambda p: pynrrd.write(str(p), data.transpose(2, 1, 0), {"encoding": "raw"}))):
+        path = tmp_path / name
+        write(path)
+        # (threshold, a terminal?, bar for the read (1 B/voxel), for the float32 grid (4 B/voxel))
+        for threshold, tty, read_bar, grid_bar in ((data.nbytes, True, True, True),
+                                                   (data.nbytes + 1, True, False, True),
+                                                   (4 * data.nbytes + 1, True, False, False),
+                                                   (1, False, False, False)):
+            terminal = _Terminal()
+            monkeypatch.setattr(progress, "PROGRESS_BYTES", threshold)
+            monkeypatch.setattr(sys, "stderr", terminal if tty else open(os.devnull, "w"))
+            volume = io.load(path)
+            np.testing.assert_array_equal(volume.data, data)          # the bar changes nothing read
+            grid = normalized(volume.data, "dtype", str(path))
+            text = "".join(terminal.text)
+            assert (f"reading {name}" in text) is read_bar, (name, threshold, tty, text)
+            assert (f"float32 grid of {name}" in text) is grid_bar, (name, threshold, tty, text)
+            np.testing.assert_array_equal(grid, (data / 255.0).astype(np.float32))
+
+
+def test_a_caller_progress_gets_every_byte_and_no_bar(tmp_path, monkeypatch):
+    import sys
+
+    from mitvol.io import progress
+
+    data = np.ones((5, 3, 2), np.float64)
+    np.save(tmp_path / "v.npy", data)
+    terminal = _Terminal()
+    monkeypatch.setattr(progress, "PROGRESS_BYTES", 1)
+    monkeypatch.setattr(sys, "stderr", terminal)
+    counted = []
+    io.load(tmp_path / "v.npy", progress=counted.append)
+    assert sum(counted) == data.nbytes and not terminal.text
+
+
+@pytest.mark.parametrize("mode", ["none", "dtype", "minmax"])
+def test_conversion_slab_by_slab_equals_the_whole_array_at_once(mode):
+    from mitvol.io.scene_dict import _float32
+
+    rng = np.random.default_rng(7)
+    data = rng.integers(0, 65535, (13, 7, 5), dtype=np.uint16)
+    lo, hi = float(data.min()), float(data.max())
+    values = {"none": lambda v: v, "dtype": lambda v: v.astype(np.float64) / 65535,
+              "minmax": lambda v: (v.astype(np.float64) - lo) / (hi - lo)}[mode]
+    for slab in (1, 141, 300, 10_000):                # below one plane, one plane, two, all
+        np.testing.assert_array_equal(_float32(data, values, "x", slab_bytes=slab), values(data).astype(np.float32))

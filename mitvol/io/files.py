@@ -16,6 +16,8 @@ import tempfile
 
 import numpy as np
 
+from .progress import bytes_bar
+
 #: Bytes per read or write call: large enough to run at disk speed, small enough
 #: for a progress bar to move on a 512³ volume.
 CHUNK_BYTES = 16 << 20
@@ -192,10 +194,11 @@ def check_size(path: str, found: int, expected: int, what: str) -> None:
 
 def read_array(path: str, offset: int, dtype: np.dtype, count: int, progress=None) -> np.ndarray:
     """``count`` items of ``dtype`` (any byte order) from ``path`` at byte ``offset``,
-    as a native-byte-order array. ``progress(n)`` is called with each chunk's size."""
+    as a native-byte-order array. ``progress(n)`` is called with each chunk's size
+    (without one, a large read shows a bar on a terminal: :mod:`mitvol.io.progress`)."""
     out = np.empty(count, dtype)
     view = memoryview(out).cast("B")
-    with open(path, "rb") as f:
+    with open(path, "rb") as f, bytes_bar(len(view), f"reading {os.path.basename(path)}", progress) as update:
         f.seek(offset)
         done = 0
         while done < len(view):
@@ -204,8 +207,8 @@ def read_array(path: str, offset: int, dtype: np.dtype, count: int, progress=Non
                 raise ValueError(f"{path}: file ended after {describe_bytes(offset + done)}, "
                                  f"expected {describe_bytes(offset + len(view))}")
             done += n
-            if progress is not None:
-                progress(n)
+            if update is not None:
+                update(n)
     return to_native(out)
 
 

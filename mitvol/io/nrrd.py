@@ -47,6 +47,7 @@ import numpy as np
 
 from .files import atomic_write, describe_bytes, require_file, to_native
 from .placement import space_dimension, space_to_ras
+from .progress import bytes_bar
 from .volume_data import VolumeData, VolumeInfo, dtype_name
 
 EXTENSIONS = (".nrrd", ".nhdr")
@@ -486,7 +487,7 @@ def read(path, progress=None) -> VolumeData:
     line_skip, byte_skip = _skips(path, header, encoding)
     count = info.voxel_count
     expected = count * dtype.itemsize
-    with open(file, "rb") as f:
+    with open(file, "rb") as f, bytes_bar(expected, f"reading {os.path.basename(path)}", progress) as progress:
         f.seek(start)
         for _ in range(line_skip):
             f.readline()

@@ -27,11 +27,14 @@ minmax     ``(v - min) / (max - min)`` over the volume: [0, 1]; a constant volum
 
 from __future__ import annotations
 
+import os
+
 import mitsuba as mi
 import numpy as np
 
 from .finite import finite_voxels
 from .placement import grid_to_world, volume_box_to_world
+from .progress import bytes_bar
 
 NORMALIZE = ("none", "dtype", "minmax")
 
@@ -42,21 +45,40 @@ def normalized(data: np.ndarray, normalize="none", source="<array>") -> np.ndarr
     conversion, so that float64 values beyond float32's range are caught too)."""
     mode = str(normalize).strip().lower()
     if mode == "none":
-        converted = data.astype(np.float32)
+        converted = _float32(data, lambda v: v, source)
         # Integers (up to uint64's 1.8e19) are finite in float32: no pass to check them
         return converted if data.dtype.kind in "uib" else finite_voxels(converted, source)
     if mode == "dtype":
         if data.dtype.kind != "u":
             raise ValueError(f"{source}: normalize = 'dtype' needs unsigned integer voxels, found "
                              f"{data.dtype}: use 'minmax' or 'none'")
-        return (data.astype(np.float64) / np.iinfo(data.dtype).max).astype(np.float32)
+        top = np.iinfo(data.dtype).max
+        return _float32(data, lambda v: v.astype(np.float64) / top, source)
     if mode == "minmax":
         data = finite_voxels(data, source)
         lo, hi = float(data.min()), float(data.max())
         if not hi > lo:
             return np.zeros(data.shape, np.float32)
-        return ((data.astype(np.float64) - lo) / (hi - lo)).astype(np.float32)
+        return _float32(data, lambda v: (v.astype(np.float64) - lo) / (hi - lo), source)
     raise ValueError(f"normalize = {normalize!r} is invalid: expected one of {', '.join(NORMALIZE)}")
+
+
+def _float32(data: np.ndarray, values, source: str, slab_bytes: int = 16 << 20) -> np.ndarray:
+    """``values(data)`` as a new float32 array, slab by slab along the first axis: a
+    float64 intermediate of the whole grid would take 8 bytes per voxel (8 GiB for a
+    1024³ scan), and a large grid shows its progress (:mod:`mitvol.io.progress`)."""
+    out = np.empty(data.shape, np.float32)
+    if data.ndim == 0 or data.size == 0:
+        out[...] = values(data)
+        return out
+    step = max(1, slab_bytes // max(1, out[0].nbytes))
+    name = os.path.basename(str(source))
+    with bytes_bar(out.nbytes, f"float32 grid of {name}") as update:
+        for i in range(0, data.shape[0], step):
+            out[i:i + step] = values(data[i:i + step])
+            if update is not None:
+                update(out[i:i + step].nbytes)
+    return out
 
 
 def transform(matrix) -> mi.ScalarTransform4f:

@@ -73,7 +73,6 @@ import dataclasses
 import math
 import os
 import shutil
-import sys
 import tempfile
 import warnings
 
@@ -81,15 +80,13 @@ import numpy as np
 
 from .files import CHUNK_BYTES, check_count, check_file_name, check_index, in_file, to_native
 from .limits import check_allocation
+from .progress import bytes_bar
 from .volume_data import VolumeData, VolumeInfo, check_spacing, dtype_name
 
 EXTENSIONS = (".zarr",)
 
 #: OME-NGFF versions read.
 VERSIONS = ("0.4", "0.5")
-
-#: Arrays past this size get a progress bar of their own in :meth:`ZarrVolume.read`.
-PROGRESS_BYTES = 64 << 20
 
 #: OME-NGFF's length units (its list of UDUNITS-2 names) in metres, to bring axes in
 #: different units to one.
@@ -380,25 +377,13 @@ class ZarrVolume:
         out = np.empty(self.shape, self.dtype)
         z, y, x = self.shape
         slab = self.chunks[0] * max(1, CHUNK_BYTES // max(1, self.chunks[0] * y * x * self.dtype.itemsize))
-        with _bar(self.nbytes, progress) as update:
+        with bytes_bar(self.nbytes, "reading Zarr", progress) as update:
             for z0 in range(0, z, slab):
                 part = self.read_region((slice(z0, min(z0 + slab, z)), slice(0, y), slice(0, x)))
                 out[z0:z0 + part.shape[0]] = part
                 if update is not None:
                     update(part.nbytes)
         return VolumeData(out, self.spacing, self.origin, None, source=self.source)
-
-
-@contextlib.contextmanager
-def _bar(total: int, progress):
-    """``progress`` as given, else a tqdm bar on a terminal for a large array."""
-    if progress is not None or total < PROGRESS_BYTES or not sys.stderr.isatty():
-        yield progress
-        return
-    from tqdm import tqdm
-    with tqdm(total=total, unit="B", unit_scale=True, unit_divisor=1024, desc="reading Zarr",
-              file=sys.stderr, leave=False) as bar:
-        yield bar.update
 
 
 def open_volume(path, level=None, channel=None, time=None, spacing=None) -> ZarrVolume:
