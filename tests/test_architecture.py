@@ -228,3 +228,41 @@ def test_breakpoints_and_bricks(media):
         brick = m.read_brick((1, 0, 2), halo=1)[..., 0]
         np.testing.assert_array_equal(brick, data[7:11, 0:9, 15:17])
         assert m.read_brick((0, 1, 1), halo=0).shape[:3] == (8, 5, 8)
+
+
+def test_the_voxels_as_values_for_the_tolerance_bound(media):
+    # value_voxels(): the grid's voxels as values of eval_value, u = (x - lo)/(hi - lo) for
+    # classified, σ = scale·x for Mitsuba's grid; value_version() changes with the range
+    import mitsuba as mi
+
+    for kind in ("classified", "heterogeneous"):
+        medium, data, scale, lo, hi = media[kind]
+        want = (data - lo) / (hi - lo) if kind == "classified" else scale * data.astype(np.float64)
+        got = medium.value_voxels()
+        assert got.dtype == np.float64 and got.shape == data.shape + (1,)
+        np.testing.assert_allclose(got[..., 0], want, rtol=1e-7)
+        assert medium.linear_between_breakpoints
+        assert medium.value_version() == medium.value_version()
+    medium = media["classified"][0]
+    before = medium.value_version()
+    params = mi.traverse(medium)
+    params["range_max"] = 4.0
+    params.update()
+    assert medium.value_version() != before
+    np.testing.assert_allclose(medium.value_voxels()[..., 0], media["classified"][1] / 4.0, rtol=1e-7)
+
+
+def test_opacity_as_alpha_is_not_linear_between_breakpoints():
+    import mitsuba as mi
+
+    from mitvol.io.scene_dict import classified_volume
+    from mitvol.media import as_ea_medium
+
+    tf = {"type": "piecewise", "colour": "0 1 1 1, 1 0 0 1", "opacity": "0 0, 1 0.9", "opacity_unit": "alpha",
+          "unit_distance": 0.05}
+    data = np.linspace(0, 1, 27, dtype=np.float32).reshape(3, 3, 3)
+    medium = as_ea_medium(mi.load_dict(classified_volume(data, tf, value_range=(0, 1))).interior_medium())
+    assert not medium.linear_between_breakpoints
+    # between the control points σ is -ln(1 - α)/Δt₀ of the linear α, not the chord of σ
+    σ, _ = medium.classify_value(mi.Float([0.5]))
+    assert float(σ[0]) == pytest.approx(-np.log1p(-0.45) / 0.05, rel=1e-5)

@@ -46,8 +46,9 @@ def test_the_error_is_within_the_tolerance_on_every_small_benchmark_scene(contra
         assert r["max_error"] <= t, (name, t, r["max_error"])
         assert r["max_error"] <= r["bound"], (name, t)
     refused = {name for (name, t), r in contract.items() if "refused" in r}
-    # Measured: the bound's float32 floor refuses 1e-4 on marschner_lobb and ct_like
-    assert refused <= {"marschner_lobb", "ct_like"}, refused
+    # Measured: the bound's float32 floor refuses 1e-4 on marschner_lobb, ct_like and
+    # dense (a level's crossings per brick bounded, not taken as one)
+    assert refused <= {"marschner_lobb", "ct_like", "dense"}, refused
 
 
 def test_the_step_is_not_needlessly_small_where_the_bound_is_tight(contract):
@@ -117,15 +118,16 @@ def test_thirty_control_points(tolerance):
 
 def test_a_step_transfer_function():
     # A jump of the extinction (two points at 0.5) makes the midpoint rule first order
-    # there: the bound's b·Δ term. At 1e-3 the step it needs is so small that float32
-    # round-off over its many steps would exceed the tolerance: refused, with the least
-    # tolerance the bound reaches
+    # there: the bound's b·Δ term, with up to CROSSINGS_PER_BRICK crossings of the jump
+    # per brick. At 1e-2 the step it needs is so small that float32 round-off over its
+    # many steps would exceed the tolerance: refused, with the least tolerance the bound
+    # reaches (measured 0.0143)
     step = ([0.0, 0.5, 0.5, 1.0], [0.1, 0.1, 6.0, 6.0])
-    e, choice = hard_case(smooth_field(), step, 1e-2)
-    assert choice.b > 0.0 and e <= 1e-2, (e, choice)
-    with pytest.raises(ValueError, match=r"tolerance = 0.001 is invalid for this scene: below its float32 floor "
+    e, choice = hard_case(smooth_field(), step, 5e-2)
+    assert choice.b > 0.0 and e <= 5e-2, (e, choice)
+    with pytest.raises(ValueError, match=r"tolerance = 0.01 is invalid for this scene: below its float32 floor "
                                          r"\(the bound reaches .* at best\): expected tolerance >= "):
-        hard_case(smooth_field(), step, 1e-3)
+        hard_case(smooth_field(), step, 1e-2)
 
 
 def test_data_exactly_at_a_control_point_over_whole_steps():

@@ -83,6 +83,16 @@ class Choice:
 
 # ------------------------------------------------------------------ the data
 
+def _directional(R, inverse):
+    """``max ‖J⁻ᵀ(±R)‖`` per brick: the largest ``Σ_a |w_a|·R_a`` over unit world
+    directions, ``w = J⁻¹d`` the index steps per unit length (``R``: x, y, z arrays;
+    ``inverse``: ``J⁻¹``, as ``e @ J⁻¹`` is ``(J⁻ᵀe)ᵀ``)."""
+    out = np.zeros(R[0].shape)
+    for sy, sz in itertools.product((1.0, -1.0), repeat=2):
+        out = np.maximum(out, np.linalg.norm(np.stack([R[0], sy * R[1], sz * R[2]], -1) @ inverse, axis=-1))
+    return out
+
+
 def value_slopes(v: np.ndarray, box_to_world: np.ndarray) -> np.ndarray:
     """Per brick (z, y, x) of ``v`` (voxels ``(z, y, x)``, the value): ``G ≥ |ds/dt|``
     of the trilinear interpolant along any unit-speed ray through the box
@@ -100,11 +110,39 @@ def value_slopes(v: np.ndarray, box_to_world: np.ndarray) -> np.ndarray:
         width = [(0, 0)] * 3
         width[axis] = (0, 1)                           # one cell fewer than voxels
         g.append(dilated_brick_reduce(np.pad(np.abs(np.diff(v, axis=axis)), width), BRICK_SIZE, np.maximum))
-    inverse = np.linalg.inv(J)                         # e @ J⁻¹ is (J⁻ᵀe)ᵀ
-    G = np.zeros(g[0].shape)
-    for sy, sz in itertools.product((1.0, -1.0), repeat=2):
-        G = np.maximum(G, np.linalg.norm(np.stack([g[0], sy * g[1], sz * g[2]], -1) @ inverse, axis=-1))
-    return G
+    return _directional(g, np.linalg.inv(J))
+
+
+def slope_variations(v: np.ndarray, box_to_world: np.ndarray) -> np.ndarray:
+    """Per brick (z, y, x) of ``v``: ``V ≥`` the total variation of ``ds/dt`` of the
+    trilinear interpolant along any unit-speed chord through the brick, its jumps at
+    cell faces and the clamped half voxels' edges included.
+
+    Within a cell ``s`` is a cubic along the chord, ``s'' = Σ_{a≠b} w_a w_b ∂_a∂_b s``
+    (``w = J⁻¹d``; ``∂_a∂_b s`` a blend of the cell's mixed differences ``M_ab``), and
+    the chord's extent along each index axis is at most ``BRICK_SIZE``: ``∫|s''| ≤
+    BRICK_SIZE·Σ_a |w_a| Σ_{b≠a} M_ab``. At a face across axis ``a`` the slope jumps by
+    ``w_a`` times a blend of second differences (``M_aa``), and the chord crosses at most
+    ``BRICK_SIZE + 1`` such faces. So ``V = (BRICK_SIZE + 1)·max ‖J⁻ᵀ(±R)‖``,
+    ``R_a = M_aa + Σ_{b≠a} M_ab``. Between two crossings of a level the slope changes
+    sign: the slopes ``v_i`` at a level's crossings along the chord sum to at most
+    ``G + V/2`` (:func:`brick_rates`)."""
+    v = np.asarray(v, np.float64)
+    J = np.asarray(box_to_world, np.float64)[:3, :3] * (2.0 / np.array(v.shape[::-1], np.float64))
+    reduce = lambda x: dilated_brick_reduce(x, BRICK_SIZE, np.maximum)
+    second, mixed = [], {}
+    for a in (2, 1, 0):                                # x, y, z (array axes 2, 1, 0)
+        width = [(0, 0)] * 3
+        width[a] = (1, 1)                              # the slope is 0 beyond the half voxels
+        second.append(reduce(np.abs(np.diff(np.pad(np.diff(v, axis=a), width), axis=a))))
+    for a, b in ((2, 1), (2, 0), (1, 0)):              # xy, xz, yz
+        m = np.abs(np.diff(np.diff(v, axis=a), axis=b))
+        width = [(0, 0)] * 3
+        width[a] = width[b] = (0, 1)
+        mixed[a, b] = mixed[b, a] = reduce(np.pad(m, width))
+    axes = (2, 1, 0)
+    R = [second[i] + sum(mixed[a, b] for b in axes if b != a) for i, a in enumerate(axes)]
+    return (BRICK_SIZE + 1) * _directional(R, np.linalg.inv(J))
 
 
 def face_slopes(v: np.ndarray, box_to_world: np.ndarray) -> list:
@@ -138,11 +176,7 @@ def face_slopes(v: np.ndarray, box_to_world: np.ndarray) -> list:
                 width = [(0, 0)] * 3
                 width[oax] = (0, 1)
                 g.append(reduce(np.pad(np.abs(np.diff(layer, axis=oax)), width)))
-            along = np.zeros(g[0].shape)
-            for sy, sz in itertools.product((1.0, -1.0), repeat=2):
-                along = np.maximum(along, np.linalg.norm(np.stack([g[0], sy * g[1], sz * g[2]], -1) @ inverse,
-                                                         axis=-1))
-            faces.append((axis, reduce(layer, np.minimum), reduce(layer), along, reduce(across)))
+            faces.append((axis, reduce(layer, np.minimum), reduce(layer), _directional(g, inverse), reduce(across)))
     return faces
 
 
@@ -183,18 +217,29 @@ def tf_pieces(u, σ, c):
 CHUNK = 1 << 22
 
 
-def brick_rates(lo, hi, G, table, C):
-    """Per brick with values in ``[lo, hi]`` and ``|ds/dt| ≤ G``: ``(C|σ'|, σ|c'|,
-    kinks, jumps, σ_min, σ_max)``, bounds of the terms of the module's docstring.
-    ``table``: ``(u, σ, c)`` at the breakpoints, or None for a medium whose extinction
-    is its value and which does not emit."""
+#: Crossings of one level along a chord through a brick, at most: a cubic per cell (at
+#: most 3 roots), in at most ``1 + 3·BRICK_SIZE`` cells (one more per face crossed).
+CROSSINGS_PER_BRICK = 3 * (1 + 3 * BRICK_SIZE)
+
+
+def brick_rates(lo, hi, G, table, C, V=None):
+    """Per brick with values in ``[lo, hi]``, ``|ds/dt| ≤ G`` and the variation of
+    ``ds/dt`` along a chord at most ``V`` (:func:`slope_variations`; None: 0, the faces'
+    rates, whose kinks are not used): ``(C|σ'|, σ|c'|, kinks, jumps, σ_min, σ_max)``,
+    bounds of the terms of the module's docstring. A level's crossings along a chord
+    have slopes summing to at most ``G + V/2`` (each kink costs its slope jump times
+    the crossing's slope) and number at most :data:`CROSSINGS_PER_BRICK` (each jump
+    costs its height). ``table``: ``(u, σ, c)`` at the breakpoints, or None for a
+    medium whose extinction is its value and which does not emit."""
     zero = np.zeros_like(G)
     if table is None:                      # σ = s, c = 0
         return C * G, zero, zero, zero, np.maximum(lo, 0.0), np.maximum(hi, 0.0)
+    V = zero if V is None else V
     pieces, points = tf_pieces(*table)
     if lo.size * len(pieces) > CHUNK:      # bricks × pieces temporaries: in parts
         k = max(CHUNK // len(pieces), 1)
-        parts = [brick_rates(lo.ravel()[i:i + k], hi.ravel()[i:i + k], G.ravel()[i:i + k], table, C)
+        parts = [brick_rates(lo.ravel()[i:i + k], hi.ravel()[i:i + k], G.ravel()[i:i + k], table, C,
+                             V.ravel()[i:i + k])
                  for i in range(0, lo.size, k)]
         return tuple(np.concatenate(p).reshape(lo.shape) for p in zip(*parts))
     u, σ = np.asarray(table[0], np.float64), np.asarray(table[1], np.float64)
@@ -211,8 +256,8 @@ def brick_rates(lo, hi, G, table, C):
     within = (u >= a) & (u <= b)
     σ_max = np.maximum(at_ends.max(-1), np.max(np.where(within, σ, -np.inf), axis=-1))
     σ_min = np.minimum(at_ends.min(-1), np.min(np.where(within, σ, np.inf), axis=-1))
-    return (C * S_σ * G, σ_max * S_c * G, (C * kink_σ + σ_max * kink_c) * G,
-            0.5 * (C * jump_σ + σ_max * jump_c), σ_min, σ_max)
+    return (C * S_σ * G, σ_max * S_c * G, (C * kink_σ + σ_max * kink_c) * (G + 0.5 * V),
+            CROSSINGS_PER_BRICK * 0.5 * (C * jump_σ + σ_max * jump_c), σ_min, σ_max)
 
 
 # ------------------------------------------------------------------ along rays
@@ -302,6 +347,7 @@ class VolumeBound:
             voxels = voxels[..., None]
         self.shape = voxels.shape[:3]
         self.G = np.max([value_slopes(voxels[..., k], box_to_world) for k in range(voxels.shape[3])], axis=0)
+        self.V = np.max([slope_variations(voxels[..., k], box_to_world) for k in range(voxels.shape[3])], axis=0)
         self.lo = dilated_brick_reduce(voxels.min(axis=3), BRICK_SIZE, np.minimum)
         self.hi = dilated_brick_reduce(voxels.max(axis=3), BRICK_SIZE, np.maximum)
         J = np.asarray(box_to_world, np.float64)[:3, :3] * (2.0 / np.array(self.shape[::-1], np.float64))
@@ -325,7 +371,7 @@ class VolumeBound:
         clamped half voxels' kinks, up to three at each end. ``∫ T σ·σ|c'| dt`` is at
         most ``max σ|c'|`` (as ``∫ T σ ≤ 1``) and at most the sum along the line of
         ``σ|c'|·(1 - e^{-σ_max ℓ})`` per brick, attenuated in front."""
-        slope_σ, slope_c, kinks, jumps, σ_min, σ_max = brick_rates(self.lo, self.hi, self.G, table, C)
+        slope_σ, slope_c, kinks, jumps, σ_min, σ_max = brick_rates(self.lo, self.hi, self.G, table, C, self.V)
         occupied = σ_max > 0.0
         kink, jump, D, inside = line_maxima(
             [kinks, jumps], [lambda ℓ: occupied * ℓ, lambda ℓ: slope_c * -np.expm1(-σ_max * ℓ)],
@@ -350,23 +396,18 @@ class VolumeBound:
 def _medium_field(medium):
     """``(voxels in the classification's value, classification table or None, key)`` of
     a medium behind the EA interface, or None for one without voxels (homogeneous:
-    exact at any step). The key changes with the data and the value's range."""
-    table = medium.segment_table()
-    volume = getattr(medium, "volume", None)
-    if volume is None or "data" not in mi.traverse(volume).keys():
+    exact at any step). The key changes with the voxels' values
+    (:meth:`~mitvol.media.protocol.EAMedium.value_version`)."""
+    key = medium.value_version()
+    if key is None:
         return None
-    data = mi.traverse(volume)["data"]
-    if table is not None:                                  # classified: u = (v - lo)/(hi - lo)
-        lo, hi = float(dr.slice(medium.range_min)), float(dr.slice(medium.range_max))
+    table = medium.segment_table()
+    if table is not None:
         u, σ, c = (np.array(x, np.float64) for x in table)
         table = (u, σ, c.reshape(len(u), -1))
-        if getattr(getattr(medium.transfer_function, "opacity", None), "unit", None) == "alpha":
+        if not medium.linear_between_breakpoints:
             table = _sampled(medium, table)
-        return ((lambda: (dr.detach(data).numpy().astype(np.float64) - lo) / (hi - lo)),
-                table, (data.array.index, lo, hi))
-    params = mi.traverse(medium.medium)
-    scale = float(dr.slice(params["scale"])) if "scale" in params.keys() else 1.0
-    return (lambda: dr.detach(data).numpy().astype(np.float64) * scale), None, (data.array.index, scale)
+    return medium.value_voxels, table, key
 
 
 #: Samples of ``σ(u)`` between the breakpoints where it is not linear between them.
@@ -374,15 +415,13 @@ ALPHA_SAMPLES = 511
 
 
 def _sampled(medium, table):
-    """``table`` with ``σ`` sampled between the breakpoints as well: with
-    ``opacity_unit = "alpha"`` the extinction ``-ln(1 - α)/Δt₀`` of a linear ``α`` is
-    convex between two points, steeper than its chord (a fixed number of samples: the
-    evaluation compiles once)."""
-    tf = medium.transfer_function
+    """``table`` with the classification sampled between the breakpoints as well, for a
+    medium not linear between them: with ``opacity_unit = "alpha"`` the extinction
+    ``-ln(1 - α)/Δt₀`` of a linear ``α`` is convex between two points, steeper than its
+    chord (a fixed number of samples: the evaluation compiles once)."""
     x = np.linspace(0.0, 1.0, ALPHA_SAMPLES + 2)[1:-1]
-    scale = float(dr.slice(medium.scale))
-    σx = np.array(tf.eval_extinction(mi.Float(x)), np.float64) * scale
-    cx = np.array(tf.eval_colour(mi.Float(x)), np.float64).T
+    σx, cx = medium.classify_value(mi.Float(x))
+    σx, cx = np.array(σx, np.float64).ravel(), np.array(cx, np.float64).T
     u, σ, c = table
     order = np.lexsort((np.r_[np.zeros(len(u)), np.ones(len(x))], np.r_[u, x]))    # a jump's rows first
     return np.r_[u, x][order], np.r_[σ, σx][order], np.vstack([c, cx])[order]

@@ -166,6 +166,19 @@ class MitsubaMedium:
     def segment_table(self):
         return None                              # linear in its value: no breakpoints
 
+    @property
+    def linear_between_breakpoints(self) -> bool:
+        return True                              # the extinction is the value: linear everywhere
+
+    def value_voxels(self):
+        """The extinction at the voxels, per channel (z, y, x, channels; float64)."""
+        if self.volume is None:
+            return None
+        return dr.detach(self._data()).numpy().astype(np.float64) * self._scale()
+
+    def value_version(self):
+        return None if self.volume is None else (self._data().array.index, self._scale())
+
     def grid_frame(self, box_to_world):
         return None                              # sampled through Mitsuba's lookups only
 

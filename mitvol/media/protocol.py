@@ -42,6 +42,15 @@ member                          what
 ``segment_table()``             the classification at its breakpoints as Dr.Jit arrays
                                 ``(s, σ, c)`` (a jump: the breakpoint twice), or None for a
                                 medium linear in its value
+``linear_between_breakpoints``  ``σ`` and ``c`` are linear in the value between consecutive
+                                breakpoints: ``segment_table()`` is then the classification
+                                itself (False: opacity as per-sample alpha, convex between)
+``value_voxels()``              numpy float64 ``(z, y, x, channels)``: the grid's voxels as
+                                values of ``eval_value`` (per channel for a medium whose
+                                channels classify apart: Mitsuba's RGB extinction), or None
+                                without a grid (``tolerance``'s bound reads it)
+``value_version()``             a hashable key that changes whenever ``value_voxels()`` would
+                                (new data, range or scale), None without a grid
 ``grid_frame(box_to_world)``    the map (``Matrix4f``, opaque) from world points to voxel
                                 coordinates of the medium's grid where the grid fills the
                                 box, else None: the marcher hands it back in ``ctx.to_grid``
@@ -115,6 +124,13 @@ class EAMedium(Protocol):
     def classify_value(self, s, active=True): ...
 
     def segment_table(self): ...
+
+    @property
+    def linear_between_breakpoints(self) -> bool: ...
+
+    def value_voxels(self): ...
+
+    def value_version(self): ...
 
     def grid_frame(self, box_to_world): ...
 
