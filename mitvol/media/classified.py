@@ -12,10 +12,11 @@ import numpy as np
 from ..geometry import box_to_index, grid_follows_box
 from ..io.finite import finite_tensor
 from ..shading.blinn_phong import headlight
-from ..shading.gradient import gradient, grid_gradient
+from ..shading.gradient import gradient, grid_gradient, half_voxel
 from ..skipping import BRICK_SIZE, BrickGrid, brick_slices, dilated_brick_reduce
 from ..transfer import presets
 from .classification import CLASSIFICATIONS, normalise
+from .texels import TEXEL_MODES, CompactTexels, choose
 
 #: volpath needs a majorant that no sample exceeds; float32 rounding in the kernel can
 #: exceed the float64 bound by an ulp or two.
@@ -89,6 +90,19 @@ class ClassifiedMedium(mi.Medium):
        - ``post``: interpolate the intensity, then classify (default); ``pre``:
          classify every voxel, then interpolate colour and extinction (grid
          volumes only).
+     * - texels
+       - |string|
+       - How ``raymarch`` reads the voxels while compositing (:mod:`mitvol.media.texels`):
+         ``auto`` packs them as integers, four 8-bit voxels or two 16-bit ones per
+         32-bit word, where that is exact (data on at most 256 or 65536 evenly spaced
+         levels, e.g. uint8 or uint16 data) and otherwise reads Mitsuba's float32
+         texture; ``float`` always reads the texture; ``uint16`` and ``uint8`` pack
+         any data, quantised to the nearest of 65536 or 256 levels over its range
+         (error at most range/131070 or range/510 per value). Packed texels take 4
+         more bytes per voxel, and fewer gathers per sample (2 or 4 per lookup instead
+         of 8). Differentiated data, pre-classification, projection modes,
+         iso-surfaces, segment integration and ``volpath`` always read the float32
+         voxels. (Default: auto)
      * - preset
        - |string|
        - A named transfer function in data units (:mod:`mitvol.transfer.presets`:
@@ -203,6 +217,11 @@ class ClassifiedMedium(mi.Medium):
         if self.classification not in CLASSIFICATIONS:
             raise ValueError(f'{self.plugin}: classification = "{self.classification}" is invalid: '
                              f"expected one of {tuple(CLASSIFICATIONS)}")
+
+        self.texels = str(props.get("texels", "auto"))
+        if self.texels not in TEXEL_MODES:
+            raise ValueError(f'{self.plugin}: texels = "{self.texels}" is invalid: expected one of {TEXEL_MODES}')
+        self._compact = None                # (data version, CompactTexels or None)
 
         # None: follow the data's own min/max (also after the data changes)
         self._user_range = [props.get("range_min", None), props.get("range_max", None)]
@@ -390,15 +409,39 @@ class ClassifiedMedium(mi.Medium):
     grey = True                            # one extinction for all channels
 
     def eval_ea(self, p, ctx, active):
+        texels = self.compact_texels(ctx.to_grid)
         if self.shading is None:           # Python-side: without shading nothing more is traced
-            return self.classify(p, active)
+            if texels is None:
+                return self.classify(p, active)
+            return self.order.classify(p, active, texels.lookup(ctx.to_grid, p, active))
         # Post-classification keeps the raw intensity for forward-difference gradients
-        v = self.raw_intensity(p, active) if self.order.name == "post" else None
+        if texels is not None:
+            v = texels.lookup(ctx.to_grid, p, active)
+        else:
+            v = self.raw_intensity(p, active) if self.order.name == "post" else None
         σ, c = self.order.classify(p, active, v)
-        return σ, self._shade(σ, c, p, ctx, active, v)
+        return σ, self._shade(σ, c, p, ctx, active, v, texels)
+
+    def compact_texels(self, to_grid):
+        """The packed voxels :meth:`eval_ea` reads in the box whose grid frame is
+        ``to_grid`` (:mod:`mitvol.media.texels`), or None: the float32 texture. None
+        without a grid frame, for pre-classification, while the data is differentiated,
+        and for ``texels = "float"`` or ``"auto"`` on data no lattice holds. Packed once
+        per version of the data (a transfer-function edit keeps them)."""
+        if to_grid is None or self.order.name != "post" or self.texels == "float":
+            return None
+        data = self._data()
+        if data is None or dr.grad_enabled(data):
+            return None
+        key = data.array.index
+        if self._compact is None or self._compact[0] != key:
+            voxels = dr.detach(data).numpy()[..., 0]         # a view of the float32 voxels
+            chosen = choose(voxels, self.texels)
+            self._compact = (key, None if chosen is None else CompactTexels(voxels, *chosen))
+        return self._compact[1]
 
     @dr.syntax
-    def _shade(self, σ, c, p, ctx, active, v=None):
+    def _shade(self, σ, c, p, ctx, active, v=None, texels=None):
         """The shaded colour where ``σ > 0``, ``c`` elsewhere. A symbolic branch, so
         that packets with nothing to shade skip the gradient (six lookups on a grid):
         measured 3x faster on a 64³ grid whose box is mostly clear.
@@ -412,15 +455,25 @@ class ClassifiedMedium(mi.Medium):
         """
         shaded = active & (σ > 0.0)
         if dr.hint(dr.grad_enabled(σ, c, self.shading.coefficients()), mode="scalar"):
-            return dr.select(shaded, self._shaded_colour(σ, c, p, ctx, shaded, v), c)
+            return dr.select(shaded, self._shaded_colour(σ, c, p, ctx, shaded, v, texels), c)
         if shaded:
-            c = self._shaded_colour(σ, c, p, ctx, shaded, v)
+            c = self._shaded_colour(σ, c, p, ctx, shaded, v, texels)
         return c
 
-    def _shaded_colour(self, σ, c, p, ctx, shaded, v):
+    def _shaded_colour(self, σ, c, p, ctx, shaded, v, texels):
         Δu = self.range_max - self.range_min
         scheme = self.shading.gradient if v is not None else "central"
-        if ctx.to_grid is not None and scheme == "central":
+        if texels is not None:
+            # The same differences from the packed voxels (central: 27 voxels in 12-18
+            # words; forward: three packed lookups half a voxel along the world axes)
+            if scheme == "central":
+                g = texels.gradient(ctx.to_grid, p, shaded)
+            else:
+                h = half_voxel(self.volume)
+                g = mi.Vector3f([(texels.lookup(ctx.to_grid, p + mi.Vector3f([float(h[i]) if k == i else 0.0
+                                                                                 for k in range(3)]), shaded) - v)
+                                 * (1.0 / float(h[i])) for i in range(3)])
+        elif ctx.to_grid is not None and scheme == "central":
             # The same central differences, from the 27 voxels around p read once
             g = grid_gradient(self._data().array, self.voxel_resolution(), ctx.to_grid, p, shaded)
         else:
@@ -619,7 +672,8 @@ class ClassifiedMedium(mi.Medium):
 
     def to_string(self):
         preset = "" if self.preset is None else f"preset={self.preset}, "
-        return (f"ClassifiedMedium[{preset}classification={self.classification}, scale={self.scale}, "
+        return (f"ClassifiedMedium[{preset}classification={self.classification}, texels={self.texels}, "
+                f"scale={self.scale}, "
                 f"range=[{self.range_min}, {self.range_max}], majorant={self.majorant},\n"
                 f"  volume={self.volume},\n  transfer_function={self.transfer_function},\n"
                 f"  shading={self.shading}]")
