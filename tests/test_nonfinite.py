@@ -57,6 +57,33 @@ def test_policy_on_arrays():
         finite_voxels(np.array([np.nan, np.inf]), "test")
 
 
+@pytest.mark.parametrize("seed", range(12))
+def test_counts_equal_numpys_over_many_slabs(seed):
+    # finite_counts works slab by slab (2**22 voxels) with a two-pass shortcut for clean
+    # slabs: on grids of several slabs, bad voxels in some slabs only, float32 and float64
+    # beyond float32's range, the counts and the finite range must be numpy's own
+    from mitvol.io.finite import finite_counts
+
+    rng = np.random.default_rng(seed)
+    shape = (int(rng.integers(1, 4)) * 257, 131, 127)          # 1-3 slabs and a bit
+    dtype = (np.float32, np.float64)[seed % 2]
+    v = rng.normal(0.0, 10.0, shape).astype(dtype)
+    for bad in rng.choice([np.nan, np.inf, -np.inf, 1e39], size=int(rng.integers(0, 6))):
+        with np.errstate(over="ignore"):                        # 1e39 in float32 is +inf
+            v[tuple(rng.integers(0, n) for n in shape)] = bad
+    if seed % 4 == 3:                                           # a whole slab bad
+        v[:40] = np.nan
+    with np.errstate(over="ignore"):
+        as32 = v.astype(np.float32)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")                          # and no numpy noise
+        got = finite_counts(v, np.float32)
+    finite = as32[np.isfinite(as32)]
+    assert (got.size, got.nan, got.pos, got.neg) == (
+        v.size, np.isnan(as32).sum(), (as32 == np.inf).sum(), (as32 == -np.inf).sum())
+    assert (got.low, got.high) == (float(finite.min()), float(finite.max()))
+
+
 @pytest.mark.parametrize("bad", [np.nan, -np.inf, np.inf])
 @pytest.mark.parametrize("where", ["one", "edge"])
 def test_heterogeneous_nonfinite_voxel(bad, where):

@@ -69,20 +69,23 @@ def finite_counts(values: np.ndarray, dtype=None) -> FiniteCounts:
     values = np.asarray(values)
     counts = FiniteCounts(int(values.size))
     for slab in _slabs(values):
-        slab = slab.astype(dtype, copy=False) if dtype is not None else slab
+        if dtype is not None:
+            with np.errstate(over="ignore"):        # beyond float32: +-inf, counted below
+                slab = slab.astype(dtype, copy=False)
         if slab.size == 0:
             continue
-        if slab.dtype.kind != "f":
-            counts = counts | FiniteCounts(0, low=float(slab.min()), high=float(slab.max()))
+        low, high = float(slab.min()), float(slab.max())
+        if slab.dtype.kind != "f" or (np.isfinite(low) and np.isfinite(high)):
+            # min and max propagate NaN and reach ±inf: both finite means every voxel
+            # is, in two passes instead of six (the common case: clean data)
+            counts = counts | FiniteCounts(0, low=low, high=high)
             continue
         finite = np.isfinite(slab)
         n_finite = int(np.count_nonzero(finite))
         n_nan = int(np.count_nonzero(np.isnan(slab)))
         n_pos = int(np.count_nonzero(slab == np.inf))
         part = FiniteCounts(0, n_nan, n_pos, slab.size - n_finite - n_nan - n_pos)
-        if n_finite == slab.size:
-            part = dataclasses.replace(part, low=float(slab.min()), high=float(slab.max()))
-        elif n_finite:
+        if n_finite:
             kept = slab[finite]
             part = dataclasses.replace(part, low=float(kept.min()), high=float(kept.max()))
         counts = counts | part
