@@ -234,6 +234,13 @@ def test_differentiated_data_reads_the_float_texture():
     assert medium.compact_texels(to_grid) is None
 
 
+def test_the_default_reads_the_float_texture():
+    scene = _scene(_blob((9, 10, 11)), texels="float")
+    default = mi.load_dict({"type": "classified", "volume": {"type": "gridvolume",
+                            "data": mi.TensorXf(np.float32(_blob((9, 10, 11)))[..., None])}})
+    assert default.texels == "float" and _medium(scene).texels == "float"
+
+
 def test_an_unknown_texel_choice_is_refused_by_name():
     with pytest.raises((ValueError, RuntimeError), match=r"texels = \"int8\" is invalid: expected one of"):
         _scene(_blob((5, 5, 5)), "int8")

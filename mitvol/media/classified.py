@@ -93,16 +93,18 @@ class ClassifiedMedium(mi.Medium):
      * - texels
        - |string|
        - How ``raymarch`` reads the voxels while compositing (:mod:`mitvol.media.texels`):
-         ``auto`` packs them as integers, four 8-bit voxels or two 16-bit ones per
-         32-bit word, where that is exact (data on at most 256 or 65536 evenly spaced
-         levels, e.g. uint8 or uint16 data) and otherwise reads Mitsuba's float32
-         texture; ``float`` always reads the texture; ``uint16`` and ``uint8`` pack
-         any data, quantised to the nearest of 65536 or 256 levels over its range
-         (error at most range/131070 or range/510 per value). Packed texels take 4
-         more bytes per voxel, and fewer gathers per sample (2 or 4 per lookup instead
-         of 8). Differentiated data, pre-classification, projection modes,
-         iso-surfaces, segment integration and ``volpath`` always read the float32
-         voxels. (Default: auto)
+         ``float`` reads Mitsuba's float32 texture; ``auto`` packs them as integers,
+         four 8-bit voxels or two 16-bit ones per 32-bit word, where that is exact
+         (data on at most 256 or 65536 evenly spaced levels, e.g. uint8 or uint16
+         data), else reads the texture; ``uint16`` and ``uint8`` pack any data,
+         quantised to the nearest of 65536 or 256 levels over its range (error at
+         most range/131070 or range/510 per value). Packed texels cost fewer gathers
+         per sample (2 or 4 per lookup instead of 8, 12 or 18 for the shading
+         gradient instead of 27: faster where gathers are slow, docs/performance.md)
+         and 4 more bytes per voxel beside the texture, which Mitsuba keeps.
+         Differentiated data, pre-classification, projection modes, iso-surfaces,
+         segment integration and ``volpath`` always read the float32 voxels.
+         (Default: float)
      * - preset
        - |string|
        - A named transfer function in data units (:mod:`mitvol.transfer.presets`:
@@ -218,7 +220,7 @@ class ClassifiedMedium(mi.Medium):
             raise ValueError(f'{self.plugin}: classification = "{self.classification}" is invalid: '
                              f"expected one of {tuple(CLASSIFICATIONS)}")
 
-        self.texels = str(props.get("texels", "auto"))
+        self.texels = str(props.get("texels", "float"))
         if self.texels not in TEXEL_MODES:
             raise ValueError(f'{self.plugin}: texels = "{self.texels}" is invalid: expected one of {TEXEL_MODES}')
         self._compact = None                # (data version, CompactTexels or None)
@@ -409,7 +411,7 @@ class ClassifiedMedium(mi.Medium):
     grey = True                            # one extinction for all channels
 
     def eval_ea(self, p, ctx, active):
-        texels = self.compact_texels(ctx.to_grid)
+        texels = self.compact_texels(getattr(ctx, "to_grid", None))      # callers may pass no context
         if self.shading is None:           # Python-side: without shading nothing more is traced
             if texels is None:
                 return self.classify(p, active)

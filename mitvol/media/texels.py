@@ -63,10 +63,16 @@ def lattice(voxels: np.ndarray, bits: int):
     for step in (1.0, 1.0 / 255, 1.0 / 65535, (hi - lo) / top if hi > lo else 1.0):
         if (hi - lo) / step > top + 0.5:
             continue
-        k = np.rint((voxels - np.float32(lo)) * np.float32(1.0 / step))
-        if np.max(np.abs(k * step + lo - voxels)) <= tol:
+        if all(np.max(np.abs(np.rint((slab - np.float32(lo)) * np.float32(1.0 / step)) * np.float32(step)
+                             + np.float32(lo) - slab)) <= tol for slab in _slabs(voxels)):
             return lo, step
     return None
+
+
+def _slabs(voxels, voxels_per_slab: int = 1 << 22):
+    """``voxels`` (z, y, x) in slabs of whole z-layers (bounded temporaries for large grids)."""
+    step = max(1, voxels_per_slab // max(1, voxels.shape[1] * voxels.shape[2]))
+    return (voxels[z:z + step] for z in range(0, voxels.shape[0], step))
 
 
 def choose(voxels: np.ndarray, mode: str):
@@ -95,14 +101,25 @@ def _next(a: np.ndarray, axis: int) -> np.ndarray:
 
 
 def pack(voxels: np.ndarray, bits: int, lo: float, step: float) -> np.ndarray:
-    """The padded words (z, y, x), ``uint32``: ``uint8`` quads or ``uint16`` pairs."""
+    """The padded words (z, y, x), ``uint32``: ``uint8`` quads or ``uint16`` pairs. A
+    word's neighbours share its z-layer, so it is built layer by layer (temporaries of
+    one layer: a 1024³ grid packs without gigabytes beside it)."""
     top = (1 << bits) - 1
-    k = np.clip(np.rint((voxels.astype(np.float64) - lo) / step), 0, top).astype(np.uint32)
-    k = np.pad(k, [(PAD_LOW, PAD_HIGH)] * 3, mode="edge")
-    kx = _next(k, 2)
-    if bits == 16:
-        return k | (kx << 16)
-    return k | (kx << 8) | (_next(k, 1) << 16) | (_next(kx, 1) << 24)
+    nz = voxels.shape[0]
+    pad = [(PAD_LOW, PAD_HIGH)] * 2
+    out = np.empty((nz + PAD_LOW + PAD_HIGH, voxels.shape[1] + PAD_LOW + PAD_HIGH,
+                    voxels.shape[2] + PAD_LOW + PAD_HIGH), np.uint32)
+    for z in range(nz):
+        k = np.clip(np.rint((voxels[z].astype(np.float64) - lo) / step), 0, top).astype(np.uint32)
+        k = np.pad(k, pad, mode="edge")
+        kx = _next(k, 1)
+        if bits == 16:
+            out[z + PAD_LOW] = k | (kx << 16)
+        else:
+            out[z + PAD_LOW] = k | (kx << 8) | (_next(k, 0) << 16) | (_next(kx, 0) << 24)
+    out[:PAD_LOW] = out[PAD_LOW]                       # the z padding: copies of the edge layers
+    out[PAD_LOW + nz:] = out[PAD_LOW + nz - 1]
+    return out
 
 
 def _float(k):
