@@ -319,3 +319,43 @@ def test_an_rgb_grid_medium_before_an_environment_map():
     choice = sc.integrator().choice
     assert choice.C == pytest.approx(float(texels.max()), rel=1e-6)
     assert np.abs(L - ref.L).max() <= 1e-3, (np.abs(L - ref.L).max(), choice)
+
+
+def test_a_gradient_with_tolerance_is_the_one_at_the_chosen_step():
+    # Where gradients stop (docs/inverse.md): what tolerance chooses, the step and the
+    # threshold, is not differentiated; a gradient render marches the chosen step (held:
+    # the choice is made again only from new values). The gradient of J = Σ w·L with
+    # respect to the opacity values, against central differences of the float64
+    # reference on the same pixel-centre rays. The dense blobs made thinner, so that no
+    # ray reaches the threshold: a ray that stops early has a gradient that misses how
+    # the stop moves (the image jumps there)
+    import dataclasses
+
+    dense = scenes.make("dense", 24)
+    base = dataclasses.replace(dense, medium=dataclasses.replace(dense.medium, opacity=((0.0, 0.4), (0.3, 2.0),
+                                                                                         (1.0, 6.0))))
+    width = 16
+    sc = base.load({"type": "raymarch", "tolerance": 1e-3}, {"type": "stratified", "sample_count": 1,
+                                                             "jitter": False}, width)
+    params = mi.traverse(sc)
+    key = next(k for k in params.keys() if k.endswith("opacity_values"))
+    mi.render(sc)
+    chosen = sc.integrator().choice
+    ref = references.centre(base, width)
+    w = np.random.default_rng(8).uniform(0.5, 1.5, ref.L.shape) * ref.mask[..., None]
+    dr.enable_grad(params[key])
+    params.update()
+    image = mi.render(sc, params, spp=1)
+    dr.backward(dr.sum(mi.TensorXf(w.astype(np.float32)) * image, axis=None))
+    grad = np.array(dr.grad(params[key]), np.float64)
+    assert sc.integrator().choice.step == chosen.step
+    h = 0.05
+    for k, (u, σ) in enumerate(base.medium.opacity):
+        J = []
+        for sign in (1.0, -1.0):
+            opacity = tuple((a, b + sign * h if i == k else b) for i, (a, b) in enumerate(base.medium.opacity))
+            variant = dataclasses.replace(base, medium=dataclasses.replace(base.medium, opacity=opacity))
+            J.append(float(np.sum(w * references.centre(variant, width).L)))
+        fd = (J[0] - J[1]) / (2.0 * h)
+        # measured: within 5e-4 of the differences (19.905 against 19.914, 5.1786 against 5.1801)
+        assert abs(grad[k] - fd) <= 2e-3 * abs(fd), (k, grad[k], fd)

@@ -23,6 +23,8 @@ import numpy as np
 TOLERANCES = (1e-2, 1e-3, 1e-4)
 #: Hand-picked steps: the chosen step times powers of this factor.
 FACTOR = 2.0 ** 0.25
+#: The hand-picked steps' exponents k of FACTOR^k (up to 64× the chosen step).
+SWEEP = range(-4, 25)
 #: Grid sizes of the unit tests' small scenes (the benchmark uses the scenes' own).
 SMALL = {"homogeneous": None, "transmittance": 16, "marschner_lobb": 24, "ct_like": 32, "dense": 24}
 
@@ -75,7 +77,7 @@ def alternate(first, second, min_pairs: int = 7, max_pairs: int = 41, budget_s: 
 
 def contract(scene, width: int, tolerance: float, ref) -> dict:
     """:func:`errors`, with the best hand-picked step (the fastest of the chosen step ×
-    ``FACTOR``^k, k = -4 … 16, that meets the tolerance) and the two timed in turn."""
+    ``FACTOR``^k, k in ``SWEEP``, that meets the tolerance) and the two timed in turn."""
     row = errors(scene, width, tolerance, ref, factors=())
     s = _scene(scene, width, {"type": "raymarch", "tolerance": float(tolerance)})
     if not np.isfinite(row["step"]):      # one exact step per segment: nothing to pick by hand
@@ -86,20 +88,20 @@ def contract(scene, width: int, tolerance: float, ref) -> dict:
                                  "opacity_threshold": row["threshold"]})
     params = mi.traverse(hand)
     best = None
-    for k in range(-4, 17):
+    for k in SWEEP:
         h = row["step"] * FACTOR ** k
         params["integrator.step_size"] = h
         params.update()
         e = ref.error(np.array(mi.render(hand)))["max_error"]
         if e <= tolerance:
-            best = (h, e)                 # the largest step that meets it (the fastest)
+            best = (h, e, k == SWEEP[-1])   # the largest step that meets it (the fastest)
     if best is None:
         row.update(best_step=None, best_time_s=None, ratio=None, best_error=None, time_s=alternate(s, s)[0])
         return row
     params["integrator.step_size"] = best[0]
     params.update()
     t, tb, ratio = alternate(s, hand)
-    row.update(time_s=t, best_step=best[0], best_error=best[1], best_time_s=tb, ratio=ratio)
+    row.update(time_s=t, best_step=best[0], best_error=best[1], best_time_s=tb, ratio=ratio, best_at_end=best[2])
     return row
 
 
@@ -112,8 +114,8 @@ def fragment(rows, machine: str, width: int) -> str:
         f"`raymarch` with `tolerance` on the benchmark's scenes at {width}×{width} pixels, jitter off, against "
         "the float64 reference through the pixel centres (`python -m benchmarks.accuracy.tolerance`). "
         "*Achieved*: the largest error over the covered pixels and channels. *Best by hand*: the fastest "
-        "step among the chosen one × 2^(k/4), k = −4…16, that meets the tolerance, at the same opacity "
-        "threshold. The two are rendered in turn (at least 7 pairs, 2 s); times are medians, the ratio the "
+        f"step among the chosen one × 2^(k/4), k = {SWEEP[0]}…{SWEEP[-1]}, that meets the tolerance, at the same "
+        "opacity threshold (≥: the sweep's largest step met it, the best may be larger still). The two are rendered in turn (at least 7 pairs, 2 s); times are medians, the ratio the "
         "median of the pairs' ratios, the tolerance's time over the best hand step's (the contract: at most 2).",
         "",
         "| scene | tolerance | achieved | bound | chosen step | threshold | best step by hand | its error | "
@@ -128,12 +130,15 @@ def fragment(rows, machine: str, width: int) -> str:
             continue
         step = "∞ (one step per segment)" if not np.isfinite(r["step"]) else f"{r['step']:.3g}"
         best = "—" if r.get("best_step") is None or not np.isfinite(r["best_step"]) else f"{r['best_step']:.3g}"
+        if r.get("best_at_end"):
+            best = "≥ " + best
         lines.append(f"| `{r['scene']}` | {r['tolerance']:g} | {r['max_error']:.2g} | {r['bound']:.2g} | {step} | "
                      f"{r['threshold']:.5g} | {best} | "
                      + ("—" if r.get("best_error") is None else f"{r['best_error']:.2g}")
                      + f" | {r['time_s'] * 1e3:.3g} ms | "
                      + ("—" if r.get("best_time_s") is None else f"{r['best_time_s'] * 1e3:.3g} ms")
-                     + " | " + ("—" if r.get("ratio") is None else f"{r['ratio']:.2f}") + " |")
+                     + " | " + ("—" if r.get("ratio") is None else ("≥ " if r.get("best_at_end") else "") + f"{r['ratio']:.2f}")
+                     + " |")
     taken = [r for r in rows if "refused" not in r]
     met = sum(r["max_error"] <= r["tolerance"] for r in taken)
     within = sum(r.get("ratio") is not None and r["ratio"] <= 2.0 for r in taken)
