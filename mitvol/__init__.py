@@ -42,6 +42,7 @@ PLUGIN_MODULES = (
     "mitvol.transfer.colour_map",
     "mitvol.media.classified",
     "mitvol.volumes.implicit",
+    "mitvol.volumes.placed",
     "mitvol.shading.blinn_phong",
 )
 

@@ -41,14 +41,13 @@ def new_kernels(kernels):
 def client():
     """A Dask client on a ``distributed.LocalCluster`` of two worker processes, one thread
     each, one per test module (the Dask tests'; Dask is imported only where it is used)."""
-    import dask
     import distributed
 
-    # Work stealing off: a stolen sort-last brick task would compile that brick's march on
-    # another worker, and the kernel counts the tests check would depend on the timing
-    with dask.config.set({"distributed.scheduler.work-stealing": False}):
-        cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                           dashboard_address=None, silence_logs=40)
+    # Work stealing on, Dask's default: a sort-last brick task stolen by another worker
+    # launches the march kernel that worker already traced (one for every brick: the
+    # grid's placement is opaque), so the kernel counts the tests check hold either way
+    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                       dashboard_address=None, silence_logs=40)
     c = distributed.Client(cluster)
     yield c
     c.close()

@@ -39,8 +39,9 @@ def test_a_volume_beyond_each_worker_s_memory(tmp_path):
               Frame(origin=(-1.5, 2.8, -2.0), target=(0, 0, 0.1), up=(0, 0, 1), fov=40, width=40, height=40,
                     transfer_function=dict(TF, opacity="0 0, 0.3 0, 0.7 4, 1 8"), value_range=(0, 255),
                     scale=3.0, background=(0.05, 0.05, 0.08))]
-    # Work stealing off (as tests/conftest.py's client): a stolen brick would compile its march again
-    with dask.config.set({"distributed.scheduler.work-stealing": False}), \
+    # Work stealing on (Dask's default): a stolen brick is fetched by its thief, whose march
+    # kernel is the one every brick launches
+    with dask.config.set({"distributed.scheduler.work-stealing": True}), \
             distributed.LocalCluster(n_workers=4, threads_per_worker=1, processes=True, memory_limit=LIMIT,
                                      dashboard_address=None, silence_logs=40) as cluster, \
             distributed.Client(cluster) as client:

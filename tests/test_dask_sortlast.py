@@ -13,8 +13,8 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from mitvol.dask.sortlast import (Frame, SortLastRenderer, VolumeSource, single_process_scene,
-                                  visibility_order, Layout, worker_loads)
+from mitvol.dask.sortlast import (Frame, Layout, SortLastRenderer, VolumeSource, default_step, finish, over,
+                                  render_brick, single_process_scene, visibility_order, worker_loads)
 from mitvol.io import zarr_store
 from mitvol.io.volume_data import VolumeData
 
@@ -101,16 +101,23 @@ def test_bricks_stay_resident_and_follow_the_zarr_chunks(client, volume):
         renderer.close()
 
 
-def test_frames_after_the_first_launch_no_new_kernel(client, volume):
-    """A brick's first frame traces its march; a new camera, transfer-function values,
-    scale, jitter and sample count after it launch only kernels its worker had launched
-    (each brick's grid is written in place, its march parameters are opaque)."""
+def test_one_march_kernel_for_every_brick_also_when_bricks_move(client, volume):
+    """Every brick's grid has an opaque placement (and a texture's resolution is a kernel
+    input), so a worker traces one march, whichever bricks it renders, of whatever shape
+    (here cores of 12 or 8, 11 or 10, 10 or 2 voxels along z, y, x, with a halo clamped at
+    the faces: 27 grid shapes): the first frame of 36 bricks launches at most one new march kernel per worker (none where an earlier
+    test traced it), and a new camera, transfer-function values, scale, jitter and sample
+    count after it launch none. Work stealing is on (the fixture's cluster), and each
+    brick is also rendered on the worker that does not hold it (its brick fetched, as a
+    stolen task's): no new kernel either."""
     data, npy, _ = volume
-    renderer = SortLastRenderer(client, VolumeSource(npy), BOX, (12, 11, 10))   # bricks no other test uses
+    renderer = SortLastRenderer(client, VolumeSource(npy), BOX, (12, 11, 10))   # 3 × 3 × 4 bricks
     try:
         first = frame()
         np.testing.assert_allclose(renderer.render(first), single_process(first, data), atol=1e-5)
-        assert renderer.last.new_kernels > 0, renderer.last
+        workers = sorted(client.scheduler_info()["workers"])
+        assert len(renderer.bricks) == 36 and len(workers) == 2
+        assert renderer.last.new_kernels <= len(workers), renderer.last
         later = [frame(origin=(-2.0, 2.5, -1.8)),
                  frame(origin=(0.3, -2.8, 2.0), transfer_function=dict(TF, opacity="0 0, 0.3 0, 0.6 4, 1 8"),
                        scale=3.0),
@@ -118,6 +125,22 @@ def test_frames_after_the_first_launch_no_new_kernel(client, volume):
         for f in later:
             np.testing.assert_allclose(renderer.render(f), single_process(f, data), atol=1e-5)
             assert renderer.last.new_kernels == 0, (f, renderer.last)
+        # Each brick on the worker that does not hold it
+        f = later[0]
+        step = default_step(BOX, data.shape)
+        holders = client.who_has(list(renderer.bricks.values()))
+        moved = []
+        for rank, index in enumerate(visibility_order(f, BOX, renderer.layout)):
+            brick = renderer.bricks[index]
+            other = [w for w in workers if w not in holders[brick.key]]
+            moved.append(client.submit(render_brick, brick, f, BOX, step, rank, renderer.fill,
+                                       workers=other, allow_other_workers=False, pure=False))
+        parts = client.gather(moved)
+        assert sum(p.new_kernels for p in parts) == 0, [p.new_kernels for p in parts]
+        acc = None
+        for p in parts:
+            acc = over(acc, p)
+        np.testing.assert_allclose(finish(acc, f), single_process(f, data), atol=1e-5)
     finally:
         renderer.close()
 

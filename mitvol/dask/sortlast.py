@@ -385,6 +385,7 @@ class _Part:
         import mitsuba as mi
 
         from ..io.scene_dict import classified_volume
+        from ..volumes.placed import PlacedGrid
         whole = np.asarray(to_world, np.float64)
         n = np.array(brick.shape[::-1], np.float64)                    # x, y, z voxels
         lo = -1.0 + 2.0 * np.array(brick.region_lo[::-1], np.float64) / n
@@ -397,6 +398,11 @@ class _Part:
         volume = classified_volume(data, frame.transfer_function, to_world=whole @ local,
                                    value_range=frame.value_range, scale=frame.scale)
         volume["to_world"] = mi.ScalarTransform4f(whole)
+        # The grid's placement opaque (Mitsuba's gridvolume holds it as literals): every
+        # brick launches one march kernel (the texture's resolution is an input too), on
+        # whichever worker
+        grid = volume["interior"]["volume"]
+        volume["interior"]["volume"] = PlacedGrid(grid["data"], np.array(grid["to_world"].matrix, np.float64))
         # the same float32 values on every worker: a face two bricks share is one value
         own_min = [float(c / s) for c, s in zip(brick.core_lo[::-1], n)]
         own_max = [float(c / s) for c, s in zip(brick.core_hi[::-1], n)]
