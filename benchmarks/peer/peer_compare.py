@@ -48,21 +48,22 @@ from benchmarks.peer.peer import AMBIENT, DIFFUSE, N, SHININESS, SPECULAR  # noq
 from benchmarks.peer.peer_mitvol import peer_scene  # noqa: E402
 
 
-def shaded_peer_scene(data, res, gradient="central"):
+def shaded_peer_scene(data, res, gradient="central", texels="float"):
     """The peer scene with Blinn–Phong from the gradient and a headlight (VTK's default light)."""
     scene = peer_scene(data, res=res, shading={"type": "blinn_phong", "k_a": AMBIENT, "k_d": DIFFUSE,
                                                 "k_s": SPECULAR, "shininess": SHININESS, "gradient": gradient},
-                       headlight=True)
+                       headlight=True, texels=texels)
     return scene
 
 
 # ---------------------------------------------------------------------- the peer comparison
 
 
-def compare_with_vtk(data, shaded: bool, runs: int, res: int, gradient: str = "central") -> dict:
+def compare_with_vtk(data, shaded: bool, runs: int, res: int, gradient: str = "central",
+                     texels: str = "float") -> dict:
     from benchmarks.peer.vtk_peer import VtkPeer
 
-    scene = shaded_peer_scene(data, res, gradient) if shaded else peer_scene(data, res=res)
+    scene = shaded_peer_scene(data, res, gradient, texels) if shaded else peer_scene(data, res=res, texels=texels)
     vtk = VtkPeer(data, shaded, res)
     _, first = time_frame(scene)                # compiles (or loads from the kernel cache)
     time_frame(scene)
@@ -77,7 +78,7 @@ def compare_with_vtk(data, shaded: bool, runs: int, res: int, gradient: str = "c
     image = np.clip(np.array(mi.render(scene))[..., :3], 0.0, 1.0)
     ref = vtk.image()
     diff = np.abs(image - ref)
-    return {"shaded": shaded, "gradient": gradient if shaded else None, "mitvol_s": statistics.median(ours), "vtk_s": statistics.median(theirs),
+    return {"shaded": shaded, "gradient": gradient if shaded else None, "texels": texels, "mitvol_s": statistics.median(ours), "vtk_s": statistics.median(theirs),
             "speedup": statistics.median(ratios), "mitvol_runs_s": ours, "vtk_runs_s": theirs,
             "first_frame_s": first["wall_s"], "mean_abs_diff": float(diff.mean()),
             "rmse": float(np.sqrt((diff**2).mean())), "p99_abs_diff": float(np.quantile(diff, 0.99)),
@@ -85,10 +86,19 @@ def compare_with_vtk(data, shaded: bool, runs: int, res: int, gradient: str = "c
 
 
 def compare_all(data, runs, res) -> list[dict]:
-    """The peer comparison: unshaded, shaded with central and with forward differences."""
-    return [compare_with_vtk(data, False, runs, res),
+    """The peer comparison: unshaded, shaded with central and with forward differences;
+    then unshaded and shaded (central) from 16-bit packed texels (the float data
+    quantised, :mod:`mitvol.media.texels`), with their images' difference from the
+    float32 texels' (``vs_float_max``, ``vs_float_mean``)."""
+    rows = [compare_with_vtk(data, False, runs, res),
             compare_with_vtk(data, True, runs, res, "central"),
             compare_with_vtk(data, True, runs, res, "forward")]
+    for base in rows[:2]:
+        r = compare_with_vtk(data, base["shaded"], runs, res, "central", texels="uint16")
+        d = np.abs(r["image"] - base["image"])
+        r["vs_float_max"], r["vs_float_mean"] = float(d.max()), float(d.mean())
+        rows.append(r)
+    return rows
 
 
 def compare_at_width(width: int, quick: bool) -> dict:
@@ -216,13 +226,16 @@ def sparse(data, res, runs, thresholds) -> dict:
 
 def write_images(out: Path, peer: list[dict]):
     for r in peer:
+        if r.get("texels", "float") != "float":          # the float rows' images stand for them
+            continue
         name = peer_label(r).replace(", ", "_").replace(" ", "_")
         both = np.concatenate([r["image"], r["vtk_image"]], axis=1)
         mi.util.write_bitmap(str(out / f"peer_{name}.png"), both, write_async=False)
 
 
 def peer_label(r: dict) -> str:
-    return f"shaded, {r['gradient']} differences" if r["shaded"] else "unshaded"
+    label = f"shaded, {r['gradient']} differences" if r["shaded"] else "unshaded"
+    return label + (", 16-bit texels" if r.get("texels", "float") == "uint16" else "")
 
 
 def fragment_peer(res: dict) -> str:
@@ -252,6 +265,15 @@ def fragment_peer(res: dict) -> str:
             lines.append(f"| {peer_label(r)}, {lanes} lanes | {r['mitvol_s'] * 1e3:.0f} ms | "
                          f"{r['vtk_s'] * 1e3:.0f} ms | **{r['speedup']:.2f}×** | {r['mean_abs_diff']:.4f} | "
                          f"{r['rmse']:.4f} |")
+    packed = [(lanes, r) for lanes, rows in tables for r in rows if r.get("texels") == "uint16"]
+    if packed:
+        lines += ["", "The rows with 16-bit texels read the voxels packed two to a 32-bit word "
+                  "(`<string name=\"texels\" value=\"uint16\"/>`, `mitvol/media/texels.py`): 4 gathers per "
+                  "lookup instead of 8 and 18 for the shading gradient instead of 27, the float data quantised to "
+                  "65536 levels over its range (at most range/131070 per value). Their images against the float32 "
+                  "texels' image of the same run: "
+                  + "; ".join(f"{peer_label(r)}, {lanes} lanes: largest difference {r['vs_float_max']:.1e}, "
+                              f"mean {r['vs_float_mean']:.1e}" for lanes, r in packed) + "."]
     lines += ["", "Shading uses the gradient of the interpolated intensity: by central differences (the 27 "
               "voxels around the sample read once, mitvol's default: mean normal error 0.3° on a sampled ball) or forward "
               "differences (`<string name=\"gradient\" value=\"forward\"/>`, three lookups: 2.4°); VTK "

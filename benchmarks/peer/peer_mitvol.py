@@ -12,12 +12,14 @@ from benchmarks.peer.peer import CENTRE, COLOURS, ERT, EYE, FOV, N, OPACITY, RES
 
 def peer_scene(data: np.ndarray | None = None, skip_empty: bool = True, res: int = RES,
                step: float = STEP, shading: dict | None = None, headlight: bool = False,
-               transfer=None, integrator: dict | None = None, background: float = 1.0) -> mi.Scene:
+               transfer=None, integrator: dict | None = None, background: float = 1.0,
+               texels: str = "float") -> mi.Scene:
     """The peer scene; ``shading`` nests a shading plugin in the medium, ``headlight``
     adds a directional light along the view (VTK's default light). ``transfer`` (a
     :mod:`mitvol.transfer` object) replaces the peer's transfer function, ``integrator``
     adds ``raymarch`` properties (``mode``, the window, ...), ``background`` is the grey
-    radiance of the environment (white by default)."""
+    radiance of the environment (white by default), ``texels`` the medium's texels
+    (``uint16``: the float data quantised to 16 bits, see :mod:`mitvol.media.texels`)."""
     import mitvol.transfer as tf
     from mitvol.io.scene_dict import classified_volume
 
@@ -28,6 +30,7 @@ def peer_scene(data: np.ndarray | None = None, skip_empty: bool = True, res: int
                                   opacity=list(OPACITY), opacity_unit="alpha", unit_distance=UNIT_DISTANCE)
     box = mi.ScalarTransform4f().translate(list(CENTRE)).scale(0.5)     # the unit cube
     volume = classified_volume(data, transfer, to_world=box, value_range=(0.0, 1.0))
+    volume["interior"]["texels"] = texels
     extra = {}
     if shading is not None:
         volume["interior"]["shading"] = shading

@@ -11,6 +11,9 @@ the frame's rays (one symbolic loop, as the march), less the same loop doing not
   march's own) at points walking along the real rays;
 * **gradient**: the shading gradient from the 27 voxels around the point
   (:func:`mitvol.shading.gradient.grid_gradient`);
+* **lookup** and **gradient** from 16-bit packed texels (the same grid quantised, two
+  voxels per 32-bit word: :mod:`mitvol.media.texels`), 4 and 18 gathers instead of 8
+  and 27;
 * **classify**: the peer's three-colour transfer function on a value, alpha to
   extinction included;
 * **shade**: Blinn–Phong of one directional light;
@@ -71,6 +74,7 @@ def measure(width: str) -> dict:
     import mitvol  # noqa: F401
     from mitvol.compositing import step_terms
     from mitvol.media import EAContext
+    from mitvol.media.texels import CompactTexels, choose
     from mitvol.shading.gradient import grid_gradient
     from mitvol.volumes.procedural import marschner_lobb
 
@@ -83,9 +87,15 @@ def measure(width: str) -> dict:
     data = marschner_lobb(256)
     unshaded, shaded = peer_scene(data), shaded_peer_scene(data, RES)
     frames, steps = {}, {}
-    for name, scene in (("unshaded", unshaded), ("shaded", shaded)):
+    scenes = {"unshaded": unshaded, "shaded": shaded,
+              "unshaded, 16-bit texels": peer_scene(data, texels="uint16"),
+              "shaded, 16-bit texels": shaded_peer_scene(data, RES, texels="uint16")}
+    for scene in scenes.values():
         time_frame(scene)
-        frames[name] = min(time_frame(scene, seed=i)[1]["wall_s"] for i in range(RUNS))
+    for i in range(RUNS):                        # frames alternate: each scene sees the same load
+        for name, scene in scenes.items():
+            frames[name] = min(frames.get(name, float("inf")), time_frame(scene, seed=i)[1]["wall_s"])
+    for name, scene in scenes.items():
         counting = mi.load_dict({"type": "raymarch", "step_size": 1 / 512, "jitter": False,
                                  "opacity_threshold": 0.99, "aovs": "n:steps"})
         img = mi.render(scene, integrator=counting)
@@ -100,6 +110,8 @@ def measure(width: str) -> dict:
     it.prepare_scene(unshaded)
     to_grid = medium.grid_frame(it._volumes[0].to_world)
     voxels = mi.traverse(volume)["data"].array
+    packed = CompactTexels(mi.traverse(volume)["data"].numpy()[..., 0],
+                           *choose(mi.traverse(volume)["data"].numpy()[..., 0], "uint16"))
     lights = shaded.integrator()._lights
 
     idx = dr.arange(mi.UInt32, n)
@@ -132,6 +144,12 @@ def measure(width: str) -> dict:
     def gradient(p, t):
         return grid_gradient(voxels, medium.voxel_resolution(), to_grid, p).x
 
+    def lookup16(p, t):
+        return packed.lookup(to_grid, p)
+
+    def gradient16(p, t):
+        return packed.gradient(to_grid, p).x
+
     def classify(p, t):
         u = dr.fma(fx, 0.5, t * 0.5)
         return tf.eval_extinction(u) + tf.eval_colour(u).x
@@ -146,14 +164,17 @@ def measure(width: str) -> dict:
 
     nothing = _timed(loop(lambda p, t: p.x + t))
     parts = {}
-    for name, body in (("lookup", lookup), ("gradient", gradient), ("classify", classify), ("shade", shade),
+    for name, body in (("lookup", lookup), ("gradient", gradient), ("lookup16", lookup16),
+                       ("gradient16", gradient16), ("classify", classify), ("shade", shade),
                        ("composite", composite)):
         parts[name] = max(_timed(loop(body)) - nothing, 0.0) / (n * K)     # seconds per sample per... all cores
     cores = os.cpu_count() or 1
     need = {"unshaded": ("lookup", "classify", "composite"),
-            "shaded": ("lookup", "classify", "gradient", "shade", "composite")}
+            "shaded": ("lookup", "classify", "gradient", "shade", "composite"),
+            "unshaded, 16-bit texels": ("lookup16", "classify", "composite"),
+            "shaded, 16-bit texels": ("lookup16", "classify", "gradient16", "shade", "composite")}
     rows = {}
-    for name in ("unshaded", "shaded"):
+    for name in need:
         per_step = sum(parts[p] for p in need[name])
         rows[name] = {"steps": steps[name], "frame_s": frames[name], "roofline_s": steps[name] * per_step,
                       "per_step_ns": frames[name] / steps[name] * 1e9, "parts_ns": per_step * 1e9}
@@ -171,12 +192,14 @@ def fragment(results: list[dict]) -> str:
              "`n:steps` AOV summed) times the parts it needs: the frame time of a march with no loop control, "
              "empty-space leaps, masks or divergence. Width 8 is forced on the same CPU "
              "(`benchmarks/common/width.py`), standing in for an AVX2 CPU.", "",
-             "| lanes | lookup | gradient (27 voxels) | classify | shade | composite | empty loop |",
-             "|---|---|---|---|---|---|---|"]
+             "| lanes | lookup | gradient (27 voxels) | lookup, 16-bit texels | gradient, 16-bit texels | "
+             "classify | shade | composite | empty loop |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         p = r["parts_s"]
         lines.append(f"| {r['lanes']} | " + " | ".join(f"{p[k] * 1e9:.2f} ns" for k in
-                                                       ("lookup", "gradient", "classify", "shade", "composite"))
+                                                       ("lookup", "gradient", "lookup16", "gradient16", "classify",
+                                                        "shade", "composite"))
                      + f" | {r['loop_s'] * 1e9:.2f} ns |")
     lines += ["", "| lanes | frame | steps | measured | per step | roofline | measured / roofline |",
               "|---|---|---|---|---|---|---|"]
