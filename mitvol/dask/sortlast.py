@@ -264,6 +264,7 @@ def empty_bricks(ranges: np.ndarray, frame: Frame) -> np.ndarray:
         return np.ones(len(ranges), bool)
     lo, hi = frame.value_range
     u = np.clip((ranges - lo) / (hi - lo), 0.0, 1.0)
+    _ensure_variant()                   # on the client, which may not have set one
     tf = mi.load_dict(frame.transfer_function)
     return np.atleast_1d(np.asarray(tf.max_extinction(u[:, 0], u[:, 1]), np.float64)) == 0.0
 
