@@ -23,38 +23,50 @@ import numpy as np
 BRICK_SIZE = 8
 
 
-def dilated_brick_reduce(data: np.ndarray, brick: int, reduce=np.maximum) -> np.ndarray:
+def dilated_brick_reduce(data: np.ndarray, brick: int, reduce=np.maximum, progress=None) -> np.ndarray:
     """Reduce ``data`` (z, y, x) over each brick's trilinear footprint.
 
     Separable over the three axes: along each, brick ``b`` covers voxels
     ``[b·brick − 1, (b + 1)·brick]`` (clamped to the grid, whose lookups clamp too).
     Returns an array of shape ``ceil(shape / brick)``.
 
-    Each axis is cut into whole bricks by a reshape (a view: splitting an axis never
-    copies) and reduced over the brick's own voxels, the partial last brick apart;
-    then the two footprint voxels either side are folded in. The first pass reads the
-    data once and leaves an eighth of it (``np.ufunc.reduceat`` did the same work
-    about 8× slower on a 512³ grid).
+    One layer of bricks at a time: the planes of its footprint along z reduce to one
+    plane (``brick + 2`` planes, the data read once and a quarter), which
+    :func:`_reduce_axis` then reduces along y and x. The temporaries are a plane, not an
+    eighth of the grid (512 MiB of a 1024³ float32 scan). ``progress(n)``: called with
+    the bytes of each layer of bricks read.
     """
-    out = np.asarray(data)
-    for axis in range(3):
-        n = out.shape[axis]
-        nb = -(-n // brick)
-        whole = n // brick
-        moved = np.moveaxis(out, axis, 0)
-        parts = []
-        if whole:
-            parts.append(reduce.reduce(moved[:whole * brick].reshape(whole, brick, *moved.shape[1:]), axis=1))
-        if whole * brick < n:
-            parts.append(reduce.reduce(moved[whole * brick:], axis=0)[None])
-        block = np.concatenate(parts) if len(parts) > 1 else parts[0]
-        # The footprint's two extra voxels, one slice at a time and in place: indexing
-        # them all at once would copy two more bricks' worth of slices
-        for b in range(nb):
-            for i in (min(max(b * brick - 1, 0), n - 1), min((b + 1) * brick, n - 1)):
-                reduce(block[b], moved[i], out=block[b])
-        out = np.moveaxis(block, 0, axis)
-    return np.ascontiguousarray(out)
+    data = np.asarray(data)
+    n = data.shape[0]
+    layers = []
+    for b in range(-(-n // brick)):
+        lo, hi = max(b * brick - 1, 0), min((b + 1) * brick + 1, n)
+        plane = reduce.reduce(data[lo:hi], axis=0)
+        layers.append(_reduce_axis(_reduce_axis(plane, 0, brick, reduce), 1, brick, reduce))
+        if progress is not None:
+            progress(data[b * brick:(b + 1) * brick].nbytes)
+    return np.stack(layers)
+
+
+def _reduce_axis(values: np.ndarray, axis: int, brick: int, reduce) -> np.ndarray:
+    """``values`` reduced along ``axis`` over each brick's footprint ``[b·brick − 1,
+    (b + 1)·brick]``: the brick's own voxels by a reshape (a view: splitting an axis
+    never copies), the partial last brick apart, then the two footprint voxels either
+    side folded in, one slice at a time and in place."""
+    n = values.shape[axis]
+    nb = -(-n // brick)
+    whole = n // brick
+    moved = np.moveaxis(values, axis, 0)
+    parts = []
+    if whole:
+        parts.append(reduce.reduce(moved[:whole * brick].reshape(whole, brick, *moved.shape[1:]), axis=1))
+    if whole * brick < n:
+        parts.append(reduce.reduce(moved[whole * brick:], axis=0)[None])
+    block = np.concatenate(parts) if len(parts) > 1 else parts[0]
+    for b in range(nb):
+        for i in (min(max(b * brick - 1, 0), n - 1), min((b + 1) * brick, n - 1)):
+            reduce(block[b], moved[i], out=block[b])
+    return np.moveaxis(block, 0, axis)
 
 
 def brick_slices(index, shape, brick: int = BRICK_SIZE, halo: int = 1) -> tuple:

@@ -512,3 +512,53 @@ def test_conversion_slab_by_slab_equals_the_whole_array_at_once(mode):
               "minmax": lambda v: (v.astype(np.float64) - lo) / (hi - lo)}[mode]
     for slab in (1, 141, 300, 10_000):                # below one plane, one plane, two, all
         np.testing.assert_array_equal(_float32(data, values, "x", slab_bytes=slab), values(data).astype(np.float32))
+
+
+# ---------------------------------------------------------------------- reading straight to float32
+
+
+@pytest.mark.parametrize("dtype", ["u1", "i1", "<u2", ">u2", "<i2", ">i2", "<f2", ">f2", "<u4", ">i4", "<f4",
+                                   ">f4", "<f8", "?"])
+@pytest.mark.parametrize("chunk", [7, 64, 1 << 24])
+def test_reading_to_float32_in_place_equals_astype(tmp_path, monkeypatch, dtype, chunk):
+    # The file's bytes land at the end of the float32 buffer and are widened front to back
+    # in slabs of chunk/4 items; a chunk of 7 bytes gives one-item slabs, 64 several whose
+    # source and destination overlap near the end, 16 MiB one slab for all
+    from mitvol.io import files
+
+    monkeypatch.setattr(files, "CHUNK_BYTES", chunk)
+    rng = np.random.default_rng(3)
+    n, offset = 1009, 13                                    # prime, and a header before
+    dt = np.dtype(dtype)
+    if dt.kind == "f":
+        values = (rng.normal(0, 100, n)).astype(dt)
+    elif dt.kind == "b":
+        values = rng.integers(0, 2, n).astype(dt)
+    else:
+        info = np.iinfo(dt)
+        values = rng.integers(info.min, info.max, n, endpoint=True, dtype=dt.newbyteorder("=")).astype(dt)
+    path = tmp_path / "v.bin"
+    path.write_bytes(b"h" * offset + values.tobytes())
+    got = files.read_array(str(path), offset, dt, n, float32=True)
+    assert got.dtype == np.float32 and got.shape == (n,)
+    np.testing.assert_array_equal(got, values.astype(np.float32))
+
+
+def test_load_to_float32_for_readers_that_widen_in_place_and_those_that_do_not(tmp_path):
+    data = (np.arange(5 * 7 * 11) * 37 % 65521).astype(np.uint16).reshape(5, 7, 11)
+    np.save(tmp_path / "v.npy", data)
+    data.tofile(tmp_path / "v_11x7x5_uint16.raw")
+    pynrrd.write(str(tmp_path / "v.nrrd"), data.transpose(2, 1, 0), {"encoding": "gzip"})
+    for name in ("v.npy", "v_11x7x5_uint16.raw", "v.nrrd"):
+        volume = io.load(tmp_path / name, float32=True)
+        assert volume.data.dtype == np.float32, name
+        np.testing.assert_array_equal(volume.data, data.astype(np.float32))
+        assert io.load(tmp_path / name).data.dtype == np.uint16     # unchanged by default
+
+
+def test_a_grid_built_from_a_callers_float32_volume_does_not_share_its_memory():
+    data = np.linspace(0, 1, 3 * 5 * 7, dtype=np.float32).reshape(3, 5, 7)
+    volume = io.VolumeData(data.copy())
+    grid = mi.load_dict(io.gridvolume_dict(volume))
+    volume.data[...] = -1.0                                     # the caller's array, edited later
+    np.testing.assert_array_equal(np.array(mi.traverse(grid)["data"])[..., 0], data)

@@ -28,8 +28,11 @@ Placement in a scene: :mod:`.placement` (pure numpy) and :mod:`.scene_dict`
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import os
+
+import numpy as np
 
 from . import dicom, nifti, npy, nrrd, raw, tiff, vol, zarr_store
 from .placement import box_to_world, grid_to_world, volume_box_to_world, voxel_center
@@ -82,9 +85,19 @@ def _call(function, path, what, options, *args):
     return function(path, *args, **options)
 
 
-def load(path, format=None, **options) -> VolumeData:
-    """Read the volume at ``path`` (see the format modules for ``options``)."""
-    return _call(FORMATS[format_of(path, format)].read, path, "reader", options)
+def load(path, format=None, float32=False, **options) -> VolumeData:
+    """Read the volume at ``path`` (see the format modules for ``options``).
+
+    ``float32``: the voxels as float32 (their values converted as ``astype`` does),
+    widened in place by the readers that can (.raw, .npy: a uint8 scan then takes 4
+    bytes per voxel at its peak instead of 5), converted after reading by the others."""
+    read = FORMATS[format_of(path, format)].read
+    if float32 and "float32" in inspect.signature(read).parameters:
+        return _call(read, path, "reader", {**options, "float32": True})
+    volume = _call(read, path, "reader", options)
+    if float32 and volume.data.dtype != np.float32:
+        volume = dataclasses.replace(volume, data=volume.data.astype(np.float32))
+    return volume
 
 
 def load_info(path, format=None, **options) -> VolumeInfo:

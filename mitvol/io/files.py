@@ -192,12 +192,39 @@ def check_size(path: str, found: int, expected: int, what: str) -> None:
                      f"{describe_bytes(expected)}: {verdict}")
 
 
-def read_array(path: str, offset: int, dtype: np.dtype, count: int, progress=None) -> np.ndarray:
+def read_array(path: str, offset: int, dtype: np.dtype, count: int, progress=None,
+               float32: bool = False) -> np.ndarray:
     """``count`` items of ``dtype`` (any byte order) from ``path`` at byte ``offset``,
     as a native-byte-order array. ``progress(n)`` is called with each chunk's size
-    (without one, a large read shows a bar on a terminal: :mod:`mitvol.io.progress`)."""
-    out = np.empty(count, dtype)
-    view = memoryview(out).cast("B")
+    (without one, a large read shows a bar on a terminal: :mod:`mitvol.io.progress`).
+
+    ``float32``: the values as float32 (``astype``'s values). Types of at most 4 bytes
+    are widened in place: the file's bytes are read into the *end* of the float32
+    buffer and converted front to back, each slab written below the bytes still to
+    be read, so a uint8 volume takes 4 bytes per voxel at its peak, not 5."""
+    dtype = np.dtype(dtype)
+    if not float32 or dtype.itemsize > 4:
+        out = np.empty(count, dtype)
+        _read_into(path, offset, memoryview(out).cast("B"), progress)
+        out = to_native(out)
+        return out.astype(np.float32) if float32 else out
+    out = np.empty(count, np.float32)
+    tail = out.view(np.uint8)[out.nbytes - count * dtype.itemsize:]
+    _read_into(path, offset, memoryview(tail), progress)
+    source = tail.view(dtype)
+    if not dtype.isnative:
+        source = source.byteswap(inplace=True).view(dtype.newbyteorder("="))
+    # Slab [a, b) writes bytes [4a, 4b) and reads those from 4n - s(n - a) on (s: the
+    # item size): below every unread item for b ≤ n; numpy buffers the last slabs, whose
+    # source and destination overlap
+    step = CHUNK_BYTES // 4
+    for a in range(0, count, step):
+        out[a:a + step] = source[a:a + step]
+    return out
+
+
+def _read_into(path: str, offset: int, view: memoryview, progress) -> None:
+    """Fill ``view`` (bytes) from ``path`` at byte ``offset``, in chunks."""
     with open(path, "rb") as f, bytes_bar(len(view), f"reading {os.path.basename(path)}", progress) as update:
         f.seek(offset)
         done = 0
@@ -209,7 +236,6 @@ def read_array(path: str, offset: int, dtype: np.dtype, count: int, progress=Non
             done += n
             if update is not None:
                 update(n)
-    return to_native(out)
 
 
 def write_array(f, array: np.ndarray, progress=None) -> None:

@@ -74,10 +74,12 @@ def read_info(path, spacing=(1.0, 1.0, 1.0)) -> VolumeInfo:
     return info
 
 
-def read(path, spacing=(1.0, 1.0, 1.0), progress=None) -> VolumeData:
+def read(path, spacing=(1.0, 1.0, 1.0), progress=None, float32=False) -> VolumeData:
+    """Read a ``.npy`` array; ``float32``: its values as float32, widened in place
+    (:func:`~mitvol.io.files.read_array`)."""
     info = read_info(path, spacing)
     shape, dtype, fortran, offset = _header(info.source)
-    data = read_array(info.source, offset, dtype, info.voxel_count, progress)
+    data = read_array(info.source, offset, dtype, info.voxel_count, progress, float32)
     data = data.reshape(shape, order="F" if fortran else "C")
     return VolumeData(np.ascontiguousarray(data), info.spacing, source=info.source)
 

@@ -106,14 +106,15 @@ def read_info(path, dims=None, dtype=None, byte_order="little", spacing=(1.0, 1.
 
 
 def read(path, dims=None, dtype=None, byte_order="little", spacing=(1.0, 1.0, 1.0),
-         channels=1, offset=0, progress=None) -> VolumeData:
+         channels=1, offset=0, progress=None, float32=False) -> VolumeData:
     """Read a ``.raw`` volume (see the module's option table).
 
-    ``progress(n)``, if given, is called with the number of bytes of each chunk read.
+    ``progress(n)``, if given, is called with the number of bytes of each chunk read;
+    ``float32``: the voxels as float32, widened in place (:func:`~mitvol.io.files.read_array`).
     """
     info = read_info(path, dims, dtype, byte_order, spacing, channels, offset)
     dt = with_byte_order(parse_dtype(info.dtype_name), byte_order)
-    data = read_array(info.source, int(offset), dt, info.voxel_count, progress)
+    data = read_array(info.source, int(offset), dt, info.voxel_count, progress, float32)
     return VolumeData(data.reshape(info.shape), info.spacing, source=info.source)
 
 

@@ -39,13 +39,15 @@ from .progress import bytes_bar
 NORMALIZE = ("none", "dtype", "minmax")
 
 
-def normalized(data: np.ndarray, normalize="none", source="<array>") -> np.ndarray:
+def normalized(data: np.ndarray, normalize="none", source="<array>", copy=True) -> np.ndarray:
     """``data`` as float32 values per ``normalize`` (see the module's table), with
     non-finite voxels replaced as :mod:`mitvol.io.finite` states (after the
-    conversion, so that float64 values beyond float32's range are caught too)."""
+    conversion, so that float64 values beyond float32's range are caught too).
+    ``copy=False``: finite float32 data with ``normalize = none`` is returned itself
+    (for a caller that owns it: a grid made from it shares its memory)."""
     mode = str(normalize).strip().lower()
     if mode == "none":
-        converted = _float32(data, lambda v: v, source)
+        converted = data if not copy and data.dtype == np.float32 else _float32(data, lambda v: v, source)
         # Integers (up to uint64's 1.8e19) are finite in float32: no pass to check them
         return converted if data.dtype.kind in "uib" else finite_voxels(converted, source)
     if mode == "dtype":
@@ -86,9 +88,10 @@ def transform(matrix) -> mi.ScalarTransform4f:
     return mi.ScalarTransform4f(np.ascontiguousarray(matrix, np.float32))
 
 
-def _voxels(volume, normalize) -> np.ndarray:
-    """The voxels of ``volume``, normalised, as a contiguous float32 ``(Z, Y, X, C)`` array."""
-    data = normalized(volume.data, normalize, volume.source)
+def _voxels(volume, normalize, copy=True) -> np.ndarray:
+    """The voxels of ``volume``, normalised, as a contiguous float32 ``(Z, Y, X, C)`` array
+    (``copy=False``: its own array where it already is one, see :func:`normalized`)."""
+    data = normalized(volume.data, normalize, volume.source, copy)
     if data.ndim == 3:
         data = data[..., None]
     return np.ascontiguousarray(data)
@@ -99,20 +102,23 @@ def volume_grid(volume, normalize="none") -> mi.VolumeGrid:
     return mi.VolumeGrid(_voxels(volume, normalize))
 
 
-def volume_tensor(volume, normalize="none") -> mi.TensorXf:
-    """The voxels of ``volume`` as a ``mi.TensorXf`` (float32, ``(Z, Y, X, C)``)."""
-    return mi.TensorXf(_voxels(volume, normalize))
+def volume_tensor(volume, normalize="none", copy=True) -> mi.TensorXf:
+    """The voxels of ``volume`` as a ``mi.TensorXf`` (float32, ``(Z, Y, X, C)``; the
+    tensor takes the numpy array's memory: ``copy=False`` shares ``volume.data``'s
+    where it is already float32, for a caller that owns it)."""
+    return mi.TensorXf(_voxels(volume, normalize, copy))
 
 
 def gridvolume_dict(volume, normalize="none", anchor="center", to_world=None,
-                    filter_type="trilinear", wrap_mode="clamp") -> dict:
-    """A ``gridvolume`` filling the volume's box (see :mod:`mitvol.io.placement`)."""
+                    filter_type="trilinear", wrap_mode="clamp", copy=True) -> dict:
+    """A ``gridvolume`` filling the volume's box (see :mod:`mitvol.io.placement`);
+    ``copy`` as for :func:`volume_tensor`."""
     box = volume_box_to_world(volume, anchor, to_world)
     return {
         "type": "gridvolume",
         # A tensor, not a VolumeGrid: numpy's buffer is taken without a copy (a
         # VolumeGrid copies the voxels once more, 1.5 s and 512 MiB for a 512³ scan)
-        "data": volume_tensor(volume, normalize),
+        "data": volume_tensor(volume, normalize, copy),
         "to_world": transform(grid_to_world(box)),
         "filter_type": filter_type,
         "wrap_mode": wrap_mode,

@@ -11,6 +11,7 @@ import numpy as np
 
 from ..geometry import box_to_index, grid_follows_box
 from ..io.finite import finite_tensor
+from ..io.progress import bytes_bar
 from ..shading.blinn_phong import headlight
 from ..shading.gradient import gradient, grid_gradient, half_voxel
 from ..skipping import BRICK_SIZE, BrickGrid, brick_slices, dilated_brick_reduce
@@ -538,9 +539,10 @@ class ClassifiedMedium(mi.Medium):
         key = data.array.index
         if self._ranges is None or self._ranges[0] != key:
             v = dr.detach(data).numpy()[..., 0]    # a view of the float32 voxels (finite: see _replace_nonfinite)
-            self._ranges = (key,
-                            dilated_brick_reduce(v, BRICK_SIZE, np.minimum).astype(np.float64),
-                            dilated_brick_reduce(v, BRICK_SIZE, np.maximum).astype(np.float64))
+            with bytes_bar(2 * v.nbytes, "empty-space bricks") as update:
+                self._ranges = (key,
+                                dilated_brick_reduce(v, BRICK_SIZE, np.minimum, update).astype(np.float64),
+                                dilated_brick_reduce(v, BRICK_SIZE, np.maximum, update).astype(np.float64))
         return self._ranges[1:]
 
     # ------------------------------------------------------------------ values (modes, iso-surfaces, pieces)

@@ -80,9 +80,11 @@ def create(props: mi.Properties):
     anchor = check_anchor(props.get("anchor", "center"), f"{plugin}: anchor")
     filter_type = _choice(props, "filter_type", "trilinear", ("trilinear", "nearest"), plugin)
     wrap_mode = _choice(props, "wrap_mode", "clamp", ("clamp", "repeat", "mirror"), plugin)
-    volume = io.load(path, format=fmt, **options)
+    # Read as float32 where the grid takes the file's values (widened in place: a
+    # uint8 scan peaks at 4 bytes per voxel, not 5), and handed to the grid uncopied
+    volume = io.load(path, format=fmt, float32=(normalize == "none"), **options)
     grid = mi.load_dict(io.gridvolume_dict(volume, normalize, anchor, matrix(props),
-                                           filter_type, wrap_mode))
+                                           filter_type, wrap_mode, copy=False))
     grid.set_id(props.id())
     return grid
 
