@@ -803,3 +803,35 @@ def test_keyboard_shortcuts_reset_the_view_and_save(page, viewer, scenes):
     page.focus("#save-name")
     page.keyboard.press("r")                 # typing: not a shortcut
     assert page.input_value("#save-name") == "by-keyr"
+
+
+def test_the_tolerance_field_reaches_the_scene(browser, scenes, page):
+    """A scene whose raymarch has a tolerance shows a tolerance field instead of the
+    step and jitter; what is typed reaches the scene, a tolerance the scene cannot meet
+    is explained and reverted. A scene without one has no field."""
+    assert page.is_hidden("#tolerance") and page.is_visible("#step")
+    text = open(os.path.join(scenes, "ct_like.xml")).read()
+    with open(os.path.join(scenes, "tolerance_page.xml"), "w") as f:
+        f.write(text.replace('<boolean name="jitter" value="false"/>', '<float name="tolerance" value="0.01"/>'))
+    with serve(scenes, "tolerance_page.xml", 32, state_path=False) as v:
+        pg = browser.new_page()
+        errors = []
+        pg.on("pageerror", lambda e: errors.append(str(e)))
+        try:
+            pg.goto(v.url)
+            n = wait_idle(pg, 0)
+            assert pg.is_visible("#tolerance") and pg.is_hidden("#step") and pg.is_hidden("#jitter")
+            assert float(pg.input_value("#tolerance")) == pytest.approx(0.01)
+            pg.fill("#tolerance", "0.03")
+            pg.press("#tolerance", "Enter")
+            n = wait_idle(pg, n)
+            assert server_values(v)["integrator"]["tolerance"] == pytest.approx(0.03)
+            pg.fill("#tolerance", "0.0001")
+            pg.press("#tolerance", "Enter")
+            pg.wait_for_selector("#error:not([hidden])")
+            assert "render.tolerance = 0.0001 is invalid" in pg.inner_text("#error")
+            assert "below its float32 floor" in pg.inner_text("#error")
+            assert float(pg.input_value("#tolerance")) == pytest.approx(0.03)
+        finally:
+            pg.close()
+        assert errors == []

@@ -403,15 +403,20 @@ def test_saved_scene_renders_the_shown_image(viewer, scenes):
     assert not [f for f in os.listdir(scenes) if f.endswith(".tmp")]
 
 
-def test_a_scene_whose_tolerance_chooses_the_step_is_shown_and_saved_with_it(scenes):
-    """raymarch refuses a step_size edit when its tolerance chooses the step: the viewer
-    leaves the step to it, and the saved scene keeps the tolerance (no step, no jitter)."""
+def _tolerance_scene(scenes):
+    """The CT-like scene with raymarch's tolerance 0.01 instead of jitter = false, served."""
     text = open(os.path.join(scenes, "ct_like.xml")).read()
     assert '<boolean name="jitter" value="false"/>' in text
     with open(os.path.join(scenes, "tolerance.xml"), "w") as f:
         f.write(text.replace('<boolean name="jitter" value="false"/>', '<float name="tolerance" value="0.01"/>'))
-    v = mitvol.viewer.serve(os.path.join(scenes, "tolerance.xml"), defines={"res": "32"}, state_path=False,
-                            block=False, quiet=True)
+    return mitvol.viewer.serve(os.path.join(scenes, "tolerance.xml"), defines={"res": "32"}, state_path=False,
+                               block=False, quiet=True)
+
+
+def test_a_scene_whose_tolerance_chooses_the_step_is_shown_and_saved_with_it(scenes):
+    """raymarch refuses a step_size edit when its tolerance chooses the step: the viewer
+    leaves the step to it, and the saved scene keeps the tolerance (no step, no jitter)."""
+    v = _tolerance_scene(scenes)
     try:
         assert api(v, "api/state").json()["marches"] is False
         state = {"camera": {"origin": [2.4, -1.9, 1.3]}}
@@ -428,6 +433,42 @@ def test_a_scene_whose_tolerance_chooses_the_step_is_shown_and_saved_with_it(sce
     assert 'name="tolerance"' in xml and 'name="step_size"' not in xml and 'name="jitter"' not in xml
     np.testing.assert_array_equal(srgb8(mi.render(mi.load_file(path))), shown)
     assert shown.std() > 5                                  # the scan is seen
+
+
+def test_the_tolerance_is_edited_checked_and_saved(scenes, viewer):
+    """render.tolerance, for a scene whose raymarch has one: an edit chooses the step
+    again and compiles nothing; what the schema or raymarch refuses is a 400 naming it
+    (and the state stays as it was); the saved scene carries the edited tolerance."""
+    v = _tolerance_scene(scenes)
+    try:
+        info = api(v, "api/state").json()
+        assert info["tolerates"] is True and info["state"]["render"]["tolerance"] == pytest.approx(0.01)
+        assert render(v).status == 200                      # compiles this size
+        step = values(v)["values"]["integrator"]["step_size"]
+        r = render(v, {"render": {"tolerance": 0.03}})
+        assert r.status == 200, r.body
+        assert r.headers["X-Kernels-Compiled"] == "0"
+        chosen = values(v)["values"]["integrator"]
+        assert chosen["tolerance"] == pytest.approx(0.03) and chosen["step_size"] > step
+        for bad, message in ((1.5, "render.tolerance = 1.5 is invalid: expected a number in (0, 1)"),
+                             (1e-6, "expected a value in [1e-05, 1)"),
+                             (1e-4, "below its float32 floor")):
+            r = render(v, {"render": {"tolerance": bad}})
+            assert r.status == 400, (bad, r.status, r.body)
+            assert r.json()["parameter"] == "render.tolerance" and message in r.json()["error"], r.json()
+        assert api(v, "api/state").json()["state"]["render"]["tolerance"] == pytest.approx(0.03)
+        r = render(v)
+        assert r.status == 200 and values(v)["values"]["integrator"]["tolerance"] == pytest.approx(0.03)
+        saved = api(v, "api/save", "POST", {"path": "tolerance_edited.xml"})
+        assert saved.status == 200, saved.body
+    finally:
+        v.stop()
+    xml = open(os.path.join(scenes, "tolerance_edited.xml")).read()
+    assert '<float name="tolerance" value="0.03"' in xml and 'name="step_size"' not in xml
+    # A scene without a tolerance has no such field
+    r = render(viewer, {"render": {"tolerance": 0.01}})
+    assert r.status == 400 and r.json()["parameter"] == "render.tolerance"
+    assert api(viewer, "api/state").json()["tolerates"] is False
 
 
 def test_saved_images_png_and_exr(viewer, scenes):

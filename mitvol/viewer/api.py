@@ -117,7 +117,8 @@ def state_info(service: RenderService) -> dict:
     info = {"state": service.state, "default": service.default_state,
             "limits": service.schema.limits(),
             "scene": service.scene_name,
-            "folder": service.folder, "marches": service.marches, "extent": service.extent,
+            "folder": service.folder, "marches": service.marches, "tolerates": service.tolerates,
+            "extent": service.extent,
             "refine": service.refinement.info(), "saves_xml": service.document is not None}
     info["state_file"] = {"path": service.state_file.path, "error": service.state_file.error}
     if service.transfer is not None:

@@ -193,7 +193,7 @@ class RenderService:
         if self.modes is not None:
             sections["mode"] = lambda patch, base: self.modes.validate_mode(patch, base)
             sections["clip"] = lambda patch, base: self.modes.validate_clip(patch, base)
-        self.schema = Schema(self.extent, sections)
+        self.schema = Schema(self.extent, sections, tolerance=self.tolerates)
         self.default_state = self._scene_state(self.center)
         self.state_file = StateFile(state_path)
         self.state = self.state_file.load(self.schema, self.default_state)
@@ -250,6 +250,8 @@ class RenderService:
         # A step the viewer may set: raymarch's, unless its tolerance chooses it (then
         # refined frames take the tolerance's step and previews only fewer pixels)
         self.marches = "step_size" in self.integrator_params and "tolerance" not in self.integrator_params
+        # A tolerance the viewer may set instead (raymarch chooses the step from it)
+        self.tolerates = "tolerance" in self.integrator_params
         # raymarch's modes and cuts (other integrators have neither). By name: mitvol
         # reloads its plugin modules when the variant changes (new classes each time),
         # and the module needs a variant to be imported at all.
@@ -329,6 +331,8 @@ class RenderService:
             "render": {"width": size[0], "height": size[1], "spp": spp,
                        "step_size": step, "jitter": jitter},
         }
+        if self.tolerates:
+            state["render"]["tolerance"] = float(dr.slice(self.integrator_params["tolerance"]))
         if self.transfer is not None:
             state["transfer"] = self.transfer.default_state()
         if self.modes is not None:
@@ -519,11 +523,28 @@ class RenderService:
             q["step_size"] = plan.step_size
             q["jitter"] = state["render"]["jitter"]
             q.update()
+        if self.tolerates:
+            self._apply_tolerance(state["render"]["tolerance"])
         if self.transfer is not None:
             self.transfer.apply(state["transfer"])
         if self.modes is not None:
             self.modes.apply(state)
         return reloaded
+
+    def _apply_tolerance(self, tolerance: float) -> None:
+        """Write ``tolerance`` into raymarch and let it choose the step now: what it
+        refuses (below its float32 floor, or this scene's) is refused by name, as the
+        state's ``render.tolerance``. The step and the threshold it chooses are opaque:
+        a new tolerance compiles nothing."""
+        q = self.integrator_params
+        try:
+            if float(dr.slice(q["tolerance"])) != float(np.float32(tolerance)):
+                q["tolerance"] = tolerance
+                q.update()
+            self.scene.integrator().prepare_scene(self.scene)
+        except ValueError as e:
+            raise StateError("render.tolerance", tolerance, f"a tolerance this scene takes: {one_line(str(e))}") \
+                from None
 
     def _save(self, ticket: Ticket) -> dict:
         state, path = ticket.state, ticket.path
@@ -555,6 +576,11 @@ class RenderService:
         if self.marches:
             out["integrator"] = {"step_size": float(dr.slice(self.integrator_params["step_size"])),
                                  "jitter": bool(dr.slice(self.integrator_params["jitter"]))}
+        if self.tolerates:
+            q = self.integrator_params
+            out["integrator"] = {"tolerance": float(dr.slice(q["tolerance"])),
+                                 "step_size": float(dr.slice(q["step_size"])),
+                                 "opacity_threshold": float(dr.slice(q["opacity_threshold"]))}
         if self.transfer is not None:
             out["transfer"] = self.transfer.values()
         if self.modes is not None:

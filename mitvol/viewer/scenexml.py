@@ -88,6 +88,8 @@ class SceneDocument:
         if integrator is not None and integrator.get("type") == "raymarch" and not chosen:
             set_property(integrator, "float", "step_size", _num(render["step_size"]))
             set_property(integrator, "boolean", "jitter", "true" if render["jitter"] else "false")
+        if chosen and "tolerance" in render:
+            set_property(integrator, "float", "tolerance", _num(render["tolerance"]))
         if edit_extra is not None:
             edit_extra(root)
         _relocate_files(root, self.folder, folder)

@@ -3,7 +3,8 @@
 A state is plain JSON::
 
     {"camera":   {"origin": [x, y, z], "target": [x, y, z], "up": [x, y, z], "fov": 35.0},
-     "render":   {"width": 512, "height": 512, "spp": 4, "step_size": 0.004, "jitter": true},
+     "render":   {"width": 512, "height": 512, "spp": 4, "step_size": 0.004, "jitter": true,
+                  "tolerance": 0.001},   # only for scenes whose raymarch has a tolerance
      "transfer": {...}}           # only for scenes with a classified medium
 
 The page sends a whole state (or part of one, merged onto the current state) with
@@ -67,6 +68,15 @@ def integer(lo: int, hi: int):
     return check
 
 
+def fraction(name, value):
+    """A number strictly between 0 and 1 (a tolerance: raymarch refuses what it cannot
+    reach, by name)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+            or not 0.0 < value < 1.0:
+        raise StateError(name, value, "a number in (0, 1)")
+    return float(value)
+
+
 def boolean(name, value):
     if not isinstance(value, bool):
         raise StateError(name, value, "true or false")
@@ -97,7 +107,9 @@ class Schema:
 
     ``extent``: the diagonal of the scene's volumes (bounds the step size and the
     camera's coordinates); ``sections``: extra top-level sections, each a callable
-    ``(patch, base) -> value`` that validates its own part (the transfer function).
+    ``(patch, base) -> value`` that validates its own part (the transfer function);
+    ``tolerance``: the scene's raymarch chooses its step from a tolerance, which the
+    state then holds (``render.tolerance``).
     """
 
     #: Largest image side and pixel count the server renders: a "huge image size"
@@ -106,7 +118,7 @@ class Schema:
     MAX_PIXELS = 2048 * 2048
     MAX_SPP = 256
 
-    def __init__(self, extent: float, sections: dict | None = None):
+    def __init__(self, extent: float, sections: dict | None = None, tolerance: bool = False):
         self.extent = float(extent)
         # Steps: at most 10 000 per diagonal (a smaller step would stall the server
         # for minutes per frame), at least one.
@@ -119,6 +131,8 @@ class Schema:
                        "spp": integer(1, self.MAX_SPP),
                        "step_size": number(*self.step_range), "jitter": boolean},
         }
+        if tolerance:
+            self.fields["render"]["tolerance"] = fraction
         self.sections = dict(sections or {})
 
     def limits(self) -> dict:

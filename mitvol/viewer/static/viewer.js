@@ -62,6 +62,9 @@ const MARKUP = `
         <input id="step" type="number" step="any">
       </label>
       <label class="marching check"><input id="jitter" type="checkbox"> Jitter</label>
+      <label class="tolerating" title="the largest pixel error asked for (linear RGB, at pixel centres): the renderer chooses the step and the opacity threshold that meet it">Tolerance
+        <input id="tolerance" type="number" step="any" min="0" max="1">
+      </label>
     </fieldset>
     <fieldset>
       <legend>Save</legend>
@@ -232,6 +235,7 @@ export function mount(root, transport) {
     $("step").value = Number(r.step_size.toPrecision(4));
     $("step-slider").value = stepScale.toSlider(r.step_size);
     $("jitter").checked = r.jitter;
+    if (r.tolerance !== undefined) $("tolerance").value = r.tolerance;
     if (view.state.transfer && view.info.transfer) {
       if (editorKind() !== view.editor) buildEditor();     // a preset replaced the function, or went back
       transfer.sync(view.state.transfer);
@@ -305,6 +309,7 @@ export function mount(root, transport) {
     bindNumber("height", "height");
     bindNumber("spp", "spp");
     bindNumber("step", "step_size");
+    bindNumber("tolerance", "tolerance");
     $("step-slider").addEventListener("input", () => {
       view.state.render.step_size = stepScale.fromSlider(Number($("step-slider").value));
       $("step").value = Number(view.state.render.step_size.toPrecision(4));
@@ -477,6 +482,7 @@ export function mount(root, transport) {
     $("step").min = L.step_size[0];
     $("step").max = L.step_size[1];
     for (const el of root.querySelectorAll(".marching")) el.hidden = !view.info.marches;
+    for (const el of root.querySelectorAll(".tolerating")) el.hidden = !view.info.tolerates;
     root.querySelector("[data-save='.xml']").hidden = view.info.saves_xml === false;   // a scene object has no file
     if (view.info.transfer) {
       $("transfer").hidden = false;
