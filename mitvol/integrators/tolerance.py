@@ -250,14 +250,17 @@ def brick_rates(lo, hi, G, table, C, V=None):
     # A breakpoint is crossed only where the value passes it: strictly inside the brick's
     # range (the data's maximum touching 1, the top of the range, crosses nothing)
     inside = (points[:, 0] > lo[..., None]) & (points[:, 0] < hi[..., None])
-    kink_σ, kink_c, jump_σ, jump_c = (np.sum(np.where(inside, points[:, k], 0.0), axis=-1) for k in range(1, 5))
+    # At a crossing the value is the breakpoint's: a colour kink costs σ there (the larger
+    # side of a jump), not the brick's largest σ
+    σ_at = np.array([max(np.interp(x, u, σ), np.max(σ[u == x], initial=-np.inf)) for x in points[:, 0]])
+    kinks = np.sum(np.where(inside, C * points[:, 1] + σ_at * points[:, 2], 0.0), axis=-1)
+    jumps = np.sum(np.where(inside, C * points[:, 3] + σ_at * points[:, 4], 0.0), axis=-1)
     # σ over [lo, hi]: at its ends and at the breakpoints inside (both sides of a jump)
     at_ends = np.stack([np.interp(a[..., 0], u, σ), np.interp(b[..., 0], u, σ)], -1)
     within = (u >= a) & (u <= b)
     σ_max = np.maximum(at_ends.max(-1), np.max(np.where(within, σ, -np.inf), axis=-1))
     σ_min = np.minimum(at_ends.min(-1), np.min(np.where(within, σ, np.inf), axis=-1))
-    return (C * S_σ * G, σ_max * S_c * G, (C * kink_σ + σ_max * kink_c) * (G + 0.5 * V),
-            CROSSINGS_PER_BRICK * 0.5 * (C * jump_σ + σ_max * jump_c), σ_min, σ_max)
+    return (C * S_σ * G, σ_max * S_c * G, kinks * (G + 0.5 * V), CROSSINGS_PER_BRICK * 0.5 * jumps, σ_min, σ_max)
 
 
 # ------------------------------------------------------------------ along rays
