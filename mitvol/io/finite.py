@@ -142,15 +142,18 @@ def filled(values: np.ndarray, fill: tuple[float, float]) -> np.ndarray:
     return out.astype(values.dtype, copy=False)
 
 
-def finite_tensor(tensor, source: str):
+def finite_tensor(tensor, source: str, counts: FiniteCounts | None = None):
     """A Dr.Jit tensor with non-finite voxels replaced (keeping its AD graph), or
     None when every voxel is finite (checked on a view of the data: no copy, and no
-    mask of the whole volume, for clean volumes)."""
+    mask of the whole volume, for clean volumes). ``counts``: the tensor's own
+    :class:`FiniteCounts`, when the caller has counted them already."""
     import drjit as dr
     import mitsuba as mi
 
     # A view of the voxels (no copy), checked slab by slab
-    fill = nonfinite_fill(dr.detach(tensor).numpy(), source)
+    if counts is None:
+        counts = finite_counts(dr.detach(tensor).numpy())
+    fill = counts_fill(counts, source, stacklevel=2)
     if fill is None:
         return None
     low, high = fill

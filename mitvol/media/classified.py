@@ -10,7 +10,7 @@ import mitsuba as mi
 import numpy as np
 
 from ..geometry import box_to_index, grid_follows_box
-from ..io.finite import finite_tensor
+from ..io.finite import finite_counts, finite_tensor
 from ..io.progress import bytes_bar
 from ..shading.blinn_phong import headlight
 from ..shading.gradient import gradient, grid_gradient, half_voxel
@@ -195,7 +195,7 @@ class ClassifiedMedium(mi.Medium):
             raise ValueError(f"{self.plugin}: the volume has {self.volume.channel_count()} channels: "
                              "expected one (the intensity)")
 
-        self._replace_nonfinite()
+        finite_range = self._replace_nonfinite()
 
         self.transfer_function = props.get("transfer_function", None)
         self.preset, preset_options = self._read_preset(props)
@@ -228,7 +228,7 @@ class ClassifiedMedium(mi.Medium):
 
         # None: follow the data's own min/max (also after the data changes)
         self._user_range = [props.get("range_min", None), props.get("range_max", None)]
-        self._cached_data_range = None
+        self._cached_data_range = finite_range      # found while checking the voxels: no second pass
         if self.preset is not None:
             self._apply_preset(preset_options, explicit_scale="scale" in props)
         self.range_min = mi.Float(0.0)
@@ -322,13 +322,18 @@ class ClassifiedMedium(mi.Medium):
     def _replace_nonfinite(self):
         """Non-finite voxels of the volume's data replaced in place (see
         :mod:`mitvol.io.finite`), so that ``raymarch``, ``volpath``, skipping and
-        gradients all see one finite field."""
+        gradients all see one finite field. Returns the data's range, which counting
+        them found (NaN and -inf become its min, +inf its max: the range stays), or
+        None for a volume without voxels or without a finite one."""
         params = mi.traverse(self.volume)
-        if "data" in params.keys():
-            clean = finite_tensor(params["data"], f"{self.plugin}: volume data")
-            if clean is not None:
-                params["data"] = clean
-                params.update()
+        if "data" not in params.keys():
+            return None
+        counts = finite_counts(dr.detach(params["data"]).numpy())
+        clean = finite_tensor(params["data"], f"{self.plugin}: volume data", counts)
+        if clean is not None:
+            params["data"] = clean
+            params.update()
+        return None if counts.low is None else (counts.low, counts.high)
 
     def _data(self):
         """The grid's voxels (a ``TensorXf``), or None for a volume without them."""
@@ -670,8 +675,7 @@ class ClassifiedMedium(mi.Medium):
         if "scale" in keys:
             self._check_scale(float(dr.slice(self.scale)))
         if any(k == "volume" or k.startswith("volume.") for k in keys):
-            self._replace_nonfinite()
-            self._cached_data_range = None
+            self._cached_data_range = self._replace_nonfinite()
         self._update()
 
     def to_string(self):
