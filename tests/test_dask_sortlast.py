@@ -79,6 +79,42 @@ def test_sort_last_equals_the_single_process_image(client, volume, bricks):
         renderer.close()
 
 
+@pytest.mark.parametrize("mode", ["mip", "minip", "average"])
+def test_sort_last_projections_equal_the_single_process_image(client, volume, mode):
+    """The projections reduce the bricks' values (max, min, the sum of each brick's share
+    of the average) on the workers' tree, then window and colour them: equal to the
+    single-process image to 1e-5 for 1, 8 and 64 bricks, cameras outside (with jitter at
+    2 spp), inside and edge-on; the default window (the volume's value range, here not
+    [0, 1]: the intensity range is wider than the data's) and a window given."""
+    data, npy, _ = volume
+    for bricks, edge in ((1, 32), (8, 16), (64, 8)):
+        renderer = SortLastRenderer(client, VolumeSource(npy), BOX, edge)
+        try:
+            for name, kw in CAMERAS.items():
+                for extra in (dict(value_range=(-20, 300)), dict(window=(0.25, 0.8))):
+                    f = frame(mode=mode, **kw, **extra)
+                    got = renderer.render(f)
+                    want = single_process(f, data)
+                    assert np.abs(want - np.array(f.background)).max() > 0.1, name
+                    np.testing.assert_allclose(got, want, rtol=0, atol=1e-5, err_msg=f"{bricks} bricks, {name}, {extra}")
+                    assert renderer.last.bricks == bricks and renderer.last.empty == 0
+        finally:
+            renderer.close()
+
+
+def test_modes_sort_last_does_not_render_are_refused_by_name(client, volume):
+    _, npy, _ = volume
+    renderer = SortLastRenderer(client, VolumeSource(npy), BOX, 16)
+    try:
+        for mode in ("attenuated_mip", "additive", "iso"):
+            with pytest.raises(ValueError, match=f'^sort-last: mode = "{mode}" is invalid: expected one of '
+                                                 r'composite, mip, minip, average \(attenuated_mip'):
+                renderer.render(frame(mode=mode))
+        distributed.wait(list(renderer.bricks.values()))    # its reads done before the next test counts reads
+    finally:
+        renderer.close()
+
+
 def test_bricks_stay_resident_and_follow_the_zarr_chunks(client, volume):
     """The bricks are the store's chunks, read once by the workers; a camera and a
     transfer-function change read nothing again; bricks the transfer function makes

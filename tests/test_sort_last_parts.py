@@ -60,9 +60,12 @@ def test_parts_composited_front_to_back_equal_the_whole(cuts, jitter):
 def test_bad_parts_are_refused():
     with pytest.raises(Exception, match="own box .* is invalid"):
         mi.load_dict({"type": "raymarch", "own_min": [0.5, 0, 0], "own_max": [0.5, 1, 1]})
-    with pytest.raises(Exception, match='need one box volume and mode = "composite"'):
-        sc = _scene({"mode": "mip", "own_min": [0, 0, 0], "own_max": [0.5, 1, 1]})
-        march(sc, *rays(4))
+    for mode in ("attenuated_mip", "additive", "iso"):
+        with pytest.raises(Exception, match=f'need one box volume and mode = composite, mip, minip, average: '
+                                            f'the scene has 1 volume\\(s\\), mode = "{mode}"'):
+            extra = {"iso_value": 1.0} if mode == "iso" else {}
+            sc = _scene({"mode": mode, "own_min": [0, 0, 0], "own_max": [0.5, 1, 1], **extra})
+            march(sc, *rays(4))
 
 
 def test_a_part_marches_only_the_steps_around_it():
@@ -104,24 +107,28 @@ def _sort_last_in_process(data, brick, frame, to_world, source="<array>"):
         bricks[index] = S.Brick.of(layout, index, data[tuple(slice(a, b) for a, b in zip(lo, hi))])
     fill = S.volume_fill([b.summary() for b in bricks.values()], f"sort-last: {source}")
     order = S.visibility_order(frame, to_world, layout)
-    empty = S.empty_bricks([S.brick_range(bricks[i].region, fill) for i in order], frame)
+    ranges = [S.brick_range(bricks[i].region, fill) for i in order]
+    empty = S.empty_bricks(ranges, frame) if frame.mode == "composite" else np.zeros(len(order), bool)
+    window = None if frame.mode == "composite" else (frame.window or S.default_window(ranges, frame.value_range))
     acc = None
     for rank, index in enumerate(order):
         if not empty[rank]:
-            acc = S.over(acc, S.render_brick(bricks[index], frame, to_world, step, rank, fill))
-    return S.finish(acc, frame)
+            acc = S.combine(acc, S.render_brick(bricks[index], frame, to_world, step, rank, fill))
+    return S.finish(acc, frame, window)
 
 
+@pytest.mark.parametrize("mode", ["composite", "mip", "minip", "average"])
 @pytest.mark.parametrize("origin, target", [((2.5, -1.8, 1.1), (0.1, 0.0, -0.05)),     # outside
                                             ((0.15, 0.05, 0.0), (1.0, 0.3, 0.2))])     # inside the volume
-def test_sort_last_bricks_of_a_prime_sized_volume(origin, target):
+def test_sort_last_bricks_of_a_prime_sized_volume(origin, target, mode):
     """A 17×13×23 volume in bricks of 8×4×11: the last brick along every axis is one voxel
-    thick (its halo clamped at the volume's face); the bricks composited equal the whole."""
+    thick (its halo clamped at the volume's face); the bricks composited (or their
+    projections reduced) equal the whole."""
     from mitvol.dask.sortlast import Frame, single_process_scene
     box = np.array([[0.8, 0, 0, 0.1], [0, 0.6, 0, 0.0], [0, 0, 0.7, -0.05], [0, 0, 0, 1]])
     data = np.clip(80 * blob((17, 13, 23), empty_rim=False), 0, 255).astype(np.uint8)
     frame = Frame(origin=origin, target=target, up=(0, 0, 1), fov=50, width=12, height=12,
-                  transfer_function=TF, value_range=(0, 255), scale=2.0, background=(0.05, 0.05, 0.08))
+                  transfer_function=TF, value_range=(0, 255), scale=2.0, background=(0.05, 0.05, 0.08), mode=mode)
     got = _sort_last_in_process(data, (8, 4, 11), frame, box)
     want = np.array(mi.render(mi.load_dict(single_process_scene(frame, data, box))))
     assert np.abs(want - 0.05).max() > 0.1                         # the volume is seen
@@ -175,3 +182,15 @@ def test_sort_last_refuses_a_volume_with_no_finite_voxel():
     with pytest.raises(ValueError, match=r"^sort-last: v\.npy: all 105 voxels are NaN or infinite: "
                                          r"expected at least one finite value$"):
         _sort_last_in_process(data, (2, 2, 2), frame, np.eye(4), source="v.npy")
+
+
+def test_project_is_for_parts_of_a_projection():
+    from mitvol.dask.sortlast import frame_rays, Frame
+    f = Frame(origin=(3, 0, 0), target=(0, 0, 0), up=(0, 0, 1), fov=40, width=4, height=4,
+              transfer_function=TF, value_range=(0, 1))
+    _, sampler, ray, _, _ = frame_rays(f)
+    for extra, why in (({"own_min": [0, 0, 0], "own_max": [0.5, 1, 1]}, 'mode = "composite"'),
+                       ({"mode": "mip"}, 'mode = "mip" and no own box')):
+        sc = _scene(extra)
+        with pytest.raises(ValueError, match=f"^raymarch: project\\(\\) renders a part .*: the integrator has {why}$"):
+            sc.integrator().project(sc, sampler, ray)

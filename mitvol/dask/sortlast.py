@@ -140,7 +140,9 @@ class Frame:
     world units, None: half the smallest voxel as ``raymarch``; ``jitter``); the
     classification (a transfer function as an ``mi.load_dict`` dictionary of plain values,
     the intensity ``value_range`` and the extinction ``scale``); a constant environment
-    ``background`` (RGB radiance, None: black)."""
+    ``background`` (RGB radiance, None: black); ``raymarch``'s ``mode`` (one of
+    :data:`MODES`) and, for a projection, its ``window`` ``(min, max)`` in the normalised
+    intensity (None: ``raymarch``'s default, the whole volume's value range)."""
 
     origin: tuple
     target: tuple
@@ -156,6 +158,8 @@ class Frame:
     step_size: float | None = None
     jitter: bool = False
     background: tuple | None = None
+    mode: str = "composite"
+    window: tuple | None = None
 
     def sensor_dict(self):
         import mitsuba as mi
@@ -188,11 +192,39 @@ def single_process_scene(frame: Frame, data: np.ndarray, to_world) -> dict:
     step = frame.step_size if frame.step_size is not None else default_step(to_world, data.shape)
     scene = {"type": "scene",
              "integrator": {"type": "raymarch", "step_size": float(step), "jitter": bool(frame.jitter),
-                            "opacity_threshold": 1.0},
+                            "opacity_threshold": 1.0, "mode": frame.mode},
              "volume": classified_volume(data, frame.transfer_function, to_world=np.asarray(to_world, np.float64),
                                          value_range=frame.value_range, scale=frame.scale)}
+    if frame.window is not None:
+        scene["integrator"]["window_min"], scene["integrator"]["window_max"] = (float(w) for w in frame.window)
     scene.update(frame.scene_entries())
     return scene
+
+
+#: The modes sort-last renders: composite (``over``) and the projections whose value over
+#: a ray is an associative reduction of the bricks' (max, min, sum). ``attenuated_mip``
+#: is not (a sample's attenuation integrates all in front of it); ``additive`` and ``iso``
+#: are not done.
+MODES = ("composite", "mip", "minip", "average")
+
+
+def check_mode(mode: str) -> str:
+    if mode not in MODES:
+        raise ValueError(f'sort-last: mode = "{mode}" is invalid: expected one of {", ".join(MODES)} '
+                         "(attenuated_mip attenuates by all in front of a sample; additive, iso: not done)")
+    return mode
+
+
+def default_window(ranges, value_range) -> tuple[float, float]:
+    """``raymarch``'s default window of a projection over the whole volume
+    (``modes.value_range``: the bounds of the classified medium's normalised intensity
+    over its bricks), from the bricks' value ranges ``(n, 2)`` in data units, in the same
+    float64 operations on the same float32 range."""
+    ranges = np.asarray(ranges, np.float64).reshape(-1, 2)
+    lo, hi = (float(np.float32(v)) for v in value_range)
+    a = float(np.clip((ranges[:, 0].min() - lo) / (hi - lo), 0, 1))
+    b = float(np.clip((ranges[:, 1].max() - lo) / (hi - lo), 0, 1))
+    return (a, b) if b > a else (a, a + 1.0)
 
 
 @dataclasses.dataclass
@@ -286,6 +318,26 @@ class Partial:
         return int(self.L.nbytes + self.T.nbytes)
 
 
+@dataclasses.dataclass
+class Projection:
+    """A projection's partial image per sample (``mode`` mip, minip, average): the value
+    ``V`` ``(n,)`` of the bricks ``bricks`` before the window (their maximum, minimum, or
+    share ``Σ s·Δ / chord`` of the average) and whether the ray crosses the volume,
+    ``entered`` ``(n,)``."""
+
+    V: np.ndarray
+    entered: np.ndarray
+    bricks: tuple
+    mode: str
+    seconds: float = 0.0
+    new_kernels: int = 0
+    composite: float = 0.0
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.V.nbytes + self.entered.nbytes)
+
+
 def _register_sizes():
     """Tell Dask what a brick and a partial image weigh (their arrays): its default for
     an object is ``sys.getsizeof``, a few dozen bytes, which would hide the bricks from
@@ -296,6 +348,7 @@ def _register_sizes():
         return
     sizeof.register(Brick)(lambda b: int(b.data.nbytes) + 512)
     sizeof.register(Partial)(lambda p: p.nbytes + 256)
+    sizeof.register(Projection)(lambda p: p.nbytes + 256)
 
 
 _register_sizes()
@@ -411,7 +464,8 @@ class _Part:
             "type": "scene", "volume": volume,
             "integrator": {"type": "raymarch", "step_size": float(step), "jitter": bool(frame.jitter),
                            "opacity_threshold": 1.0, "hide_emitters": True, "skip_empty": False,
-                           "aovs": "a:opacity", "own_min": own_min, "own_max": own_max}})
+                           "aovs": "a:opacity", "own_min": own_min, "own_max": own_max,
+                           "mode": frame.mode}})
         self.integrator = self.scene.integrator()
         self.integrator.prepare_scene(self.scene)
         self.data = brick.data
@@ -455,12 +509,18 @@ class _Part:
                                                δL=None, state_in=None, active=mi.Bool(True))
         return L, 1.0 - aovs[0]
 
+    def project(self, sampler, ray):
+        """Per sample ``(m, entered)`` of a projection: ``raymarch.project`` over the
+        brick's own samples."""
+        import mitsuba as mi
+        return self.integrator.project(self.scene, sampler, ray, mi.Bool(True))
+
 
 def _part(brick: Brick, frame: Frame, to_world, step: float, fill=None) -> _Part:
     """The worker's :class:`_Part` of ``brick``, built or kept (most recently used last;
     the least recently used are dropped beyond :func:`part_budget`)."""
     key = (brick.index, brick.region_lo, brick.region_hi, np.asarray(to_world, np.float64).tobytes(),
-           frame.transfer_function.get("type"), tuple(frame.value_range))
+           frame.transfer_function.get("type"), tuple(frame.value_range), frame.mode)
     part = _PARTS.pop(key, None)
     if part is not None and part.data is brick.data:
         part.set_frame(frame, step)
@@ -497,9 +557,10 @@ def brick_is_empty(brick: Brick, frame: Frame) -> bool:
     return float(tf.max_extinction(u0, u1)) == 0.0
 
 
-def render_brick(brick: Brick, frame: Frame, to_world, step: float, rank: int, fill=None) -> Partial:
+def render_brick(brick: Brick, frame: Frame, to_world, step: float, rank: int, fill=None) -> Partial | Projection:
     """The partial image of ``brick`` for ``frame`` (a Dask task; the client submits none
-    for a brick the transfer function makes empty: :func:`empty_bricks`). ``rank`` is its
+    for a brick the transfer function makes empty in composite mode: :func:`empty_bricks`):
+    a :class:`Partial`, or a :class:`Projection` in a projection mode. ``rank`` is its
     place in the visibility order, ``fill`` the volume's :func:`volume_fill`."""
     import drjit as dr
     _ensure_variant()
@@ -511,12 +572,15 @@ def render_brick(brick: Brick, frame: Frame, to_world, step: float, rank: int, f
         dr.kernel_history()                                    # clear what came before
         with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
             _, sampler, ray, _, _ = frame_rays(frame)
-            L, T = part.sample(sampler, ray)
+            L, T = part.sample(sampler, ray) if frame.mode == "composite" else part.project(sampler, ray)
             dr.eval(L, T)
             dr.sync_thread()
             history = dr.kernel_history()
         hashes = {k["hash"] for k in history if k["type"] == dr.KernelType.JIT}
-        out = Partial(np.array(L, np.float32).T.copy(), np.array(T, np.float32).copy(), (rank,))
+        if frame.mode == "composite":
+            out = Partial(np.array(L, np.float32).T.copy(), np.array(T, np.float32).copy(), (rank,))
+        else:
+            out = Projection(np.array(L, np.float32).copy(), np.array(T, bool).copy(), (rank,), frame.mode)
         out.new_kernels = len(hashes - _KERNELS)
         _KERNELS.update(hashes)
         out.seconds = time.perf_counter() - t0
@@ -535,9 +599,31 @@ def over(front: Partial | None, back: Partial | None) -> Partial | None:
                    composite=front.composite + back.composite + dt)
 
 
-def finish(partial: Partial | None, frame: Frame) -> np.ndarray:
+#: How a projection's bricks' values reduce to the whole ray's (each sample of the lattice
+#: is one brick's; the average's shares are its ``Σ s·Δ`` over the whole chord).
+REDUCE = {"mip": np.maximum, "minip": np.minimum, "average": np.add}
+
+
+def combine(front, back):
+    """Two neighbours of the tree in one: ``over`` for :class:`Partial` images, the mode's
+    reduction (:data:`REDUCE`: associative, and order-free) for :class:`Projection` ones."""
+    if front is None or back is None:
+        return back if front is None else front
+    if isinstance(front, Partial):
+        return over(front, back)
+    t0 = time.perf_counter()
+    V = REDUCE[front.mode](front.V, back.V)
+    entered = front.entered | back.entered
+    dt = time.perf_counter() - t0
+    return Projection(V, entered, front.bricks + back.bricks, front.mode, seconds=front.seconds + back.seconds + dt,
+                      composite=front.composite + back.composite + dt)
+
+
+def finish(partial: Partial | Projection | None, frame: Frame, window=None) -> np.ndarray:
     """The image of ``frame`` from the composite of every brick: the background behind
-    it, then the samples splatted into the film as ``ADIntegrator.render`` does."""
+    it (a projection: its value through ``window`` and coloured by the transfer function
+    where the ray crosses the volume, as ``raymarch`` colours it, the background
+    elsewhere), then the samples splatted into the film as ``ADIntegrator.render`` does."""
     import drjit as dr
     import mitsuba as mi
     from mitsuba.ad.integrators.common import ADIntegrator
@@ -547,7 +633,10 @@ def finish(partial: Partial | None, frame: Frame) -> np.ndarray:
         integrator, sensor = scene.integrator(), scene.sensors()[0]
         film = sensor.film()
         n = dr.width(ray.o)
-        if partial is None:
+        if isinstance(partial, Projection):
+            L = _projected(partial, frame, window, integrator.background(scene, sampler, ray, None, mi.Bool(True))[0], n)
+            T = mi.Float(0.0)
+        elif partial is None:
             L, T = mi.Spectrum(0.0), mi.Float(1.0)
         else:
             L = mi.Spectrum(*[mi.Float(np.ascontiguousarray(partial.L[:, i])) for i in range(3)])
@@ -566,6 +655,21 @@ def finish(partial: Partial | None, frame: Frame) -> np.ndarray:
             film.put_block(block)
             image = film.develop()
         return np.array(image, np.float32)
+
+
+def _projected(partial: Projection, frame: Frame, window, L_bg, n: int):
+    """A projection's radiance: ``raymarch.sample_mode``'s colouring of the whole ray's
+    value (the window, then the transfer function's colour)."""
+    import drjit as dr
+    import mitsuba as mi
+    from ..integrators.modes import window_value
+    from ..integrators.segments import colour_to_spectrum
+    value, entered = mi.Float(np.ascontiguousarray(partial.V)), mi.Bool(np.ascontiguousarray(partial.entered))
+    if dr.width(value) != n:
+        raise ValueError(f"sort-last: the partial image has {dr.width(value)} samples, the frame {n}")
+    w = window_value(value, mi.Float(window[0]), mi.Float(window[1]))
+    colour = colour_to_spectrum(mi.load_dict(frame.transfer_function).eval_colour(w, entered))
+    return dr.select(entered, colour, L_bg)
 
 
 def _ensure_variant():
@@ -589,12 +693,12 @@ def visibility_order(frame: Frame, to_world, layout: Layout) -> list:
 
 
 def reduction_tree(client, partials: list):
-    """Composite ``partials`` (futures, front to back) by a tree of ``over`` tasks on the
-    workers: neighbours in pairs, level by level. Returns the root's future and the
-    number of levels."""
+    """Composite ``partials`` (futures, front to back) by a tree of ``combine`` tasks (``over``,
+    or a projection's reduction) on the workers: neighbours in pairs, level by level. Returns
+    the root's future and the number of levels."""
     level, depth = list(partials), 0
     while len(level) > 1:
-        nxt = [client.submit(over, level[i], level[i + 1], pure=False) for i in range(0, len(level) - 1, 2)]
+        nxt = [client.submit(combine, level[i], level[i + 1], pure=False) for i in range(0, len(level) - 1, 2)]
         if len(level) % 2:
             nxt.append(level[-1])
         level, depth = nxt, depth + 1
@@ -676,12 +780,18 @@ class SortLastRenderer:
         if not (frame.value_range[1] > frame.value_range[0]):
             raise ValueError(f"sort-last: value_range = {frame.value_range!r} is invalid: expected (min, max) "
                              "with min < max, the same for every brick")
+        check_mode(frame.mode)
         t0 = time.perf_counter()
         step = frame.step_size if frame.step_size is not None else default_step(self.to_world, self.layout.shape)
         self._summarise()
         order = visibility_order(frame, self.to_world, self.layout)
-        # Once per frame, on the client: no task, no conversion for an empty brick
-        empty = empty_bricks([self.ranges[i] for i in order], frame)
+        # Once per frame, on the client: no task, no conversion for an empty brick. A
+        # projection takes every brick (it colours each ray that crosses the volume)
+        ranges = [self.ranges[i] for i in order]
+        empty = empty_bricks(ranges, frame) if frame.mode == "composite" else np.zeros(len(order), bool)
+        window = None
+        if frame.mode != "composite":
+            window = frame.window if frame.window is not None else default_window(ranges, frame.value_range)
         where = self.client.who_has([self.bricks[i] for i in order])
         partials = []
         for rank, index in enumerate(order):
@@ -692,7 +802,7 @@ class SortLastRenderer:
             partials.append(self.client.submit(render_brick, self.bricks[index], frame, self.to_world,
                                                step, rank, self.fill, pure=False, **place))
         root, levels = reduction_tree(self.client, partials) if partials else (None, 0)
-        image_future = self.client.submit(finish, root, frame, pure=False)
+        image_future = self.client.submit(finish, root, frame, window, pure=False)
         sizes = self.client.gather([self.client.submit(_describe, p, pure=False) for p in partials])
         top = _describe(None) if root is None else self.client.submit(_describe, root, pure=False).result()
         image = image_future.result()

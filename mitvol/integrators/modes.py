@@ -52,7 +52,7 @@ import numpy as np
 from ..compositing import step_opacity
 from ..geometry import box_edge_lengths
 from ..skipping import BrickGrid, leap
-from .segments import colour_to_spectrum, sample_media, segments, step_end
+from .segments import colour_to_spectrum, owned, sample_media, segments, step_end
 
 MODES = ("composite", "mip", "minip", "average", "attenuated_mip", "additive", "iso")
 
@@ -97,10 +97,13 @@ def window_value(v, window_min, window_max):
 
 @dr.syntax
 def march_projection(mode, volume, ray, ξ, Δt, t_surface, active, ctx, bricks, window_min, window_max,
-                     attenuation, voxel, clipping=None):
-    """One of the projection modes along ``ray`` through ``volume``: ``(w, L, A, entered)``
-    with ``w`` the windowed projected value (``additive``: ``L`` the colour sum and ``A``
-    the summed opacity)."""
+                     attenuation, voxel, clipping=None, own=None):
+    """One of the projection modes along ``ray`` through ``volume``: ``(m, L, A, entered)``
+    with ``m`` the projected value before the window (``additive``: ``L`` the colour sum
+    and ``A`` the summed opacity). ``own`` (a :class:`~.segments.Clipping` with an own
+    box; ``mip``, ``minip``, ``average``: ``Clipping.OWN_MODES``): a sort-last part's share, over the samples
+    (and chord ends) it owns on the whole lattice: ``max``/``min`` of them, or their
+    ``Σ s·Δ`` over the whole chord (the parts' shares add up to the average)."""
     march, t_begin, o, u0s, u1s, u_end = segments([volume], ray, active, t_surface, clipping)
     u, u_seg, k = mi.Float(0.0), mi.Float(0.0), mi.Float(0.0)
     m = mi.Float(math.inf if mode == "minip" else (0.0 if mode == "average" else -math.inf))
@@ -113,9 +116,20 @@ def march_projection(mode, volume, ray, ξ, Δt, t_surface, active, ctx, bricks,
     if dr.hint(mode in ("mip", "minip"), mode="scalar"):
         # The chord's two ends too: where a cut or the box's face bounds the field, the
         # extremum sits there, and half a step inside it a sample misses it (first order)
-        ends = [medium.eval_value(o + t * ray.d, march) for t in (0.0, u_end)]
+        points = [o, o + u_end * ray.d]
+        ends = [medium.eval_value(q, march) for q in points]
         extremum = dr.maximum if mode == "mip" else dr.minimum
+        if dr.hint(own is not None, mode="scalar"):
+            # Each end is one part's (the own boxes are closed at the volume's faces)
+            ends = [dr.select(owned(volume, own.own, points[i]), ends[i], m) for i in (0, 1)]
         m = dr.select(march, extremum(m, extremum(ends[0], ends[1])), m)
+
+    # Sort-last: march only the lattice's steps around the owned part (as the composite march)
+    k_stop = None
+    if dr.hint(own is not None, mode="scalar"):
+        k, k_stop, owns = own.own_steps(volume, o, ray.d, Δt)
+        u = dr.minimum(k * Δt, u_end)
+        march &= owns
 
     while dr.hint(march, label=f"raymarch ({mode})"):
         u_b, u_event, in_any = step_end(u, u_seg, k, Δt, u_end, u0s, u1s)
@@ -126,6 +140,8 @@ def march_projection(mode, volume, ray, ξ, Δt, t_surface, active, ctx, bricks,
             skip, u_b, k = leap(bricks, ray_local, u_s, u_seg, k, Δt, inv_Δt, ξ, u_b, u_event, march, in_any)
         p = o + u_s * ray.d
         sampled = march & ~skip
+        if dr.hint(own is not None, mode="scalar"):
+            sampled &= owned(volume, own.own, p)
         if sampled:
             if dr.hint(mode == "additive", mode="scalar"):
                 σ, c = sample_media([volume], u0s, u1s, p, u, ctx, sampled, False)
@@ -148,11 +164,13 @@ def march_projection(mode, volume, ray, ξ, Δt, t_surface, active, ctx, bricks,
         k = dr.select(at_event, 0.0, k + 1.0)
         u = mi.Float(u_b)
         march &= u < u_end
+        if dr.hint(k_stop is not None, mode="scalar"):
+            march &= k < k_stop
 
     entered = u_end > 0.0
     if dr.hint(mode == "average", mode="scalar"):
         m = m / dr.select(entered, u_end, 1.0)
-    return window_value(m, window_min, window_max), L, A, entered
+    return m, L, A, entered
 
 
 def _compare_swap(a, b):

@@ -17,7 +17,7 @@ from ..skipping import leap
 from .aovs import AOV_CHANNELS, aov_names, aov_values, parse_aovs
 from .segment_integration import check_segment_medium, march_segments
 from .tolerance import FLOAT32_FLOOR, background_bound, choose, rays_start_outside
-from .modes import ModeSettings, march_iso, march_projection
+from .modes import ModeSettings, march_iso, march_projection, window_value
 from .pose import Pose
 from .segments import (Clipping, colour_to_spectrum, distance_to_hit, is_null, owned, sample_media, scene_volumes,
                        segments, step_end)
@@ -126,9 +126,10 @@ class RayMarchIntegrator(RBIntegrator):
          step lattice of the whole volume (unlike a crop box, which restarts the steps at
          the cut), so that the parts of a partition, composited front to back
          (premultiplied ``L`` and the ``opacity`` AOV's transmittance), equal the whole.
-         Composite mode, one volume; set ``opacity_threshold`` to 1 (early termination
-         belongs to the whole ray). Only the steps from one before the part's entry to
-         one past its exit are marched. (Default: all of it)
+         One volume; composite (set ``opacity_threshold`` to 1: early termination
+         belongs to the whole ray), or mip, minip and average through ``project()`` (the
+         parts' values reduce by max, min and sum). Only the steps from one before the
+         part's entry to one past its exit are marched. (Default: all of it)
      * - pose_rotation, pose_translation
        - |vector|
        - A rigid motion of the scene's one volume, box and grid together, about its box
@@ -640,9 +641,10 @@ class RayMarchIntegrator(RBIntegrator):
             depth = dr.select(hit, t_hit, 0.0)
         else:
             m = self.modes
-            w, L_sum, A, entered = march_projection(
+            value, L_sum, A, entered = march_projection(
                 self.mode, volume, ray, ξ, self.step_size, t_surface, active, ctx, m.bricks,
                 m.window_min, m.window_max, m.attenuation, m.voxel, self.cuts.active)
+            w = window_value(value, m.window_min, m.window_max)
             if self.mode == "additive":
                 a = dr.minimum(A, 1.0)
                 L = L_sum + (1.0 - a) * L_bg
@@ -656,6 +658,25 @@ class RayMarchIntegrator(RBIntegrator):
         if self._with_alpha:
             aovs.append(alpha)
         return L, active, aovs, L
+
+    def project(self, scene, sampler, ray, active=True):
+        """A sort-last part's share of a projection (``mode`` mip, minip or average, with
+        ``own_min``/``own_max``): ``(m, entered)``, ``m`` the maximum or minimum of the
+        samples it owns, or their ``Σ s·Δ`` over the whole chord's length, before the window; the
+        parts' ``m`` reduce (max, min, sum) to the whole ray's, which ``sample`` windows
+        and colours. ``ξ`` is drawn as ``sample`` draws it."""
+        if self.mode not in ("mip", "minip", "average") or self.cuts.own is None:
+            raise ValueError(f'raymarch: project() renders a part (own_min/own_max) of mode = mip, minip or '
+                             f'average: the integrator has mode = "{self.mode}"'
+                             f'{"" if self.cuts.own is not None else " and no own box"}')
+        volumes, ray, active, _, t_surface = self.begin(scene, ray, active)
+        ξ = dr.select(self.jitter, sampler.next_1d(active), 0.5)
+        ctx = EAContext(-ray.d, ray.wavelengths, scene, self._lights)
+        m = self.modes
+        value, _, _, entered = march_projection(
+            self.mode, volumes[0], ray, ξ, self.step_size, t_surface, active, ctx, None,
+            m.window_min, m.window_max, m.attenuation, m.voxel, self.cuts.active, own=self.cuts)
+        return value, entered
 
     def to_string(self):
         return (f"RayMarchIntegrator[step_size={self.step_size}, "

@@ -222,10 +222,18 @@ class Clipping:
                     return True
         return False
 
+    #: The modes a part renders: composite, and the projections whose value over the
+    #: whole ray is an associative reduction of the parts' (max, min, sum). Not
+    #: attenuated_mip (a sample's attenuation integrates all in front of it), additive
+    #: and iso (not done).
+    OWN_MODES = ("composite", "mip", "minip", "average")
+
     def check_scene(self, volumes, mode: str):
-        if self.own is not None and (len(volumes) != 1 or volumes[0].to_world is None or mode != "composite"):
+        if self.own is not None and (len(volumes) != 1 or volumes[0].to_world is None
+                                     or mode not in self.OWN_MODES):
             raise ValueError(f'raymarch: own_min/own_max (sort-last parts) need one box volume and mode = '
-                             f'"composite": the scene has {len(volumes)} volume(s), mode = "{mode}"')
+                             f'{", ".join(self.OWN_MODES)}: the scene has {len(volumes)} volume(s), '
+                             f'mode = "{mode}"')
 
     #: Where the own box only bounds the steps marched (which of them the part owns is
     #: :func:`owned`'s to say), it is widened by this share of the volume's box on every
