@@ -186,19 +186,29 @@ def cold_start(data) -> dict:
 # ---------------------------------------------------------------------- sparse volumes
 
 
-def sparse_scene(data, res, threshold, skip=True):
-    """The CT-like volume, opacity zero below ``threshold``: most voxels transparent."""
+SPARSE_EYE, SPARSE_TARGET = (2.8, 2.2, 1.6), (0.0, 0.0, -0.1)
+
+
+def sparse_scene(data, res, threshold, skip=True, shaded=False):
+    """The CT-like volume, opacity zero below ``threshold``: most voxels transparent.
+    ``shaded``: Blinn–Phong (central differences) and a headlight."""
     import mitvol.transfer as tf
     from mitvol.io.scene_dict import classified_volume
 
     transfer = tf.ThreeColour(low=(0.2, 0.5, 0.1), mid=(0.6, 0.4, 0.2), high=(0.9, 0.9, 0.85), mid_position=0.5,
                               opacity=[(0.0, 0.0), (threshold, 0.0), (min(threshold + 0.1, 1.0), 60.0), (1.0, 120.0)])
     volume = classified_volume(data, transfer, value_range=(0.0, 1.0))
-    return mi.load_dict({
+    extra = {}
+    if shaded:
+        volume["interior"]["shading"] = {"type": "blinn_phong"}
+        view = np.subtract(SPARSE_TARGET, SPARSE_EYE)
+        extra["light"] = {"type": "directional", "direction": (view / np.linalg.norm(view)).tolist(),
+                          "irradiance": {"type": "rgb", "value": [1.0, 1.0, 1.0]}}
+    return mi.load_dict({**extra,
         "type": "scene",
         "integrator": {"type": "raymarch", "jitter": False, "skip_empty": skip, "step_size": 1.0 / 256},
         "sensor": {"type": "perspective", "fov": 35, "to_world": mi.ScalarTransform4f().look_at(
-            [2.8, 2.2, 1.6], [0, 0, -0.1], [0, 0, 1]),
+            list(SPARSE_EYE), list(SPARSE_TARGET), [0, 0, 1]),
                    "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}},
                    "sampler": {"type": "independent", "sample_count": 1}},
         "volume": volume, "env": {"type": "constant"}})
