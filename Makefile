@@ -55,6 +55,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/peer/modes_compare.py
 	$(BIN)/python benchmarks/peer/first_image.py
 	$(BIN)/python benchmarks/peer/roofline.py
+	$(BIN)/python benchmarks/peer/sparse_widths.py
 	$(BIN)/python benchmarks/viewer/viewer_frame_time.py
 	$(BIN)/python benchmarks/data/dicom_load.py
 	$(BIN)/python benchmarks/inverse/density_fit.py
