@@ -40,6 +40,13 @@ transmittance in front of it without waiting for it. The single-process image to
 with is rendered with ``opacity_threshold = 1`` (:func:`single_process_scene`); against a
 threshold ``θ < 1`` the image differs by at most ``(1 − θ)·max(c, L_bg)`` (docs/raymarch.md).
 
+**Projections** (``Frame.mode`` mip, minip, average): each brick returns, from
+``raymarch.project``, the maximum or minimum of the samples it owns on the same lattice
+(the chord's ends included, each owned by one brick), or its share ``Σ s·Δ / chord`` of
+the average, before the window; the tree reduces them by max, min or sum
+(:func:`combine`), and :func:`finish` windows and colours the result as ``raymarch``
+does. ``attenuated_mip``, ``additive`` and ``iso`` are refused (:func:`check_mode`).
+
 **Where it runs.** Bricks are read by the workers (``load_brick`` tasks: a Zarr store or a
 ``.npy`` file that every worker can open), kept resident as Dask futures held by the
 renderer, and rendered where they live; a camera or transfer-function change moves no
