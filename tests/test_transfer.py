@@ -294,3 +294,14 @@ def test_transfer_function_is_a_colour_bar_texture():
     si.uv = mi.Point2f(mi.Float([0.0, 0.5, 1.0]), 0.3)
     assert np.array_equal(np.array(tf.eval(si)).T, f32([LOW, MID, HIGH]))
     np.testing.assert_allclose(np.array(tf.eval_1(si)), [1, 2, 3])
+
+
+def test_srgb_curve_undone_matches_the_standard():
+    # IEC 61966-2-1: linear segment below 0.04045, the 2.4 power above; the two agree at
+    # the break (to 1e-7), and mid-grey 0.5 is 0.2140 linear
+    from mitvol.transfer.srgb import srgb_to_linear
+    np.testing.assert_allclose(srgb_to_linear([0.0, 0.5, 1.0, 128 / 255]), [0.0, 0.21404114, 1.0, 0.21586050],
+                               rtol=1e-7)
+    below, above = 0.04045 / 12.92, ((0.04045 + 0.055) / 1.055) ** 2.4
+    assert abs(below - above) < 1e-7 and abs(float(srgb_to_linear(0.04045)) - below) < 1e-12
+    assert np.all(np.diff(srgb_to_linear(np.linspace(0, 1, 1001))) > 0)     # monotone

@@ -8,12 +8,7 @@ import mitsuba as mi
 import numpy as np
 
 from .piecewise import PiecewiseTransfer
-
-
-def srgb_to_linear(c: np.ndarray) -> np.ndarray:
-    """The sRGB transfer curve (IEC 61966-2-1) undone: encoded values to linear RGB."""
-    c = np.asarray(c, np.float64)
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+from .srgb import srgb_to_linear
 
 
 #: The most control points a colour map is sampled to: 256 times the 256 entries of

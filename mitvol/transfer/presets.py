@@ -44,6 +44,8 @@ import math
 
 import numpy as np
 
+from .srgb import srgb_to_linear
+
 #: Where the published points come from (3D Slicer 5, the file every Slicer install ships).
 SLICER = ("3D Slicer, Modules/Loadable/VolumeRendering/Resources/presets.xml, "
           "VolumeProperty \"{}\"")
@@ -224,13 +226,6 @@ def window_of(volume) -> tuple[float, float] | None:
 
 
 # ---------------------------------------------------------------------- data units to u
-
-
-def srgb_to_linear(c):
-    """The sRGB transfer curve (IEC 61966-2-1) undone (as :mod:`mitvol.transfer.colour_map`,
-    which imports Mitsuba; this module must not)."""
-    c = np.asarray(c, np.float64)
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 
 
 def restrict(x, f, lo: float, hi: float):

@@ -28,6 +28,7 @@ import mitsuba as mi
 import numpy as np
 
 from ..transfer import presets as transfer_presets
+from ..transfer.srgb import srgb_to_linear
 from .presets import SHADING_TAG, PresetMenu
 from .scenexml import set_property
 from .state import StateError, shortest_float32
@@ -43,16 +44,12 @@ PERCENTILES = (1, 5, 50, 95, 99)
 COLOURS = ("low", "mid", "high")
 
 
-def srgb_to_linear(c: float) -> float:
-    return c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4
-
-
 def check_colour(name: str, value) -> list[float]:
     """``[r, g, b]`` linear in [0, 100] (emission may exceed 1), or ``"#rrggbb"`` (sRGB)."""
     if isinstance(value, str):
         s = value.strip()
         if len(s) == 7 and s[0] == "#" and all(ch in "0123456789abcdefABCDEF" for ch in s[1:]):
-            return [srgb_to_linear(int(s[i:i + 2], 16) / 255.0) for i in (1, 3, 5)]
+            return [float(srgb_to_linear(int(s[i:i + 2], 16) / 255.0)) for i in (1, 3, 5)]
     elif isinstance(value, list) and len(value) == 3 and all(
             not isinstance(x, bool) and isinstance(x, (int, float)) and math.isfinite(x) and 0.0 <= x <= 100.0
             for x in value):
