@@ -359,3 +359,59 @@ def test_a_gradient_with_tolerance_is_the_one_at_the_chosen_step():
         fd = (J[0] - J[1]) / (2.0 * h)
         # measured: within 5e-4 of the differences (19.905 against 19.914, 5.1786 against 5.1801)
         assert abs(grad[k] - fd) <= 2e-3 * abs(fd), (k, grad[k], fd)
+
+
+def _trilinear_along(v, box, p):
+    """The edge-clamped trilinear interpolant of ``v`` (z, y, x) at world points ``p``
+    of the box ``box·[-1, 1]³`` the grid fills (float64, numpy: independent of the renderer)."""
+    local = (p - box[:3, 3]) @ np.linalg.inv(box[:3, :3]).T
+    n = np.array(v.shape[::-1], np.float64)
+    g = np.clip((local + 1.0) * 0.5 * n - 0.5, 0.0, n - 1.0)       # clamped: constant in the half voxels
+    i0 = np.minimum(np.floor(g).astype(int), np.array(v.shape[::-1]) - 2).clip(0)
+    f = g - i0
+    out = 0.0
+    for dz in (0, 1):
+        for dy in (0, 1):
+            for dx in (0, 1):
+                idx = np.minimum(i0 + [dx, dy, dz], np.array(v.shape[::-1]) - 1)
+                w = (f[:, 0] if dx else 1 - f[:, 0]) * (f[:, 1] if dy else 1 - f[:, 1]) * (f[:, 2] if dz else 1 - f[:, 2])
+                out = out + w * v[idx[:, 2], idx[:, 1], idx[:, 0]]
+    return out
+
+
+@pytest.mark.parametrize("box", [np.eye(4), to_matrix(BOX)], ids=["unit", "rotated"])
+def test_the_crossings_slopes_are_within_their_bound(box):
+    # Along random whole chords of a brick of rough data: the largest slope is at most
+    # G, the slope's total variation at most V, and the slopes at a level's crossings sum
+    # to at most G + V/2 (measured numerically on 40,001 points per chord)
+    rng = np.random.default_rng(11)
+    v = rng.uniform(0.0, 1.0, (13, 11, 17))
+    G, V = tol.value_slopes(v, box), tol.slope_variations(v, box)
+    n = np.array(v.shape[::-1], np.float64)
+    worst = [0.0, 0.0, 0.0]
+    for brick in ((0, 0, 0), (1, 1, 2)):                     # (z, y, x); (1, 1, 2): a partial brick
+        lo = np.array(brick[::-1]) * 8 - 0.5
+        hi = np.minimum(lo + 8.0, n - 0.5)
+        for _ in range(20):
+            # A whole chord of the brick (index coordinates): through a random point, in a
+            # random direction, to the brick's faces
+            c, d = rng.uniform(lo, hi), rng.normal(size=3)
+            with np.errstate(divide="ignore"):
+                t0, t1 = (lo - c) / d, (hi - c) / d
+            a, b = c + np.max(np.minimum(t0, t1)) * d, c + np.min(np.maximum(t0, t1)) * d
+            pa, pb = ((x + 0.5) / n * 2.0 - 1.0 for x in (a, b))
+            pa, pb = (box[:3, :3] @ x + box[:3, 3] for x in (pa, pb))
+            length = np.linalg.norm(pb - pa)
+            t = np.linspace(0.0, length, 40001)
+            s = _trilinear_along(v, box, pa + np.outer(t / length, pb - pa))
+            slope = np.diff(s) / np.diff(t)
+            level = np.median(s)
+            crossing = np.nonzero(np.diff(np.sign(s - level)) != 0)[0]
+            g, var = G[brick], V[brick]
+            worst[0] = max(worst[0], np.abs(slope).max() / g)
+            worst[1] = max(worst[1], np.abs(np.diff(slope)).sum() / var)
+            worst[2] = max(worst[2], np.abs(slope[crossing]).sum() / (g + 0.5 * var))
+    # measured: at most 0.69, 0.11 and 0.057 of the bounds (rough data: the largest second
+    # differences stand for every face)
+    assert max(worst) <= 1.0 + 1e-9, worst
+    assert worst[0] > 0.3 and worst[1] > 0.05 and worst[2] > 0.02, worst    # the chords reach the bounds' scale

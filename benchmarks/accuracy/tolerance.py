@@ -55,10 +55,9 @@ def errors(scene, width: int, tolerance: float, ref, factors=(1.0, 2.0)) -> dict
 
 
 def alternate(first, second, min_pairs: int = 7, max_pairs: int = 41, budget_s: float = 2.0):
-    """Median wall times of two scenes rendered in turn, and the median of their
-    per-pair ratios (``first`` over ``second``): renders next to each other see the
-    same load on shared cores."""
-    import statistics
+    """Best-of-N wall times of two scenes rendered in turn, and their ratio (``first``
+    over ``second``): renders next to each other see the same load on shared cores, and
+    the fastest of each is the one least slowed by others (the cores are shared)."""
     import time
 
     from benchmarks.common.timing import time_frame
@@ -72,7 +71,7 @@ def alternate(first, second, min_pairs: int = 7, max_pairs: int = 41, budget_s: 
         t_first.append(a)
         t_second.append(b)
         ratios.append(a / b)
-    return statistics.median(t_first), statistics.median(t_second), statistics.median(ratios)
+    return min(t_first), min(t_second), min(t_first) / min(t_second)
 
 
 def contract(scene, width: int, tolerance: float, ref) -> dict:
@@ -115,8 +114,8 @@ def fragment(rows, machine: str, width: int) -> str:
         "the float64 reference through the pixel centres (`python -m benchmarks.accuracy.tolerance`). "
         "*Achieved*: the largest error over the covered pixels and channels. *Best by hand*: the fastest "
         f"step among the chosen one × 2^(k/4), k = {SWEEP[0]}…{SWEEP[-1]}, that meets the tolerance, at the same "
-        "opacity threshold (≥: the sweep's largest step met it, the best may be larger still). The two are rendered in turn (at least 7 pairs, 2 s); times are medians, the ratio the "
-        "median of the pairs' ratios, the tolerance's time over the best hand step's (the contract: at most 2).",
+        "opacity threshold (≥: the sweep's largest step met it, the best may be larger still). The two are rendered in turn (at least 7 pairs, 2 s); times are the best of their "
+        "renders, the ratio theirs, the tolerance's time over the best hand step's (the contract: at most 2).",
         "",
         "| scene | tolerance | achieved | bound | chosen step | threshold | best step by hand | its error | "
         "time | best hand time | ratio |",

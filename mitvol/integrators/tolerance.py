@@ -31,8 +31,10 @@ with ``σ' = S_σ G``, ``c' = S_c G`` per brick of 8³ voxels (``S``: the transf
 function's largest slope over the brick's values, ``G``: the value's largest slope
 along a ray, :func:`value_slopes`) and sums over lines through the brick grid in the 26
 lattice directions, each brick weighted by the least transmittance in front of it
-(:func:`line_maxima`), counting one crossing per brick and control point in its value
-range (an assumption: data oscillating within a brick crosses a level more often).
+(:func:`line_maxima`). Per brick and control point in its value range the crossings'
+slopes ``|s'|`` sum to at most ``G + V/2`` (:func:`slope_variations`) and the crossings
+number at most :data:`CROSSINGS_PER_BRICK`; ``σ`` of a kink or jump is the extinction at
+its control point.
 :func:`largest_step` solves for the step; the threshold takes :data:`TERMINATION_SHARE`
 of the tolerance.
 """
