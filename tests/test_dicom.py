@@ -535,6 +535,11 @@ def test_refusals_of_the_source(tmp_path):
     with pytest.raises(ValueError) as e:
         io.save(tmp_path / "out.dcm", io.load(paths))
     assert "mitvol does not write DICOM" in one_line(e)
+    # ... and names every extension mitvol does write, no more
+    listed = one_line(e).split("expected one of ")[1].removesuffix(" to write to").split(", ")
+    writable = [ext for key, module in io.FORMATS.items() if key != "dicom" for ext in module.EXTENSIONS
+                if ext != ".nhdr"]                        # detached NRRD headers are read only
+    assert sorted(listed) == sorted(writable)
 
 
 def test_truncated_pixel_data_is_refused(tmp_path):

@@ -1004,4 +1004,4 @@ def _series_window(frames) -> dict:
 def write(path, volume: VolumeData, progress=None) -> None:
     """Refused: mitvol reads DICOM and writes the other formats."""
     raise ValueError(f"{path}: mitvol does not write DICOM: expected one of .raw, .nrrd, .vol, .npy, "
-                     ".nii, .nii.gz to write to")
+                     ".nii, .nii.gz, .tif, .tiff, .zarr to write to")

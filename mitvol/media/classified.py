@@ -117,7 +117,8 @@ class ClassifiedMedium(mi.Medium):
      * - window_center, window_width
        - |float|
        - ``ct-window`` only: the window, in the preset's units (a DICOM series'
-         ``WindowCenter``/``WindowWidth``). (Default: the data's range)
+         ``WindowCenter``/``WindowWidth`` are not read from the grid: pass them, from
+         Python :func:`mitvol.transfer.presets.window_of`). (Default: the data's range)
      * - rescale_slope, rescale_intercept
        - |float|
        - With a preset: the preset's units of the data's values,

@@ -153,7 +153,7 @@ PRESETS = {p.name: p for p in (
            source=SLICER.format("CT-MIP") + "; its opacity ramp (-637.62 to 700 HU) as the grey "
            "ramp, which is what VTK's MIP of that preset shows on black"),
     Preset("ct-window", "CT", "a window/level: the window [center - width/2, center + width/2] onto "
-           "a grey ramp (the series' WindowCenter/WindowWidth where present)", "HU (any data units)",
+           "a grey ramp (window_center/window_width; a DICOM series' own from presets.window_of)", "HU (any data units)",
            colour=(), opacity=(), shading=None, window=True,
            source="DICOM PS3.3 C.11.2.1.2 (the VOI window, in rescaled units); opacity mitvol's own"),
     Preset("mr-default", "MR", "tissue above the background, brown to white, shaded", "MR intensity "
