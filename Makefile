@@ -58,6 +58,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/peer/sparse_widths.py
 	$(BIN)/python benchmarks/viewer/viewer_frame_time.py
 	$(BIN)/python benchmarks/data/dicom_load.py
+	$(BIN)/python benchmarks/dask/beyond_memory.py
 	$(BIN)/python benchmarks/inverse/density_fit.py
 	$(BIN)/python benchmarks/inverse/backward_memory.py
 	$(BIN)/python benchmarks/inverse/registration.py
