@@ -250,6 +250,17 @@ def test_the_slope_bound_of_constant_data_and_of_a_ramp():
     assert pieces[:, 2].tolist() == [0.0, 5.0, 0.0] and points[:, 1].tolist() == [0.0, 5.0, 5.0, 0.0]
 
 
+def test_line_sums_from_outside_start_at_the_grids_faces():
+    # One brick of 1 at the centre of 5³ bricks of σ_min = 1, bricks of unit size: from
+    # anywhere a line starts on it (1); from outside it lies two bricks in, behind e^-2
+    # along an axis (e^-2√2, e^-2√3 along the diagonals)
+    hot = np.zeros((5, 5, 5))
+    hot[2, 2, 2] = 1.0
+    σ = np.ones((5, 5, 5))
+    assert tol.line_maxima([hot], [], σ, np.eye(3))[0] == pytest.approx(1.0, rel=1e-12)
+    assert tol.line_maxima([hot], [], σ, np.eye(3), from_outside=True)[0] == pytest.approx(np.exp(-2.0), rel=1e-12)
+
+
 def test_opacity_given_as_alpha():
     # opacity_unit = "alpha": σ = -ln(1 - α)/Δt₀ of a linear α is steeper than its
     # chord between the control points; the bound samples it

@@ -267,13 +267,14 @@ def brick_rates(lo, hi, G, table, C, V=None):
 
 # ------------------------------------------------------------------ along rays
 
-def line_maxima(per_brick, per_length, σ_min, brick_to_world):
+def line_maxima(per_brick, per_length, σ_min, brick_to_world, from_outside=False):
     """The largest sums along a line through the brick grid, in any of the 26 lattice
-    directions from any brick, of each array of ``per_brick`` (a term per crossing of a
-    brick) and of each ``f(ℓ)`` of ``per_length`` (functions of ``ℓ``, the line's length
-    in a brick, giving an array of bricks); each brick weighted by the least
-    transmittance in front of it, ``exp(-Σ σ_min ℓ)``. Sums by doubling: the sum over
-    ``2k`` bricks from ``b`` is that over ``k`` plus, attenuated, that over the ``k``
+    directions from any brick (``from_outside``: from a brick where the line enters the
+    grid, rays that start outside the box), of each array of ``per_brick`` (a term per
+    crossing of a brick) and of each ``f(ℓ)`` of ``per_length`` (functions of ``ℓ``, the
+    line's length in a brick, giving an array of bricks); each brick weighted by the
+    least transmittance in front of it, ``exp(-Σ σ_min ℓ)``. Sums by doubling: the sum
+    over ``2k`` bricks from ``b`` is that over ``k`` plus, attenuated, that over the ``k``
     from ``b + k·v``."""
     n = max(σ_min.shape)
     best = np.zeros(len(per_brick) + len(per_length))
@@ -288,6 +289,9 @@ def line_maxima(per_brick, per_length, σ_min, brick_to_world):
             sums = [s + through * _shifted(s, v, k) for s in sums]
             through = through * _shifted(through, v, k)
             k *= 2
+        if from_outside:       # the line's first brick: the one before it is outside the grid
+            entering = _shifted(np.ones_like(σ_min), tuple(-x for x in v), 1) == 0.0
+            sums = [np.where(entering, s, 0.0) for s in sums]
         best = np.maximum(best, [s.max() for s in sums])
     return best
 
@@ -380,7 +384,7 @@ class VolumeBound:
         occupied = σ_max > 0.0
         kink, jump, D, inside = line_maxima(
             [kinks, jumps], [lambda ℓ: occupied * ℓ, lambda ℓ: slope_c * -np.expm1(-σ_max * ℓ)],
-            σ_min, self.brick_to_world)
+            σ_min, self.brick_to_world, from_outside=not entry_anywhere)
         ends = float(np.max(slope_σ + slope_c))
         across = np.zeros(3)                   # per axis: (C|σ_TF'| + σ|c_TF'|)·(difference across)
         along = 0.0
