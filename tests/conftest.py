@@ -37,6 +37,36 @@ def new_kernels(kernels):
     return [k for k in kernels if k["type"] == dr.KernelType.JIT and (not k["cache_hit"] or k["cache_disk"])]
 
 
+class FakeTerminal:
+    """A stderr that says it is a terminal and keeps what is written to it (tqdm bars
+    show only on terminals)."""
+
+    def __init__(self):
+        self.written = []
+
+    @property
+    def text(self) -> str:
+        return "".join(self.written)
+
+    def isatty(self):
+        return True
+
+    def write(self, s):
+        self.written.append(s)
+
+    def flush(self):
+        pass
+
+
+def fake_terminal(monkeypatch) -> FakeTerminal:
+    """stderr replaced by a :class:`FakeTerminal` for the rest of the test. Called in
+    the test's body: pytest's output capture sets stderr again after the fixtures."""
+    import sys
+    fake = FakeTerminal()
+    monkeypatch.setattr(sys, "stderr", fake)
+    return fake
+
+
 @pytest.fixture(scope="module")
 def client():
     """A Dask client on a ``distributed.LocalCluster`` of two worker processes, one thread

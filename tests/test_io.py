@@ -442,25 +442,11 @@ def test_written_files_get_the_usual_permissions(tmp_path):
 # ---------------------------------------------------------------------- progress of large reads
 
 
-class _Terminal:
-    """A stderr that says it is a terminal and keeps what is written to it."""
-
-    def __init__(self):
-        self.text = []
-
-    def isatty(self):
-        return True
-
-    def write(self, s):
-        self.text.append(s)
-
-    def flush(self):
-        pass
-
-
 def test_large_reads_and_conversions_show_a_bar_on_a_terminal_only(tmp_path, monkeypatch):
+    import io as io_text
     import sys
 
+    from conftest import fake_terminal
     from mitvol.io import progress
     from mitvol.io.scene_dict import normalized
 
@@ -474,28 +460,27 @@ def test_large_reads_and_conversions_show_a_bar_on_a_terminal_only(tmp_path, mon
                                                    (data.nbytes + 1, True, False, True),
                                                    (4 * data.nbytes + 1, True, False, False),
                                                    (1, False, False, False)):
-            terminal = _Terminal()
             monkeypatch.setattr(progress, "PROGRESS_BYTES", threshold)
-            monkeypatch.setattr(sys, "stderr", terminal if tty else open(os.devnull, "w"))
+            terminal = fake_terminal(monkeypatch)
+            if not tty:
+                monkeypatch.setattr(sys, "stderr", io_text.StringIO())     # a pipe or a log
             volume = io.load(path)
             np.testing.assert_array_equal(volume.data, data)          # the bar changes nothing read
             grid = normalized(volume.data, "dtype", str(path))
-            text = "".join(terminal.text)
+            text = terminal.text
             assert (f"reading {name}" in text) is read_bar, (name, threshold, tty, text)
             assert (f"float32 grid of {name}" in text) is grid_bar, (name, threshold, tty, text)
             np.testing.assert_array_equal(grid, (data / 255.0).astype(np.float32))
 
 
 def test_a_caller_progress_gets_every_byte_and_no_bar(tmp_path, monkeypatch):
-    import sys
-
+    from conftest import fake_terminal
     from mitvol.io import progress
 
     data = np.ones((5, 3, 2), np.float64)
     np.save(tmp_path / "v.npy", data)
-    terminal = _Terminal()
     monkeypatch.setattr(progress, "PROGRESS_BYTES", 1)
-    monkeypatch.setattr(sys, "stderr", terminal)
+    terminal = fake_terminal(monkeypatch)
     counted = []
     io.load(tmp_path / "v.npy", progress=counted.append)
     assert sum(counted) == data.nbytes and not terminal.text

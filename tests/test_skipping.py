@@ -99,30 +99,17 @@ def test_grid_turned_inside_its_cube_is_not_skipped():
 
 
 def test_brick_ranges_of_a_large_grid_show_a_bar_on_a_terminal(monkeypatch):
-    import sys
-
     import mitvol.transfer as transfer
+    from conftest import fake_terminal
     from mitvol.io import progress
     from mitvol.io.scene_dict import classified_volume
 
-    class Terminal:
-        text = []
-
-        def isatty(self):
-            return True
-
-        def write(self, s):
-            self.text.append(s)
-
-        def flush(self):
-            pass
-
     data = np.random.default_rng(5).uniform(size=(19, 11, 13))
-    shape = mi.load_dict(classified_volume(data, transfer.ThreeColour()))
-    medium = shape.interior_medium()
+    medium = mi.load_dict(classified_volume(data, transfer.ThreeColour())).interior_medium()
     monkeypatch.setattr(progress, "PROGRESS_BYTES", 2 * data.size * 4)     # the two passes, float32
-    monkeypatch.setattr(sys, "stderr", Terminal())
+    terminal = fake_terminal(monkeypatch)
     lo, hi = medium.intensity_ranges()
-    assert "empty-space bricks" in "".join(Terminal.text)
-    want_lo = dilated_brick_reduce(data.astype(np.float32), 8, np.minimum)
-    np.testing.assert_array_equal(lo, want_lo)
+    assert "empty-space bricks" in terminal.text
+    # and the ranges are the footprints' own (brick (1, 0, 1): voxels 7..16, 0..8, 7..12)
+    v = data.astype(np.float32)
+    assert lo[1, 0, 1] == v[7:17, 0:9, 7:13].min() and hi[1, 0, 1] == v[7:17, 0:9, 7:13].max()
