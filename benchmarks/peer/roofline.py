@@ -45,16 +45,17 @@ if __package__ in (None, ""):               # run as a script: import the suite 
 
 K = 64            # repetitions of a part per ray in its kernel
 RUNS = 9
+ROUNDS = 5        # the parts are timed in rounds, RUNS // 3 runs each: the least of all
 
 
-def _timed(fn) -> float:
-    """The least seconds of ``fn()`` (evaluated, synchronised) over ``RUNS`` after a
+def _timed(fn, runs: int = RUNS // 3) -> float:
+    """The least seconds of ``fn()`` (evaluated, synchronised) over ``runs`` after a
     warm-up run: the best case is what a shared machine lets through unchanged."""
     import drjit as dr
     dr.eval(fn())
     dr.sync_thread()
     times = []
-    for _ in range(RUNS):
+    for _ in range(runs):
         t0 = time.perf_counter()
         dr.eval(fn())
         dr.sync_thread()
@@ -162,12 +163,17 @@ def measure(width: str) -> dict:
         emitted, tr = step_terms(mi.Float(1.0) - t * 0.5, t + fx, mi.Color3f(fy, 0.5, t), 1 / 512)
         return emitted.x + tr
 
-    nothing = _timed(loop(lambda p, t: p.x + t))
-    parts = {}
+    kernels = {"nothing": loop(lambda p, t: p.x + t)}
     for name, body in (("lookup", lookup), ("gradient", gradient), ("lookup16", lookup16),
                        ("gradient16", gradient16), ("classify", classify), ("shade", shade),
                        ("composite", composite)):
-        parts[name] = max(_timed(loop(body)) - nothing, 0.0) / (n * K)     # seconds per sample per... all cores
+        kernels[name] = loop(body)
+    best = {}
+    for _ in range(ROUNDS):                      # rounds over all parts: each sees the same load
+        for name, run in kernels.items():
+            best[name] = min(best.get(name, float("inf")), _timed(run))
+    nothing = best.pop("nothing")
+    parts = {name: max(t - nothing, 0.0) / (n * K) for name, t in best.items()}   # per sample, all cores
     cores = os.cpu_count() or 1
     need = {"unshaded": ("lookup", "classify", "composite"),
             "shaded": ("lookup", "classify", "gradient", "shade", "composite"),
@@ -186,8 +192,8 @@ def fragment(results: list[dict]) -> str:
     from benchmarks.common.machine import markdown
     lines = ["## The limit: a roofline of the peer frame", "", markdown(results[0]["machine"]), "",
              "Each part of a march step timed alone (a kernel doing only that part 64 times for every ray of "
-             "the 512² frame, less the same loop doing nothing; the best of 9 runs, frames too, as the "
-             "machine is shared), in nanoseconds per sample of the whole "
+             "the 512² frame, less the same loop doing nothing; the best of 15 runs in 5 rounds over all "
+             "parts, frames the best of 9 alternating between the four scenes, as the machine is shared), in nanoseconds per sample of the whole "
              "machine (2 cores: a core takes twice as long). The roofline is the frame's steps (the "
              "`n:steps` AOV summed) times the parts it needs: the frame time of a march with no loop control, "
              "empty-space leaps, masks or divergence. Width 8 is forced on the same CPU "
@@ -226,8 +232,38 @@ def fragment(results: list[dict]) -> str:
               "packet gathers of aligned voxel pairs, which compile without branches at 8 lanes, are slower "
               "(2.34 against 1.54 ns at 16 lanes, 5.53 against 3.07 at 8); a trilinear lookup written from the "
               "grid's frame (as the 27-voxel gradient) is 13-14 % faster than Mitsuba's at both widths, about "
-              "4 % of a frame, not adopted yet.", ""]
+              "4 % of a frame.", ""]
+    lines += [packed_reading(results), ""]
     return "\n".join(lines + [""])
+
+
+def packed_reading(results: list[dict]) -> str:
+    """What the 16-bit packed texels change, from the measured rows."""
+    def ns(r, k):
+        return r["parts_s"][k] * 1e9
+
+    def ms(r, k):
+        return r["rows"][k]["frame_s"] * 1e3
+
+    def gain(r, k):
+        g = (1.0 - r["rows"][f"{k}, 16-bit texels"]["frame_s"] / r["rows"][k]["frame_s"]) * 100
+        return f"{abs(g):.0f} % {'faster' if g >= 0 else 'slower'}"
+
+    parts = "; ".join(f"{r['lanes']} lanes: lookup {ns(r, 'lookup'):.2f} → {ns(r, 'lookup16'):.2f} ns, gradient "
+                      f"{ns(r, 'gradient'):.2f} → {ns(r, 'gradient16'):.2f} ns, frames {ms(r, 'unshaded'):.0f} → "
+                      f"{ms(r, 'unshaded, 16-bit texels'):.0f} ms unshaded ({gain(r, 'unshaded')}) and "
+                      f"{ms(r, 'shaded'):.0f} → {ms(r, 'shaded, 16-bit texels'):.0f} ms shaded "
+                      f"({gain(r, 'shaded')})" for r in results)
+    narrow = min(results, key=lambda r: r["lanes"])["rows"]["unshaded, 16-bit texels"]
+    return ("**Fewer gathers: packed texels.** With `texels = \"uint16\"` (`mitvol/media/texels.py`) a lookup "
+            "reads 4 words of two 16-bit voxels instead of 8 floats and the gradient 18 instead of 27 (the float "
+            "data quantised to 65536 levels; uint8 quads, exact for 8-bit data, read 2 and 12). Float `min` and "
+            "`max` are kept out of it (cell indices are clamped as integers): LLVM expands each float one into "
+            f"several instructions on AVX2. Measured in the same runs: {parts}. The unshaded march at "
+            f"{min(r['lanes'] for r in results)} lanes still runs at {narrow['frame_s'] / narrow['roofline_s']:.1f}× "
+            "the sum of its parts: "
+            "what is left is the loop's own work (the brick walk and its masks, the symbolic branches, the "
+            "float min/max of the step arithmetic, the one brick gather per step), not the lookups.")
 
 
 def main(argv=None) -> int:
