@@ -51,6 +51,7 @@ bench: $(STAMP)
 	  ( $(SUDO) apt-get update && $(SUDO) apt-get install -y libosmesa6 )
 	$(BIN)/pip install --quiet -e '.[test,bench]'
 	$(BIN)/python benchmarks/accuracy/run.py
+	$(BIN)/python benchmarks/accuracy/tolerance.py
 	$(BIN)/python benchmarks/peer/peer_compare.py
 	$(BIN)/python benchmarks/peer/modes_compare.py
 	$(BIN)/python benchmarks/peer/first_image.py
@@ -58,6 +59,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/peer/sparse_widths.py
 	$(BIN)/python benchmarks/viewer/viewer_frame_time.py
 	$(BIN)/python benchmarks/data/dicom_load.py
+	$(BIN)/python benchmarks/dask/scaling.py
 	$(BIN)/python benchmarks/dask/beyond_memory.py
 	$(BIN)/python benchmarks/inverse/density_fit.py
 	$(BIN)/python benchmarks/inverse/backward_memory.py
