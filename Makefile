@@ -51,7 +51,7 @@ bench: $(STAMP)
 	  ( $(SUDO) apt-get update && $(SUDO) apt-get install -y libosmesa6 )
 	$(BIN)/pip install --quiet -e '.[test,bench]'
 	$(BIN)/python benchmarks/accuracy/run.py
-	$(BIN)/python benchmarks/accuracy/tolerance.py
+	$(BIN)/python -m benchmarks.accuracy.tolerance
 	$(BIN)/python benchmarks/peer/peer_compare.py
 	$(BIN)/python benchmarks/peer/modes_compare.py
 	$(BIN)/python benchmarks/peer/first_image.py
