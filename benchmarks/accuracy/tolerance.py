@@ -54,7 +54,7 @@ def errors(scene, width: int, tolerance: float, ref, factors=(1.0, 2.0)) -> dict
     return out
 
 
-def alternate(first, second, min_pairs: int = 7, max_pairs: int = 41, budget_s: float = 2.0):
+def alternate(first, second, min_pairs: int = 15, max_pairs: int = 61, budget_s: float = 4.0):
     """Best-of-N wall times of two scenes rendered in turn, and their ratio (``first``
     over ``second``): renders next to each other see the same load on shared cores, and
     the fastest of each is the one least slowed by others (the cores are shared)."""
@@ -114,7 +114,7 @@ def fragment(rows, machine: str, width: int) -> str:
         "the float64 reference through the pixel centres (`python -m benchmarks.accuracy.tolerance`). "
         "*Achieved*: the largest error over the covered pixels and channels. *Best by hand*: the fastest "
         f"step among the chosen one × 2^(k/4), k = {SWEEP[0]}…{SWEEP[-1]}, that meets the tolerance, at the same "
-        "opacity threshold (≥: the sweep's largest step met it, the best may be larger still). The two are rendered in turn (at least 7 pairs, 2 s); times are the best of their "
+        "opacity threshold (≥: the sweep's largest step met it, the best may be larger still). The two are rendered in turn (at least 15 pairs, 4 s); times are the best of their "
         "renders, the ratio theirs, the tolerance's time over the best hand step's (the contract: at most 2).",
         "",
         "| scene | tolerance | achieved | bound | chosen step | threshold | best step by hand | its error | "
