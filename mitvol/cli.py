@@ -25,6 +25,7 @@ import traceback
 import warnings
 
 from .dask.cli import add_render_many_parser
+from .io.chunk_stats import add_stats_parser
 from .io.convert import add_convert_parser
 from .io.info import add_info_parser
 from .io.files import check_writable
@@ -270,7 +271,8 @@ def cmd_render(args) -> int:
 
 # ----------------------------------------------------------------- main
 
-PARSERS = [add_render_parser, add_convert_parser, add_info_parser, add_view_parser, add_render_many_parser]
+PARSERS = [add_render_parser, add_convert_parser, add_info_parser, add_view_parser, add_render_many_parser,
+           add_stats_parser]
 
 
 def build_parser() -> argparse.ArgumentParser:

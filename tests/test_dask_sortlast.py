@@ -123,9 +123,10 @@ def test_bricks_stay_resident_and_follow_the_zarr_chunks(client, volume):
     before = sum(s["bricks"] for s in client.run(worker_loads).values())
     renderer = SortLastRenderer(client, VolumeSource(store), BOX)
     try:
-        assert renderer.layout.brick == (16, 16, 16) and len(renderer.bricks) == 8
+        assert renderer.layout.brick == (16, 16, 16)
         f1 = frame()
         np.testing.assert_allclose(renderer.render(f1), single_process(f1, data), atol=1e-5)
+        assert len(renderer.bricks) == 8            # read when the frame needed them (the store has statistics)
         # only the dense core: the outer bricks' values stay below the opacity ramp
         sparse = dict(TF, opacity="0 0, 0.69 0, 0.8 3, 1 6")
         f2 = frame(origin=(0.5, -3.5, 2.0), transfer_function=sparse, scale=4.0)
@@ -344,5 +345,114 @@ def test_bad_input_is_refused_in_one_line(client, volume):
     try:
         with pytest.raises(ValueError, match=r"^sort-last: value_range = \(5, 5\) is invalid"):
             renderer.render(frame(value_range=(5, 5)))
+    finally:
+        renderer.close()
+
+
+def _counted(client):
+    return {k: sum(s[k] for s in client.run(worker_loads).values()) for k in ("bricks", "grids")}
+
+
+def test_with_chunk_statistics_a_brick_the_transfer_function_empties_is_never_read(client, volume, tmp_path):
+    """A store with mitvol's per-chunk statistics (zarr_store.write's): no brick is read
+    when the renderer starts; a frame whose transfer function empties most bricks reads
+    only the others (counted on the workers; which are empty is found here from the
+    voxels of each brick's region); a later frame
+    that needs every brick reads exactly the rest; images equal the single process's.
+    Statistics that do not match the array are ignored with a warning: every brick is
+    read first, as without them."""
+    import zarr
+    from mitvol.io import chunk_stats
+    data, _, _ = volume
+    store = str(tmp_path / "stats.zarr")
+    zarr_store.write(store, VolumeData(data, (1.0, 1.0, 1.0)), chunks=8)           # 64 chunks: 64 bricks
+    layout = Layout(data.shape, (8, 8, 8))
+    foot = 0.8
+    sparse = dict(TF, opacity=f"0 0, {foot} 0, 0.9 3, 1 6")
+    nonempty = set()
+    for index in layout.indices():
+        lo, hi = layout.region(index)              # core and halo: the statistics' haloed chunk
+        if data[tuple(slice(a, b) for a, b in zip(lo, hi))].max() / 255.0 > foot:
+            nonempty.add(index)
+    assert 0 < len(nonempty) < len(layout.indices()) // 2, len(nonempty)     # most bricks empty: the test tests
+    before = _counted(client)
+    renderer = SortLastRenderer(client, VolumeSource(store), BOX)
+    try:
+        assert renderer.from_stats and renderer.layout.brick == (8, 8, 8)
+        assert _counted(client) == before and not renderer.bricks                # nothing read yet
+        f1 = frame(transfer_function=sparse, scale=4.0)
+        np.testing.assert_allclose(renderer.render(f1), single_process(f1, data), rtol=0, atol=1e-5)
+        assert renderer.last.bricks == len(nonempty) and renderer.last.empty == 64 - len(nonempty), renderer.last
+        after = _counted(client)
+        assert after["bricks"] - before["bricks"] == len(nonempty)                # only those read
+        assert set(renderer.bricks) == nonempty
+        for kw in (dict(origin=(-2.0, 2.5, -1.8)), dict(origin=(0.05, -0.1, 0.02), target=(1.0, 1.0, 0.3), fov=80),
+                   dict(mode="mip", window=(0.3, 0.9))):
+            f2 = frame(**kw)
+            np.testing.assert_allclose(renderer.render(f2), single_process(f2, data), rtol=0, atol=1e-5, err_msg=str(kw))
+        assert _counted(client)["bricks"] - after["bricks"] == 64 - len(nonempty)    # the rest, once
+    finally:
+        renderer.close()
+    # Stale: written for another chunking
+    attrs = zarr.open_array(store=store + "/0", mode="r+").attrs
+    attrs[chunk_stats.KEY] = dict(attrs[chunk_stats.KEY], chunks=[16, 16, 16])
+    before = _counted(client)
+    with pytest.warns(UserWarning, match=r"^sort-last: .*stats\.zarr: its mitvol_chunk_stats are ignored \(written "
+                                         r"for shape \[32, 32, 32\] and chunks \[16, 16, 16\], the array has "
+                                         r"\[32, 32, 32\] and \[8, 8, 8\]\): every brick is read once first"):
+        renderer = SortLastRenderer(client, VolumeSource(store), BOX)
+    try:
+        assert not renderer.from_stats
+        f1 = frame(transfer_function=sparse, scale=4.0)
+        np.testing.assert_allclose(renderer.render(f1), single_process(f1, data), rtol=0, atol=1e-5)
+        assert _counted(client)["bricks"] - before["bricks"] == 64
+    finally:
+        renderer.close()
+
+
+def test_chunk_statistics_of_non_finite_data_counted_on_the_workers(client, tmp_path):
+    """A float32 store written by zarr itself (no statistics) with NaN, ±inf and a chunk
+    all NaN: mitvol.dask.stats counts its chunks on the workers (each chunk read once
+    there, none in this process) into the counts numpy finds; with them the sort-last
+    image takes the volume's fill (its warning's counts the single process's), reads only
+    the bricks the transfer function leaves, and equals the single-process image."""
+    import zarr
+    from mitvol.dask import stats
+    from mitvol.io import chunk_stats
+    z, y, x = np.meshgrid(*[np.linspace(-1, 1, 29)] * 3, indexing="ij")
+    # the blob in the corner of chunk (0, 0, 0): the transfer function below empties the others
+    data = (220.0 * np.clip(1.1 - 2.0 * np.sqrt((x + 0.5) ** 2 + 1.3 * (y + 0.5) ** 2 + (z + 0.5) ** 2), 0, 1))
+    data = data.astype(np.float32)
+    data[14:29, 14:29, 0:15] = np.nan                  # chunk (1, 1, 0) of 15³: all NaN
+    data[3:6, 20:22, 25:27] = np.nan
+    data[20, 4, 22] = np.inf
+    data[5, 5, 5] = -np.inf
+    data[28, 0, 28] = -7.0
+    store = str(tmp_path / "foreign.zarr")
+    array = zarr.create_array(store, shape=data.shape, chunks=(15, 15, 15), dtype=data.dtype)
+    array[:] = data
+    local_before = stats.worker_reads()["chunks"]
+    workers_before = sum(r["chunks"] for r in client.run(stats.worker_reads).values())
+    counts = stats.write_on_workers(client, store)
+    assert stats.worker_reads()["chunks"] == local_before                       # no chunk read here
+    assert sum(r["chunks"] for r in client.run(stats.worker_reads).values()) - workers_before == 8
+    assert counts == chunk_stats.compute(zarr_store.open_volume(store))
+    assert chunk_stats.read(zarr_store.open_volume(store))[0] == counts
+    tf = {"type": "piecewise", "colour": "0 1 1 1, 1 1 0.1 0.1", "opacity": "0 0, 0.75 0, 1 6"}
+    before = _counted(client)
+    renderer = SortLastRenderer(client, VolumeSource(store), BOX)
+    try:
+        assert renderer.from_stats
+        f = frame(transfer_function=tf, value_range=(-7, 230))
+        with pytest.warns(UserWarning, match="not finite") as whole:
+            want = single_process(f, data)
+        with pytest.warns(UserWarning, match=r"^sort-last: .*foreign\.zarr: ") as parts:
+            got = renderer.render(f)
+        message = [str(w.message).split(": ", 2)[2].split(":")[0] for w in (parts[0], whole[0])]
+        assert message[0] == message[1], message
+        assert np.all(np.isfinite(want)) and np.abs(want - np.array(f.background)).max() > 0.1
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
+        assert 0 < renderer.last.bricks < 8
+        assert _counted(client)["bricks"] - before["bricks"] == renderer.last.bricks
     finally:
         renderer.close()

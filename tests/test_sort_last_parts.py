@@ -94,10 +94,11 @@ def test_a_part_marches_only_the_steps_around_it():
         assert n_part.sum() < 0.75 * n_whole.sum()       # a part of an eighth of the box
 
 
-def _sort_last_in_process(data, brick, frame, to_world, source="<array>"):
+def _sort_last_in_process(data, brick, frame, to_world, source="<array>", stats=None):
     """mitvol.dask.sortlast's bricks (core and clamped halo) rendered and composited in
     this process, without Dask, as SortLastRenderer assembles them: the volume's fill
-    from the bricks' summaries, the bricks the transfer function empties left out."""
+    from the bricks' summaries, the bricks the transfer function empties (a projection:
+    that cannot change it) left out, their number in ``stats["skipped"]``."""
     from mitvol.dask import sortlast as S
     layout = S.Layout(data.shape, brick)
     step = S.default_step(to_world, data.shape)
@@ -108,8 +109,10 @@ def _sort_last_in_process(data, brick, frame, to_world, source="<array>"):
     fill = S.volume_fill([b.summary() for b in bricks.values()], f"sort-last: {source}")
     order = S.visibility_order(frame, to_world, layout)
     ranges = [S.brick_range(bricks[i].region, fill) for i in order]
-    empty = S.empty_bricks(ranges, frame) if frame.mode == "composite" else np.zeros(len(order), bool)
     window = None if frame.mode == "composite" else (frame.window or S.default_window(ranges, frame.value_range))
+    empty = S.empty_bricks(ranges, frame) if frame.mode == "composite" else S.projection_skips(ranges, frame, window)
+    if stats is not None:
+        stats["skipped"] = int(np.count_nonzero(empty))
     acc = None
     for rank, index in enumerate(order):
         if not empty[rank]:
@@ -132,6 +135,47 @@ def test_sort_last_bricks_of_a_prime_sized_volume(origin, target, mode):
     got = _sort_last_in_process(data, (8, 4, 11), frame, box)
     want = np.array(mi.render(mi.load_dict(single_process_scene(frame, data, box))))
     assert np.abs(want - 0.05).max() > 0.1                         # the volume is seen
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
+
+
+@pytest.mark.parametrize("mode, window", [("mip", None), ("mip", (0.3, 0.9)), ("minip", (0.0, 0.06)),
+                                          ("average", None), ("composite", None)])
+@pytest.mark.parametrize("origin, target", [((2.5, -1.8, 1.1), (0.1, 0.0, -0.05)),     # outside
+                                            ((0.15, 0.05, 0.0), (1.0, 0.3, 0.2)),      # inside
+                                            ((0.1, -3.0, -0.05), (0.1, 0.0, -0.05))])  # brick faces edge-on
+def test_bricks_that_cannot_change_a_projection_are_left_out(origin, target, mode, window):
+    """A 17×13×23 field, exact zeros near its faces, in 64 bricks of 5×4×6: a MIP leaves
+    out the bricks whose largest value is at most the window's minimum (the default
+    window's minimum is the volume's smallest value: the zero bricks), a MinIP those whose
+    smallest is at least its maximum, an average the all-zero bricks; the image still
+    equals the single-process one (which marches every brick's steps)."""
+    from mitvol.dask.sortlast import Frame, single_process_scene
+    box = np.array([[0.8, 0, 0, 0.1], [0, 0.6, 0, 0.0], [0, 0, 0.7, -0.05], [0, 0, 0, 1]])
+    data = np.clip(80 * blob((17, 13, 23), empty_rim=True), 0, 255).astype(np.uint8)
+    frame = Frame(origin=origin, target=target, up=(0, 0, 1), fov=50, width=12, height=12, transfer_function=TF,
+                  value_range=(0, 255), scale=2.0, background=(0.05, 0.05, 0.08), mode=mode, window=window)
+    stats = {}
+    got = _sort_last_in_process(data, (5, 4, 6), frame, box, stats=stats)
+    want = np.array(mi.render(mi.load_dict(single_process_scene(frame, data, box))))
+    assert np.abs(want - 0.05).max() > 0.1                         # the volume is seen
+    assert 0 < stats["skipped"] < 64, stats                          # the test tests
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
+
+
+def test_a_projection_every_brick_of_which_could_go_keeps_one():
+    """A MIP whose window's minimum is above every value: each brick could go, but the
+    rays that cross the volume still take the colour of 0 (not the background): one
+    brick is kept, and the image equals the single process's."""
+    from mitvol.dask.sortlast import Frame, single_process_scene
+    data = np.clip(80 * blob((9, 8, 7), empty_rim=False), 0, 100).astype(np.uint8)
+    frame = Frame(origin=(2.5, -1.8, 1.1), target=(0, 0, 0), up=(0, 0, 1), fov=50, width=10, height=10,
+                  transfer_function=TF, value_range=(0, 255), background=(0.05, 0.05, 0.08), mode="mip",
+                  window=(0.5, 0.9))
+    stats = {}
+    got = _sort_last_in_process(data, (3, 3, 3), frame, np.eye(4), stats=stats)
+    want = np.array(mi.render(mi.load_dict(single_process_scene(frame, data, np.eye(4)))))
+    assert stats["skipped"] == 3 * 3 * 3 - 1
+    assert np.abs(want - 0.05).max() > 0.1
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
 
 

@@ -5,6 +5,9 @@
   (:mod:`mitvol.dask.cli`, specs in :mod:`mitvol.dask.spec`).
 * :func:`render_sort_last` (:mod:`mitvol.dask.sortlast`): one volume split into bricks,
   rendered where its bricks are and composited front to back on the workers.
+* :func:`write_chunk_stats` (:mod:`mitvol.dask.stats`): a Zarr store's per-chunk
+  statistics counted on the workers and written into it (``mitvol stats STORE
+  --scheduler ...``), so that sort-last reads no brick its transfer function empties.
 
 Importing this package imports neither Dask nor the renderer: the names above load
 their modules when first used (see docs/distributed.md).
@@ -12,7 +15,8 @@ their modules when first used (see docs/distributed.md).
 
 from __future__ import annotations
 
-_LAZY = {"render_many": "batch", "render_job": "batch", "render_sort_last": "sortlast"}
+_LAZY = {"render_many": "batch", "render_job": "batch", "render_sort_last": "sortlast",
+         "write_chunk_stats": "stats"}
 
 
 def __getattr__(name):

@@ -111,6 +111,25 @@ class VolumeSource:
         vol = zarr_store.open_volume(self.path, level=self.level, channel=self.channel, time=self.time)
         return tuple(vol.shape), vol.dtype, tuple(vol.chunks), vol.read_region
 
+    def chunk_stats(self):
+        """``(counts, chunks)``: the store's per-chunk statistics (:mod:`mitvol.io.chunk_stats`;
+        chunk index -> :class:`FiniteCounts`, read from the array's attributes, no voxel), or
+        None: a ``.npy`` file, or a store without them. Statistics that do not match the
+        array (another version, shape or chunks) are ignored with a warning."""
+        if self.path.lower().endswith(".npy"):
+            return None
+        import warnings
+
+        from ..io import chunk_stats, zarr_store
+        vol = zarr_store.open_volume(self.path, level=self.level, channel=self.channel, time=self.time)
+        counts, why = chunk_stats.read(vol)
+        if counts is None:
+            if why != "absent" and chunk_stats.KEY in vol.attrs:
+                warnings.warn(f"sort-last: {self.path}: its {chunk_stats.KEY} are ignored ({why}): every brick "
+                              "is read once first (mitvol stats STORE writes them anew)", stacklevel=3)
+            return None
+        return counts, tuple(vol.chunks)
+
 
 @dataclasses.dataclass(frozen=True)
 class Layout:
@@ -306,6 +325,34 @@ def empty_bricks(ranges: np.ndarray, frame: Frame) -> np.ndarray:
     _ensure_variant()                   # on the client, which may not have set one
     tf = mi.load_dict(frame.transfer_function)
     return np.atleast_1d(np.asarray(tf.max_extinction(u[:, 0], u[:, 1]), np.float64)) == 0.0
+
+
+def projection_skips(ranges, frame: Frame, window) -> np.ndarray:
+    """Which bricks, of value ranges ``ranges`` ``(n, 2)`` in data units, a projection
+    leaves out with the image unchanged on every ray (the criteria of the single
+    process's brick skipping, ``modes.mode_bricks``, on the normalised intensity ``u``,
+    clamped to [0, 1]): ``mip``, a brick whose largest ``u`` is at most the window's
+    minimum (on a ray where another brick's maximum is larger, the maximum is that one;
+    where none is, both maxima are at most the window's minimum, which the window maps to
+    0); ``minip``, one whose smallest ``u`` is at least the window's maximum (the same,
+    mirrored); ``average``, one whose every ``u`` is 0 (its share ``Σ s·Δ`` is 0). The
+    transfer function's opacity plays no part: a projection colours the windowed value.
+    Whether a ray crosses the volume is each brick's answer (the whole box's chord), so
+    the first brick in the order is kept when every brick could go."""
+    ranges = np.asarray(ranges, np.float64).reshape(-1, 2)
+    lo, hi = (float(np.float32(v)) for v in frame.value_range)
+    u = np.clip((ranges - lo) / (hi - lo), 0.0, 1.0)
+    if frame.mode == "mip":
+        skip = u[:, 1] <= window[0]
+    elif frame.mode == "minip":
+        skip = u[:, 0] >= window[1]
+    elif frame.mode == "average":
+        skip = u[:, 1] == 0.0
+    else:
+        raise ValueError(f'sort-last: projection_skips takes mode mip, minip or average: got "{frame.mode}"')
+    if len(skip) and skip.all():
+        skip[0] = False
+    return skip
 
 
 @dataclasses.dataclass
@@ -762,20 +809,48 @@ class SortLastRenderer:
             hosts[_host(address)] = hosts.get(_host(address), 0) + 1
         client.register_plugin(MitvolWorker("llvm_ad_rgb" if mi.variant() is None else mi.variant(), None, hosts),
                                name=PLUGIN_NAME)
-        self.bricks = {}
-        for k, index in enumerate(self.layout.indices()):
-            self.bricks[index] = client.submit(load_brick, source, self.layout, index, pure=False,
-                                               workers=[workers[k % len(workers)]], allow_other_workers=True,
-                                               key=f"mitvol-brick-{'-'.join(map(str, index))}-{id(self):x}")
+        self.bricks = {}             # brick index -> the future of its voxels, once read
         self.last = None
         self.fill = None             # the volume's non-finite fill, once the bricks are read
         self.ranges = None           # brick index -> its value range, filled (from its first read)
+        self._workers = workers
+        self._place = {index: workers[k % len(workers)] for k, index in enumerate(self.layout.indices())}
+        # With the store's per-chunk statistics no brick is read before a frame needs it
+        # (and one the transfer function empties never is); without, every brick is read
+        # now, for its range and the volume's fill
+        self._stats = source.chunk_stats()
+        self.from_stats = self._stats is not None
+        if self._stats is None:
+            for index in self.layout.indices():
+                self._brick(index)
+
+    def _brick(self, index):
+        """The future of brick ``index``'s voxels, read by its worker when first asked for."""
+        if index not in self.bricks:
+            self.bricks[index] = self.client.submit(
+                load_brick, self.source, self.layout, index, pure=False, workers=[self._place[index]],
+                allow_other_workers=True, key=f"mitvol-brick-{'-'.join(map(str, index))}-{id(self):x}")
+        return self.bricks[index]
 
     def _summarise(self):
         """The volume's fill and every brick's value range, from the bricks' summaries
         (a few numbers each, computed by the workers that read them; no voxel moves): a
         reduction over the bricks, once per volume."""
         if self.ranges is not None:
+            return
+        if self._stats is not None:
+            # From the store's statistics: the merged counts of all chunks are the volume's,
+            # the haloed counts of the chunks a brick's core touches bound its region's
+            # range (its own range for a brick of whole chunks, else a superset: a brick
+            # found empty is empty; over all bricks the bounds are the volume's, as the
+            # default window needs)
+            from ..io import chunk_stats
+            counts, chunks = self._stats
+            self.fill = counts_fill(chunk_stats.volume_counts(counts), f"sort-last: {self.source.path}",
+                                    stacklevel=3)
+            self.ranges = {index: brick_range(chunk_stats.region_counts(counts, chunks, *self.layout.core(index)),
+                                              self.fill)
+                           for index in self.layout.indices()}
             return
         summaries = self.client.gather([self.client.submit(brick_summary, self.bricks[i], pure=False)
                                         for i in self.layout.indices()])
@@ -792,14 +867,18 @@ class SortLastRenderer:
         step = frame.step_size if frame.step_size is not None else default_step(self.to_world, self.layout.shape)
         self._summarise()
         order = visibility_order(frame, self.to_world, self.layout)
-        # Once per frame, on the client: no task, no conversion for an empty brick. A
-        # projection takes every brick (it colours each ray that crosses the volume)
+        # Once per frame, on the client: no task, no conversion (no read, with the
+        # store's statistics) for a brick the transfer function empties, or a projection
+        # leaves unchanged (projection_skips)
         ranges = [self.ranges[i] for i in order]
-        empty = empty_bricks(ranges, frame) if frame.mode == "composite" else np.zeros(len(order), bool)
         window = None
-        if frame.mode != "composite":
+        if frame.mode == "composite":
+            empty = empty_bricks(ranges, frame)
+        else:
             window = frame.window if frame.window is not None else default_window(ranges, frame.value_range)
-        where = self.client.who_has([self.bricks[i] for i in order])
+            empty = projection_skips(ranges, frame, window)
+        needed = [self._brick(i) for rank, i in enumerate(order) if not empty[rank]]
+        where = self.client.who_has(needed) if needed else {}
         partials = []
         for rank, index in enumerate(order):
             if empty[rank]:

@@ -70,6 +70,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import itertools
 import math
 import os
 import shutil
@@ -78,6 +79,7 @@ import warnings
 
 import numpy as np
 
+from . import chunk_stats
 from .files import CHUNK_BYTES, check_count, check_file_name, check_index, in_file, to_native
 from .limits import check_allocation
 from .progress import bytes_bar
@@ -309,6 +311,29 @@ class ZarrVolume:
         return ZarrInfo(self.dims, dtype_name(self.dtype), 1, self.spacing, self.origin, None, self.source,
                         unit=self.unit, spacing_from=self.spacing_from, level=self.level,
                         levels=self.levels, chunks=self.chunks)
+
+    # -- attributes: mitvol's per-chunk statistics (mitvol.io.chunk_stats)
+
+    @property
+    def spatial(self) -> bool:
+        """Whether the array is exactly (z, y, x): the arrays chunk statistics describe."""
+        return list(self._roles) == ["z", "y", "x"]
+
+    @property
+    def axis_roles(self) -> tuple:
+        return tuple(self._roles)
+
+    @property
+    def attrs(self) -> dict:
+        """The array's own attributes (not the OME-Zarr group's)."""
+        return dict(self._array.attrs)
+
+    def writable_attrs(self):
+        """The array's attributes, opened for writing (the store is otherwise opened read-only)."""
+        root = getattr(self._array.store, "root", None)
+        if root is None:
+            raise ValueError(f"{self.source}: attributes can be written into a store on a local disk only")
+        return _zarr().open_array(store=str(root), path=self._array.path, mode="r+").attrs
 
     # -- bricks
 
@@ -565,10 +590,20 @@ def write(path, volume: VolumeData, progress=None, chunks=64) -> None:
                                   dimension_names=["z", "y", "x"], fill_value=0)
         z = data.shape[0]
         slab = max(1, edge * max(1, CHUNK_BYTES // max(1, edge * data[0].nbytes)))
+        counts = {}
         for z0 in range(0, z, slab):
-            array[z0:z0 + slab] = data[z0:z0 + slab]
+            part = data[z0:z0 + slab]
+            array[z0:z0 + slab] = part
+            # Each chunk's statistics, and its haloed ones, while its slab is at hand
+            # (mitvol.io.chunk_stats): sort-last rendering skips the bricks a transfer
+            # function empties unread
+            grid = chunk_stats.chunk_grid(part.shape, array.chunks)
+            for index in itertools.product(range(z0 // array.chunks[0], z0 // array.chunks[0] + grid[0]),
+                                           *[range(n) for n in grid[1:]]):
+                counts[index] = chunk_stats.chunk_counts(lambda zyx: data[zyx], index, data.shape, array.chunks)
             if progress is not None:
-                progress(data[z0:z0 + slab].nbytes)
+                progress(part.nbytes)
+        array.attrs[chunk_stats.KEY] = chunk_stats.encode(data.shape, array.chunks, counts)
         root.attrs["ome"] = {"version": "0.5", "multiscales": [{
             "name": os.path.basename(os.fspath(path).rstrip("/\\")),
             "axes": [{"name": a, "type": "space"} for a in "zyx"],
