@@ -92,6 +92,9 @@ reset_peak(); base = rss_mib()
 t0 = time.perf_counter()
 scene = mi.load_file({scene!r})
 t1 = time.perf_counter()
+scene.integrator().prepare_scene(scene)  # set-up apart: brick ranges, placement checks (kept for the render)
+setup_s = time.perf_counter() - t1
+t1 = time.perf_counter()
 with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
     img = mi.render(scene); dr.eval(img); dr.sync_thread()
     history = dr.kernel_history()
@@ -103,7 +106,7 @@ for seed in range(1, 4):                 # the steady frame: the median of three
     later.append(time.perf_counter() - t)
 compile_s = sum(k.get("codegen_time", 0.0) + k.get("backend_time", 0.0) for k in history
                 if not k.get("cache_hit", True)) / 1e3
-print(json.dumps({{"load_s": t1 - t0, "first_frame_s": t2 - t1, "compile_s": compile_s, "second_frame_s": sorted(later)[1],
+print(json.dumps({{"load_s": t1 - t0 - setup_s, "setup_s": setup_s, "first_frame_s": t2 - t1, "compile_s": compile_s, "second_frame_s": sorted(later)[1],
                   "baseline_mib": base, "peak_mib": peak_mib()}}))
 """
 
@@ -165,7 +168,11 @@ def measure(n: int, tmp: Path, with_vtk: bool) -> dict:
     cache = {"DRJIT_CACHE_DIR": str(tmp / f"kernels_{n}")}
     row = {"n": n, "data_mib": n**3 / 2**20}
     row["mitvol_cold"] = run(MITVOL.format(root=str(ROOT), scene=str(scene)), cache)
-    row["mitvol_warm"] = run(MITVOL.format(root=str(ROOT), scene=str(scene)), cache)
+    # Fresh processes vary (most of a large load is the first touch of fresh memory):
+    # the warm row is the run of median total time of three
+    warm = sorted((run(MITVOL.format(root=str(ROOT), scene=str(scene)), cache) for _ in range(3)),
+                  key=lambda m: m["load_s"] + m["setup_s"] + m["first_frame_s"])
+    row["mitvol_warm"] = dict(warm[1], totals_s=[m["load_s"] + m["setup_s"] + m["first_frame_s"] for m in warm])
     if with_vtk:
         row["vtk"] = run(VTK.format(root=str(ROOT), path=str(path), res=RES))
     path.unlink()
@@ -180,8 +187,12 @@ def fragment(results: dict) -> str:
              "`mi.load_file` of a scene naming the file to the first frame and three more, VTK from "
              "`np.load` (memory-mapped) to its first frame and three more. Peak memory is the resident high-water mark above the "
              "process after its imports.", "",
-             "| n | renderer | load | first frame | of it: compiled | later frames (median of 3) | peak above imports | bytes/voxel |",
-             "|---|---|---|---|---|---|---|---|"]
+             "Load is `mi.load_file` (the file read into the float32 grid, the medium's set-up); set-up is "
+             "the integrator's `prepare_scene` (the empty-space bricks' ranges, placement checks), which the "
+             "first frame would otherwise do; the first frame is then the march with what Dr.Jit compiled. "
+             "The warm-cache row is the run of median total of three fresh processes (the three totals beside it).", "",
+             "| n | renderer | load | set-up | first frame | of it: compiled | to the first image | later frames (median of 3) | peak above imports | bytes/voxel |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in results["rows"]:
         for key, label in (("mitvol_cold", "mitvol, empty kernel cache"), ("mitvol_warm", "mitvol, warm cache"),
                            ("vtk", "VTK fixed-point")):
@@ -190,10 +201,16 @@ def fragment(results: dict) -> str:
             m = r[key]
             above = m["peak_mib"] - m["baseline_mib"]
             compiled = f"{m['compile_s']:.2f} s" if "compile_s" in m else "–"
-            lines.append(f"| {r['n']}³ | {label} | {m['load_s']:.2f} s | {m['first_frame_s']:.2f} s | {compiled} | "
-                         f"{m['second_frame_s']:.2f} s | {above:.0f} MiB | {above / r['data_mib']:.2f} |")
-    lines += ["", "The data itself is 1 byte per voxel; mitvol keeps a float32 texture (4 bytes per voxel) "
-              "beside the memory-mapped file, whose pages count as resident once read.", ""]
+            setup = m.get("setup_s", 0.0)
+            total = m["load_s"] + setup + m["first_frame_s"]
+            setup_text = f"{setup:.2f} s" if "setup_s" in m else "–"
+            totals = f" ({', '.join(f'{t:.1f}' for t in m['totals_s'])})" if "totals_s" in m else ""
+            lines.append(f"| {r['n']}³ | {label} | {m['load_s']:.2f} s | {setup_text} | {m['first_frame_s']:.2f} s | "
+                         f"{compiled} | {total:.2f} s{totals} | {m['second_frame_s']:.2f} s | {above:.0f} MiB | "
+                         f"{above / r['data_mib']:.2f} |")
+    lines += ["", "The data itself is 1 byte per voxel; mitvol reads the file straight into its float32 grid "
+              "(4 bytes per voxel, the uint8 bytes widened in place) and keeps no other copy; VTK renders from "
+              "the memory-mapped file, whose pages count as resident once read, plus its encoded normals.", ""]
     return "\n".join(lines)
 
 
