@@ -46,7 +46,7 @@ def _texels(data, box, mode):
     assert chosen is not None
     res = data.shape[::-1]
     to_index = mi.Matrix4f(box_to_index(box, res).astype(np.float32))
-    return CompactTexels(data32, *chosen), to_index
+    return CompactTexels(mi.Float(data32.ravel()), res, *chosen), to_index
 
 
 def _p(points):
@@ -134,16 +134,23 @@ def test_the_choice_follows_the_data():
     assert lattice(np.float32([[[0.0, 1.0, 300.0]]]), 8) is None                   # beyond 256 levels
 
 
+def _packed(k, bits):
+    """pack() of a (z, y, x) array of integers, back as a (z, y, x) numpy array."""
+    words = pack(mi.Float(k.ravel()), k.shape[::-1], bits, 0.0, 1.0)
+    return np.array(words, np.uint32).reshape([n + 5 for n in k.shape])
+
+
 def test_words_hold_their_neighbours_with_edges_repeated():
     k = np.arange(2 * 3 * 4, dtype=np.float32).reshape(2, 3, 4)                    # (z, y, x)
-    words = pack(k, 8, 0.0, 1.0)
+    words = _packed(k, 8)
     assert words.shape == (7, 8, 9)
     # padded (2, 2, 2) is voxel (0, 0, 0); its quad (x, x+1, y, y+1) = 0, 1, 4, 5
     assert [(int(words[2, 2, 2]) >> s) & 0xFF for s in (0, 8, 16, 24)] == [0, 1, 4, 5]
     # the last voxel of a row: its x neighbour is itself (clamped), as below the grid
     assert [(int(words[2, 2, 5]) >> s) & 0xFF for s in (0, 8, 16, 24)] == [3, 3, 7, 7]
     assert [(int(words[0, 0, 0]) >> s) & 0xFF for s in (0, 8, 16, 24)] == [0, 0, 0, 0]
-    pairs = pack(k * 1000, 16, 0.0, 1.0)
+    assert [(int(words[6, 7, 8]) >> s) & 0xFF for s in (0, 8, 16, 24)] == [23, 23, 23, 23]    # far corner
+    pairs = _packed(k * 1000, 16)
     assert [(int(pairs[3, 4, 4]) >> s) & 0xFFFF for s in (0, 16)] == [22000, 23000]
 
 

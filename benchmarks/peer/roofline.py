@@ -111,7 +111,7 @@ def measure(width: str) -> dict:
     it.prepare_scene(unshaded)
     to_grid = medium.grid_frame(it._volumes[0].to_world)
     voxels = mi.traverse(volume)["data"].array
-    packed = CompactTexels(mi.traverse(volume)["data"].numpy()[..., 0],
+    packed = CompactTexels(voxels, medium.voxel_resolution(),
                            *choose(mi.traverse(volume)["data"].numpy()[..., 0], "uint16"))
     lights = shaded.integrator()._lights
 

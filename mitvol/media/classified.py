@@ -447,7 +447,8 @@ class ClassifiedMedium(mi.Medium):
         if self._compact is None or self._compact[0] != key:
             voxels = dr.detach(data).numpy()[..., 0]         # a view of the float32 voxels
             chosen = choose(voxels, self.texels)
-            self._compact = (key, None if chosen is None else CompactTexels(voxels, *chosen))
+            self._compact = (key, None if chosen is None else
+                             CompactTexels(data.array, self.voxel_resolution(), *chosen))
         return self._compact[1]
 
     @dr.syntax

@@ -94,32 +94,32 @@ def choose(voxels: np.ndarray, mode: str):
     return bits, lo, ((hi - lo) if hi > lo else 1.0) / ((1 << bits) - 1), False
 
 
-def _next(a: np.ndarray, axis: int) -> np.ndarray:
-    """``a`` shifted by one towards lower indices along ``axis``, its last slice repeated."""
-    index = np.minimum(np.arange(a.shape[axis]) + 1, a.shape[axis] - 1)
-    return np.take(a, index, axis=axis)
-
-
-def pack(voxels: np.ndarray, bits: int, lo: float, step: float) -> np.ndarray:
-    """The padded words (z, y, x), ``uint32``: ``uint8`` quads or ``uint16`` pairs. A
-    word's neighbours share its z-layer, so it is built layer by layer (temporaries of
-    one layer: a 1024³ grid packs without gigabytes beside it)."""
+def pack(voxels, resolution, bits: int, lo: float, step: float):
+    """The padded words (``mi.UInt32``, x fastest) of the grid ``voxels`` (a flat
+    ``Float``, x fastest, ``resolution = (nx, ny, nz)``): ``uint8`` quads or ``uint16``
+    pairs, a word's neighbours beyond the grid its edge voxels. One Dr.Jit kernel, four
+    (or two) gathers per word: 1.9 s of numpy for a 512³ grid took no temporaries but
+    the words themselves here."""
     top = (1 << bits) - 1
-    nz = voxels.shape[0]
-    pad = [(PAD_LOW, PAD_HIGH)] * 2
-    out = np.empty((nz + PAD_LOW + PAD_HIGH, voxels.shape[1] + PAD_LOW + PAD_HIGH,
-                    voxels.shape[2] + PAD_LOW + PAD_HIGH), np.uint32)
-    for z in range(nz):
-        k = np.clip(np.rint((voxels[z].astype(np.float64) - lo) / step), 0, top).astype(np.uint32)
-        k = np.pad(k, pad, mode="edge")
-        kx = _next(k, 1)
-        if bits == 16:
-            out[z + PAD_LOW] = k | (kx << 16)
-        else:
-            out[z + PAD_LOW] = k | (kx << 8) | (_next(k, 0) << 16) | (_next(kx, 0) << 24)
-    out[:PAD_LOW] = out[PAD_LOW]                       # the z padding: copies of the edge layers
-    out[PAD_LOW + nz:] = out[PAD_LOW + nz - 1]
-    return out
+    (nx, ny, nz), (px, py, pz) = resolution, [n + PAD_LOW + PAD_HIGH for n in resolution]
+    i = dr.arange(mi.UInt32, px * py * pz)
+    x, y, z = [mi.Int32(c) - PAD_LOW for c in (i % px, (i // px) % py, i // (px * py))]
+    lo32, inv = mi.Float(lo), mi.Float(1.0 / step)
+    dr.make_opaque(lo32, inv)                      # a data edit moves them: the same kernel
+
+    def k(dx, dy):
+        """The integer of the voxel ``(x + dx, y + dy, z)``, clamped to the grid."""
+        index = ((mi.UInt32(dr.clip(z, 0, nz - 1)) * ny + mi.UInt32(dr.clip(y + dy, 0, ny - 1))) * nx
+                 + mi.UInt32(dr.clip(x + dx, 0, nx - 1)))
+        # float32: k ≤ 65535 is rounded from within a few ulps of an integer
+        return mi.UInt32(dr.clip(dr.round((dr.gather(mi.Float, voxels, index) - lo32) * inv), 0, top))
+
+    if bits == 16:
+        words = k(0, 0) | (k(1, 0) << 16)
+    else:
+        words = k(0, 0) | (k(1, 0) << 8) | (k(0, 1) << 16) | (k(1, 1) << 24)
+    dr.eval(words)
+    return words
 
 
 def _float(k):
@@ -131,15 +131,16 @@ class CompactTexels:
     """A grid's voxels as packed integers (see the module): lookups and the shading
     gradient from 2-4 (lookup) and 12-18 (gradient) gathers instead of 8 and 27.
 
-    ``voxels``: float32 (z, y, x); ``bits``, ``lo``, ``step``: from :func:`choose`.
+    ``voxels``: the float32 grid, a flat ``Float`` (x fastest) of ``resolution =
+    (nx, ny, nz)``; ``bits``, ``lo``, ``step``, ``exact``: from :func:`choose`.
     ``max_error``: the largest difference of a voxel, and so of a lookup, from the
     float32 data (0 where the data is on the lattice)."""
 
-    def __init__(self, voxels: np.ndarray, bits: int, lo: float, step: float, exact: bool):
+    def __init__(self, voxels, resolution, bits: int, lo: float, step: float, exact: bool):
         self.bits, self.exact = bits, exact
-        self.resolution = tuple(int(n) for n in voxels.shape[::-1])          # (nx, ny, nz)
+        self.resolution = tuple(int(n) for n in resolution)
         self.padded = tuple(n + PAD_LOW + PAD_HIGH for n in self.resolution)
-        self.words = mi.UInt32(pack(voxels, bits, lo, step).ravel())
+        self.words = pack(dr.detach(voxels), self.resolution, bits, lo, step)
         self.lo, self.step = mi.Float(lo), mi.Float(step)
         dr.make_opaque(self.words, self.lo, self.step)
         self.max_error = 0.0 if exact else 0.5 * step
