@@ -102,13 +102,37 @@ def test_sort_last_projections_equal_the_single_process_image(client, volume, mo
             renderer.close()
 
 
+def test_sort_last_additive_equals_the_single_process_image(client, volume):
+    """``additive`` (Σ α·c and Σ α, each brick's over the samples it owns, added up on
+    the tree; the background behind 1 − min(Σα, 1) last): equal to the single-process
+    image to 1e-5 for 1, 8 and 64 bricks, cameras outside (with jitter at 2 spp), inside
+    and edge-on; a transfer function that empties bricks gives them no task (α = 0)."""
+    data, npy, _ = volume
+    sparse = dict(TF, opacity="0 0, 0.75 0, 0.85 3, 1 6")
+    for bricks, edge in ((1, 32), (8, 16), (64, 8)):
+        renderer = SortLastRenderer(client, VolumeSource(npy), BOX, edge)
+        try:
+            for name, kw in CAMERAS.items():
+                for extra in (dict(), dict(transfer_function=sparse, scale=0.5)):
+                    f = frame(mode="additive", **kw, **extra)
+                    got = renderer.render(f)
+                    want = single_process(f, data)
+                    assert np.abs(want - np.array(f.background)).max() > 0.1, name
+                    np.testing.assert_allclose(got, want, rtol=0, atol=1e-5, err_msg=f"{bricks} bricks, {name}, {extra}")
+                    assert renderer.last.bricks + renderer.last.empty == bricks
+                    if extra and bricks == 64:
+                        assert renderer.last.empty > 0, renderer.last
+        finally:
+            renderer.close()
+
+
 def test_modes_sort_last_does_not_render_are_refused_by_name(client, volume):
     _, npy, _ = volume
     renderer = SortLastRenderer(client, VolumeSource(npy), BOX, 16)
     try:
-        for mode in ("attenuated_mip", "additive", "iso"):
+        for mode in ("attenuated_mip", "iso"):
             with pytest.raises(ValueError, match=f'^sort-last: mode = "{mode}" is invalid: expected one of '
-                                                 r'composite, mip, minip, average \(attenuated_mip'):
+                                                 r'composite, mip, minip, average, additive \(attenuated_mip'):
                 renderer.render(frame(mode=mode))
         distributed.wait(list(renderer.bricks.values()))    # its reads done before the next test counts reads
     finally:

@@ -60,8 +60,9 @@ def test_parts_composited_front_to_back_equal_the_whole(cuts, jitter):
 def test_bad_parts_are_refused():
     with pytest.raises(Exception, match="own box .* is invalid"):
         mi.load_dict({"type": "raymarch", "own_min": [0.5, 0, 0], "own_max": [0.5, 1, 1]})
-    for mode in ("attenuated_mip", "additive", "iso"):
-        with pytest.raises(Exception, match=f'need one box volume and mode = composite, mip, minip, average: '
+    for mode in ("attenuated_mip", "iso"):
+        with pytest.raises(Exception, match=f'need one box volume and mode = composite, mip, minip, average, '
+                                            f'additive: '
                                             f'the scene has 1 volume\\(s\\), mode = "{mode}"'):
             extra = {"iso_value": 1.0} if mode == "iso" else {}
             sc = _scene({"mode": mode, "own_min": [0, 0, 0], "own_max": [0.5, 1, 1], **extra})
@@ -110,7 +111,8 @@ def _sort_last_in_process(data, brick, frame, to_world, source="<array>", stats=
     order = S.visibility_order(frame, to_world, layout)
     ranges = [S.brick_range(bricks[i].region, fill) for i in order]
     window = None if frame.mode == "composite" else (frame.window or S.default_window(ranges, frame.value_range))
-    empty = S.empty_bricks(ranges, frame) if frame.mode == "composite" else S.projection_skips(ranges, frame, window)
+    empty = (S.empty_bricks(ranges, frame) if frame.mode in ("composite", "additive")
+             else S.projection_skips(ranges, frame, window))
     if stats is not None:
         stats["skipped"] = int(np.count_nonzero(empty))
     acc = None
@@ -120,7 +122,7 @@ def _sort_last_in_process(data, brick, frame, to_world, source="<array>", stats=
     return S.finish(acc, frame, window)
 
 
-@pytest.mark.parametrize("mode", ["composite", "mip", "minip", "average"])
+@pytest.mark.parametrize("mode", ["composite", "mip", "minip", "average", "additive"])
 @pytest.mark.parametrize("origin, target", [((2.5, -1.8, 1.1), (0.1, 0.0, -0.05)),     # outside
                                             ((0.15, 0.05, 0.0), (1.0, 0.3, 0.2))])     # inside the volume
 def test_sort_last_bricks_of_a_prime_sized_volume(origin, target, mode):
@@ -139,7 +141,8 @@ def test_sort_last_bricks_of_a_prime_sized_volume(origin, target, mode):
 
 
 @pytest.mark.parametrize("mode, window", [("mip", None), ("mip", (0.3, 0.9)), ("minip", (0.0, 0.06)),
-                                          ("average", None), ("composite", None)])
+                                          ("average", None), ("composite", None),
+                                          ("additive", None)])
 @pytest.mark.parametrize("origin, target", [((2.5, -1.8, 1.1), (0.1, 0.0, -0.05)),     # outside
                                             ((0.15, 0.05, 0.0), (1.0, 0.3, 0.2)),      # inside
                                             ((0.1, -3.0, -0.05), (0.1, 0.0, -0.05))])  # brick faces edge-on

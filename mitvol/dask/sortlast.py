@@ -227,17 +227,18 @@ def single_process_scene(frame: Frame, data: np.ndarray, to_world) -> dict:
     return scene
 
 
-#: The modes sort-last renders: composite (``over``) and the projections whose value over
-#: a ray is an associative reduction of the bricks' (max, min, sum). ``attenuated_mip``
-#: is not (a sample's attenuation integrates all in front of it); ``additive`` and ``iso``
-#: are not done.
-MODES = ("composite", "mip", "minip", "average")
+#: The modes sort-last renders: composite (``over``), the projections whose value over
+#: a ray is an associative reduction of the bricks' (max, min, sum) and ``additive`` (the
+#: sums of ``α·c`` and ``α``). ``attenuated_mip`` is not (a sample's attenuation
+#: integrates all in front of it); ``iso`` is not done (a crossing's bisection spans two
+#: samples, which two bricks may own).
+MODES = ("composite", "mip", "minip", "average", "additive")
 
 
 def check_mode(mode: str) -> str:
     if mode not in MODES:
         raise ValueError(f'sort-last: mode = "{mode}" is invalid: expected one of {", ".join(MODES)} '
-                         "(attenuated_mip attenuates by all in front of a sample; additive, iso: not done)")
+                         "(attenuated_mip attenuates by all in front of a sample; iso: not done)")
     return mode
 
 
@@ -373,6 +374,23 @@ class Partial:
 
 
 @dataclasses.dataclass
+class Sums:
+    """An ``additive`` partial image per sample: the sums of ``α·c`` (``L`` ``(n, 3)``) and
+    of ``α`` (``A`` ``(n,)``) over the samples of the bricks ``bricks``."""
+
+    L: np.ndarray
+    A: np.ndarray
+    bricks: tuple
+    seconds: float = 0.0
+    new_kernels: int = 0
+    composite: float = 0.0
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.L.nbytes + self.A.nbytes)
+
+
+@dataclasses.dataclass
 class Projection:
     """A projection's partial image per sample (``mode`` mip, minip, average): the value
     ``V`` ``(n,)`` of the bricks ``bricks`` before the window (their maximum, minimum, or
@@ -403,6 +421,7 @@ def _register_sizes():
     sizeof.register(Brick)(lambda b: int(b.data.nbytes) + 512)
     sizeof.register(Partial)(lambda p: p.nbytes + 256)
     sizeof.register(Projection)(lambda p: p.nbytes + 256)
+    sizeof.register(Sums)(lambda p: p.nbytes + 256)
 
 
 _register_sizes()
@@ -633,6 +652,8 @@ def render_brick(brick: Brick, frame: Frame, to_world, step: float, rank: int, f
         hashes = {k["hash"] for k in history if k["type"] == dr.KernelType.JIT}
         if frame.mode == "composite":
             out = Partial(np.array(L, np.float32).T.copy(), np.array(T, np.float32).copy(), (rank,))
+        elif frame.mode == "additive":
+            out = Sums(np.array(L, np.float32).T.copy(), np.array(T, np.float32).copy(), (rank,))
         else:
             out = Projection(np.array(L, np.float32).copy(), np.array(T, bool).copy(), (rank,), frame.mode)
         out.new_kernels = len(hashes - _KERNELS)
@@ -666,6 +687,11 @@ def combine(front, back):
     if isinstance(front, Partial):
         return over(front, back)
     t0 = time.perf_counter()
+    if isinstance(front, Sums):
+        L, A = front.L + back.L, front.A + back.A
+        dt = time.perf_counter() - t0
+        return Sums(L, A, front.bricks + back.bricks, seconds=front.seconds + back.seconds + dt,
+                    composite=front.composite + back.composite + dt)
     V = REDUCE[front.mode](front.V, back.V)
     entered = front.entered | back.entered
     dt = time.perf_counter() - t0
@@ -692,6 +718,12 @@ def finish(partial: Partial | Projection | None, frame: Frame, window=None) -> n
             T = mi.Float(0.0)
         elif partial is None:
             L, T = mi.Spectrum(0.0), mi.Float(1.0)
+        elif isinstance(partial, Sums):
+            # raymarch's additive image: the colour sum, the background behind 1 - min(Σα, 1)
+            L = mi.Spectrum(*[mi.Float(np.ascontiguousarray(partial.L[:, i])) for i in range(3)])
+            T = 1.0 - dr.minimum(mi.Float(np.ascontiguousarray(partial.A)), 1.0)
+            if len(partial.A) != n:
+                raise ValueError(f"sort-last: the partial image has {len(partial.A)} samples, the frame {n}")
         else:
             L = mi.Spectrum(*[mi.Float(np.ascontiguousarray(partial.L[:, i])) for i in range(3)])
             T = mi.Float(np.ascontiguousarray(partial.T))
@@ -872,7 +904,8 @@ class SortLastRenderer:
         # leaves unchanged (projection_skips)
         ranges = [self.ranges[i] for i in order]
         window = None
-        if frame.mode == "composite":
+        if frame.mode in ("composite", "additive"):
+            # additive too: a sample of zero extinction adds α = 0
             empty = empty_bricks(ranges, frame)
         else:
             window = frame.window if frame.window is not None else default_window(ranges, frame.value_range)

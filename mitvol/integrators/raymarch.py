@@ -660,22 +660,27 @@ class RayMarchIntegrator(RBIntegrator):
         return L, active, aovs, L
 
     def project(self, scene, sampler, ray, active=True):
-        """A sort-last part's share of a projection (``mode`` mip, minip or average, with
-        ``own_min``/``own_max``): ``(m, entered)``, ``m`` the maximum or minimum of the
-        samples it owns, or their ``Σ s·Δ`` over the whole chord's length, before the window; the
-        parts' ``m`` reduce (max, min, sum) to the whole ray's, which ``sample`` windows
-        and colours. ``ξ`` is drawn as ``sample`` draws it."""
-        if self.mode not in ("mip", "minip", "average") or self.cuts.own is None:
-            raise ValueError(f'raymarch: project() renders a part (own_min/own_max) of mode = mip, minip or '
-                             f'average: the integrator has mode = "{self.mode}"'
+        """A sort-last part's share of a projection (``mode`` mip, minip, average or
+        additive, with ``own_min``/``own_max``): ``(m, entered)``, ``m`` the maximum or
+        minimum of the samples it owns, or their ``Σ s·Δ`` over the whole chord's length,
+        before the window; the parts' ``m`` reduce (max, min, sum) to the whole ray's,
+        which ``sample`` windows and colours. ``additive``: ``(L, A)``, the part's sums of
+        ``α·c`` and of ``α`` over its samples (the parts' add up to the whole ray's, which
+        ``sample`` shows as ``L + (1 − min(A, 1))·L_bg``). ``ξ`` is drawn as ``sample``
+        draws it."""
+        if self.mode not in ("mip", "minip", "average", "additive") or self.cuts.own is None:
+            raise ValueError(f'raymarch: project() renders a part (own_min/own_max) of mode = mip, minip, '
+                             f'average or additive: the integrator has mode = "{self.mode}"'
                              f'{"" if self.cuts.own is not None else " and no own box"}')
         volumes, ray, active, _, t_surface = self.begin(scene, ray, active)
         ξ = dr.select(self.jitter, sampler.next_1d(active), 0.5)
         ctx = EAContext(-ray.d, ray.wavelengths, scene, self._lights)
         m = self.modes
-        value, _, _, entered = march_projection(
+        value, L, A, entered = march_projection(
             self.mode, volumes[0], ray, ξ, self.step_size, t_surface, active, ctx, None,
             m.window_min, m.window_max, m.attenuation, m.voxel, self.cuts.active, own=self.cuts)
+        if self.mode == "additive":
+            return L, A
         return value, entered
 
     def to_string(self):

@@ -222,11 +222,11 @@ class Clipping:
                     return True
         return False
 
-    #: The modes a part renders: composite, and the projections whose value over the
-    #: whole ray is an associative reduction of the parts' (max, min, sum). Not
-    #: attenuated_mip (a sample's attenuation integrates all in front of it), additive
-    #: and iso (not done).
-    OWN_MODES = ("composite", "mip", "minip", "average")
+    #: The modes a part renders: composite, and the modes whose value over the whole
+    #: ray is an associative reduction of the parts' (max, min, sum; additive: the sums
+    #: of α·c and of α). Not attenuated_mip (a sample's attenuation integrates all in
+    #: front of it) and iso (its crossings bracket samples that two parts may own).
+    OWN_MODES = ("composite", "mip", "minip", "average", "additive")
 
     def check_scene(self, volumes, mode: str):
         if self.own is not None and (len(volumes) != 1 or volumes[0].to_world is None
