@@ -251,3 +251,22 @@ def test_the_default_reads_the_float_texture():
 def test_an_unknown_texel_choice_is_refused_by_name():
     with pytest.raises((ValueError, RuntimeError), match=r"texels = \"int8\" is invalid: expected one of"):
         _scene(_blob((5, 5, 5)), "int8")
+
+
+def test_a_data_edit_repacks_without_compiling(kernel_history):
+    data = _blob((15, 16, 17))
+    scene = _scene(data)
+    mi.render(scene)
+    params = mi.traverse(scene)
+    key = "volume.interior_medium.volume.data"
+    params[key] = mi.TensorXf(np.float32(np.clip(data + 3, 0, 255))[..., None])   # a first edit compiles the
+    params.update()                                                  # data checks' kernels, packed or not
+    mi.render(scene)
+    edited = np.clip(data[::-1] + 7, 0, 255)                      # new 8-bit data, another range
+    with kernel_history() as kernels:
+        params[key] = mi.TensorXf(np.float32(edited)[..., None])
+        params.update()
+        image = _np(mi.render(scene))
+    assert not new_kernels(kernels)
+    reference = _np(mi.render(_scene(edited, "float")))
+    assert np.abs(image - reference).max() < 2e-4 and np.abs(reference - _np(mi.render(_scene(data, "float")))).max() > 0.1
