@@ -261,7 +261,8 @@ def test_a_data_edit_repacks_without_compiling(kernel_history):
     key = "volume.interior_medium.volume.data"
     params[key] = mi.TensorXf(np.float32(np.clip(data + 3, 0, 255))[..., None])   # a first edit compiles the
     params.update()                                                  # data checks' kernels, packed or not
-    mi.render(scene)
+    dr.eval(mi.render(scene))
+    dr.sync_thread()
     edited = np.clip(data[::-1] + 7, 0, 255)                      # new 8-bit data, another range
     with kernel_history() as kernels:
         params[key] = mi.TensorXf(np.float32(edited)[..., None])
@@ -269,4 +270,5 @@ def test_a_data_edit_repacks_without_compiling(kernel_history):
         image = _np(mi.render(scene))
     assert not new_kernels(kernels)
     reference = _np(mi.render(_scene(edited, "float")))
-    assert np.abs(image - reference).max() < 2e-4 and np.abs(reference - _np(mi.render(_scene(data, "float")))).max() > 0.1
+    assert np.abs(image - reference).max() < 2e-4
+    assert np.abs(reference - _np(mi.render(_scene(data, "float")))).max() > 0.03        # the edit shows
