@@ -45,7 +45,9 @@ threshold ``θ < 1`` the image differs by at most ``(1 − θ)·max(c, L_bg)`` (
 (the chord's ends included, each owned by one brick), or its share ``Σ s·Δ / chord`` of
 the average, before the window; the tree reduces them by max, min or sum
 (:func:`combine`), and :func:`finish` windows and colours the result as ``raymarch``
-does. ``attenuated_mip``, ``additive`` and ``iso`` are refused (:func:`check_mode`).
+does. A brick that cannot change any ray's value gets no task (:func:`projection_skips`:
+the single process's own criteria). ``additive``: each brick's sums of ``α·c`` and ``α``
+(:class:`Sums`), added up. ``attenuated_mip`` and ``iso`` are refused (:func:`check_mode`).
 
 **Where it runs.** Bricks are read by the workers (``load_brick`` tasks: a Zarr store or a
 ``.npy`` file that every worker can open), kept resident as Dask futures held by the
@@ -59,7 +61,11 @@ neighbours in the visibility order, ``ceil(log2 n)`` levels; only the last (one 
 reaches the client. Each worker summarises the bricks it read (a few numbers each: the
 non-finite policy's counts, :class:`mitvol.io.finite.FiniteCounts`); from these the
 client finds, once per volume, the volume's fill of NaN/±inf voxels (the single
-process's: its smallest and largest finite values) and each brick's value range. Once
+process's: its smallest and largest finite values) and each brick's value range. A
+Zarr store with mitvol's per-chunk statistics (:mod:`mitvol.io.chunk_stats`) gives both
+without any read: then a brick is read by the first frame that marches it, and one the
+transfer function empties never is (without them, or with stale ones, every brick is
+read when the renderer starts). Once
 per frame it evaluates the transfer function over all the ranges at once; a brick it
 makes empty gets no task (it is neither converted nor marched, and nothing moves for
 it). A lost worker's bricks are read again elsewhere from the store (Dask's lineage).
@@ -630,10 +636,11 @@ def brick_is_empty(brick: Brick, frame: Frame) -> bool:
     return float(tf.max_extinction(u0, u1)) == 0.0
 
 
-def render_brick(brick: Brick, frame: Frame, to_world, step: float, rank: int, fill=None) -> Partial | Projection:
+def render_brick(brick: Brick, frame: Frame, to_world, step: float, rank: int, fill=None) -> Partial | Projection | Sums:
     """The partial image of ``brick`` for ``frame`` (a Dask task; the client submits none
-    for a brick the transfer function makes empty in composite mode: :func:`empty_bricks`):
-    a :class:`Partial`, or a :class:`Projection` in a projection mode. ``rank`` is its
+    for a brick the transfer function makes empty in composite and additive mode,
+    :func:`empty_bricks`, or that cannot change a projection, :func:`projection_skips`):
+    a :class:`Partial`, a :class:`Sums` (additive), or a :class:`Projection`. ``rank`` is its
     place in the visibility order, ``fill`` the volume's :func:`volume_fill`."""
     import drjit as dr
     _ensure_variant()

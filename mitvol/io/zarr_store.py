@@ -568,7 +568,8 @@ def _atomic_store(path: str):
 
 def write(path, volume: VolumeData, progress=None, chunks=64) -> None:
     """Write a single-channel ``volume`` as a Zarr v3 store with OME-NGFF 0.5 metadata
-    (see the module's docstring); ``chunks``: the chunk edge in voxels."""
+    (see the module's docstring); ``chunks``: the chunk edge in voxels. The array's
+    attributes get its chunks' statistics (:mod:`mitvol.io.chunk_stats`)."""
     zarr = _zarr()
     if volume.channels != 1:
         raise ValueError(f"{path}: mitvol writes single-channel Zarr stores only, got {volume.channels} channels")
