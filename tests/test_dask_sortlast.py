@@ -383,6 +383,8 @@ def test_with_chunk_statistics_a_brick_the_transfer_function_empties_is_never_re
     only the others (counted on the workers; which are empty is found here from the
     voxels of each brick's region); a later frame
     that needs every brick reads exactly the rest; images equal the single process's.
+    Bricks of 12×11×10 (not whole chunks) are bounded by their chunks: at least the
+    bricks their own voxels need are read, not all, and the image is still equal.
     Statistics that do not match the array are ignored with a warning: every brick is
     read first, as without them."""
     import zarr
@@ -415,6 +417,19 @@ def test_with_chunk_statistics_a_brick_the_transfer_function_empties_is_never_re
             f2 = frame(**kw)
             np.testing.assert_allclose(renderer.render(f2), single_process(f2, data), rtol=0, atol=1e-5, err_msg=str(kw))
         assert _counted(client)["bricks"] - after["bricks"] == 64 - len(nonempty)    # the rest, once
+    finally:
+        renderer.close()
+    # Bricks that are not whole chunks: the chunks' bounds are wider, never narrower
+    layout = Layout(data.shape, (12, 11, 10))
+    left = sum(data[tuple(slice(a, b) for a, b in zip(*layout.region(i)))].max() / 255.0 > foot
+               for i in layout.indices())
+    before = _counted(client)
+    renderer = SortLastRenderer(client, VolumeSource(store), BOX, layout.brick)
+    try:
+        f1 = frame(transfer_function=sparse, scale=4.0)
+        np.testing.assert_allclose(renderer.render(f1), single_process(f1, data), rtol=0, atol=1e-5)
+        read = _counted(client)["bricks"] - before["bricks"]
+        assert left <= renderer.last.bricks == read < len(layout.indices()), (left, renderer.last)
     finally:
         renderer.close()
     # Stale: written for another chunking
