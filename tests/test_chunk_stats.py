@@ -135,3 +135,29 @@ def test_convert_to_zarr_writes_them(tmp_path):
     counts, why = chunk_stats.read(vol)
     assert why == ""
     _check_against_numpy(counts, data, vol.chunks)
+
+
+def test_mitvol_stats_on_dask_workers_and_its_refusals(tmp_path, capsys):
+    """--scheduler local:1 counts on a LocalCluster's worker: the same statistics as in
+    this process; a bad --scheduler and an array with a channel axis are refused in one line."""
+    data = np.random.default_rng(6).integers(0, 255, (7, 9, 5)).astype(np.uint16)
+    path = str(tmp_path / "plain.zarr")
+    z = zarr.create_array(path, shape=data.shape, chunks=(3, 4, 5), dtype=data.dtype)
+    z[:] = data
+    assert main(["stats", path, "--scheduler", "local:1"]) == 0
+    counts, why = chunk_stats.read(zarr_store.open_volume(path))
+    assert why == ""
+    _check_against_numpy(counts, data, (3, 4, 5))
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        main(["stats", path, "--scheduler", "lokal:2"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["mitvol: --scheduler 'lokal:2' is invalid: expected tcp://HOST:PORT (a running Dask scheduler) "
+                   "or local[:N] with N >= 1 (see mitvol stats --help)"], err
+    channels = str(tmp_path / "c.zarr")
+    zarr.create_array(channels, shape=(1, 4, 4, 4), chunks=(1, 4, 4, 4), dtype="uint8",
+                      dimension_names=["c", "z", "y", "x"])
+    assert main(["stats", channels]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "chunk statistics are for (z, y, x) arrays" in err[0], err

@@ -185,19 +185,21 @@ def add_stats_parser(sub) -> None:
     p.add_argument("--level", type=int, help="OME-Zarr: the resolution level (default 0)")
     p.add_argument("--scheduler", default=None,
                    help="tcp://HOST:PORT or local[:N]: compute on Dask workers (default: in this process)")
-    p.set_defaults(func=cmd_stats)
+    p.set_defaults(func=cmd_stats, stats_parser=p)
 
 
 def cmd_stats(args) -> int:
+    if args.scheduler is not None:
+        from ..dask.cli import parse_scheduler
+        if parse_scheduler(args.scheduler) is None:      # one line, exit status 2
+            args.stats_parser.error(f"--scheduler {args.scheduler!r} is invalid: expected tcp://HOST:PORT "
+                                    "(a running Dask scheduler) or local[:N] with N >= 1")
     if args.scheduler is None:
         counts = write(args.store, level=args.level)
     else:
         from ..dask.cli import parse_scheduler
         from ..dask.stats import write_on_workers
         scheduler = parse_scheduler(args.scheduler)
-        if scheduler is None:
-            raise SystemExit(f"mitvol stats: --scheduler {args.scheduler!r} is invalid: expected tcp://HOST:PORT "
-                             "or local[:N] with N >= 1")
         import distributed
         if scheduler[0] == "local":
             with distributed.LocalCluster(n_workers=scheduler[1], threads_per_worker=1, dashboard_address=None,
