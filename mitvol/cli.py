@@ -24,8 +24,7 @@ import time
 import traceback
 import warnings
 
-from .dask.cli import add_render_many_parser
-from .io.chunk_stats import add_stats_parser
+from .dask.cli import add_render_many_parser, add_stats_parser
 from .io.convert import add_convert_parser
 from .io.info import add_info_parser
 from .io.files import check_writable

@@ -11,6 +11,8 @@ import os
 import re
 import time
 
+from ..io import chunk_stats, zarr_store
+
 #: ``local`` or ``local:N`` (N worker processes), else a scheduler's address.
 _LOCAL = re.compile(r"^local(?::(\d+))?$")
 _ADDRESS = re.compile(r"^(tcp|tls)://[^\s/:]+:\d{1,5}$")
@@ -109,4 +111,39 @@ def cmd_render_many(args) -> int:
     videos = f"; wrote {', '.join(report.videos)}" if report.videos else ""
     print(f"mitvol: render-many: {len(report.written)} frame(s) rendered, {len(report.skipped)} already in "
           f"{out_dir}, in {time.perf_counter() - t0:.1f} s{videos}")
+    return 0
+
+
+def add_stats_parser(sub) -> None:
+    p = sub.add_parser("stats", help="compute a Zarr store's per-chunk statistics and write them into it",
+                       description=chunk_stats.__doc__.split("\n\n")[0])
+    p.add_argument("store", help="a Zarr array or OME-Zarr image (.zarr)")
+    p.add_argument("--level", type=int, help="OME-Zarr: the resolution level (default 0)")
+    p.add_argument("--scheduler", default=None,
+                   help="tcp://HOST:PORT or local[:N]: compute on Dask workers (default: in this process)")
+    p.set_defaults(func=cmd_stats, stats_parser=p)
+
+
+def cmd_stats(args) -> int:
+    if args.scheduler is not None:
+        if parse_scheduler(args.scheduler) is None:      # one line, exit status 2
+            args.stats_parser.error(f"--scheduler {args.scheduler!r} is invalid: expected tcp://HOST:PORT "
+                                    "(a running Dask scheduler) or local[:N] with N >= 1")
+    if args.scheduler is None:
+        counts = zarr_store.write_chunk_stats(args.store, level=args.level)
+    else:
+        from .stats import write_on_workers
+        scheduler = parse_scheduler(args.scheduler)
+        import distributed
+        if scheduler[0] == "local":
+            with distributed.LocalCluster(n_workers=scheduler[1], threads_per_worker=1, dashboard_address=None,
+                                          silence_logs=40) as cluster, distributed.Client(cluster) as client:
+                counts = write_on_workers(client, args.store, level=args.level)
+        else:
+            with distributed.Client(scheduler[1]) as client:
+                counts = write_on_workers(client, args.store, level=args.level)
+    total = chunk_stats.volume_counts(counts)
+    print(f"{args.store}: statistics of {len(counts)} chunks written ({total.size} voxels, {total.bad} not finite, "
+          f"finite values {total.low:.7g} to {total.high:.7g})" if total.low is not None else
+          f"{args.store}: statistics of {len(counts)} chunks written ({total.size} voxels, none finite)")
     return 0

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import itertools
 
-from ..io import chunk_stats
+from ..io import chunk_stats, zarr_store
 
 #: Chunks this worker process read to count them (``client.run(worker_reads)``).
 READS = {"chunks": 0}
@@ -25,7 +25,6 @@ def worker_reads() -> dict:
 
 def count_chunks(path: str, level, indices) -> dict:
     """Counts of the chunks ``indices`` of the array at ``path`` (a Dask task)."""
-    from ..io import zarr_store
     volume = zarr_store.open_volume(path, level=level)
     out = chunk_stats.compute(volume, [tuple(i) for i in indices])
     READS["chunks"] += len(out)
@@ -34,7 +33,6 @@ def count_chunks(path: str, level, indices) -> dict:
 
 def compute(client, path: str, level=None, tasks_per_worker: int = 4) -> dict:
     """Chunk index -> counts of every chunk, counted on ``client``'s workers."""
-    from ..io import zarr_store
     volume = zarr_store.open_volume(path, level=level)
     if not volume.spatial:
         raise ValueError(f"{path}: chunk statistics are for (z, y, x) arrays: the array has axes "
@@ -52,7 +50,7 @@ def compute(client, path: str, level=None, tasks_per_worker: int = 4) -> dict:
 
 def write_on_workers(client, path: str, level=None) -> dict:
     """:func:`compute`, then the attribute written by the client (metadata only)."""
-    return chunk_stats.write(path, compute(client, path, level), level=level)
+    return zarr_store.write_chunk_stats(path, compute(client, path, level), level=level)
 
 
 #: The package's name for it (``mitvol.dask.write_chunk_stats``).

@@ -610,3 +610,18 @@ def write(path, volume: VolumeData, progress=None, chunks=64) -> None:
             "axes": [{"name": a, "type": "space"} for a in "zyx"],
             "datasets": [{"path": "0", "coordinateTransformations": transforms}],
         }]}
+
+
+def write_chunk_stats(path, counts: dict | None = None, level=None) -> dict:
+    """Write the statistics into the array of the Zarr store at ``path`` (an OME-Zarr
+    image's ``level``): ``counts`` as found elsewhere (:func:`mitvol.dask.stats.compute`),
+    or computed here chunk by chunk (:mod:`mitvol.io.chunk_stats`). Returns the counts."""
+    volume = open_volume(path, level=level)
+    if not volume.spatial:
+        raise ValueError(f"{path}: chunk statistics are for (z, y, x) arrays: the array has axes "
+                         f"{volume.axis_roles}: expected three space axes stored z, y, x")
+    if counts is None:
+        counts = chunk_stats.compute(volume)
+    value = chunk_stats.encode(volume.shape, volume.chunks, counts)
+    volume.writable_attrs()[chunk_stats.KEY] = value
+    return counts
