@@ -284,6 +284,12 @@ def fragment_peer(res: dict) -> str:
                   "texels' image of the same run: "
                   + "; ".join(f"{peer_label(r)}, {lanes} lanes: largest difference {r['vs_float_max']:.1e}, "
                               f"mean {r['vs_float_mean']:.1e}" for lanes, r in packed) + "."]
+        vtk = [r["vtk_s"] for _, rows in tables for r in rows if not r["shaded"]]
+        lines += ["", "The rows run one after another, and VTK renders the same frame for the rows of one "
+                  f"shading: its unshaded frame took {min(vtk) * 1e3:.0f}-{max(vtk) * 1e3:.0f} ms over this run's "
+                  "rows, the machine's load changing between them, which moves the speed-ups as much as the "
+                  "texels do. mitvol's float32 against 16-bit frames, alternating in one process, are in the "
+                  "roofline section below."]
     lines += ["", "Shading uses the gradient of the interpolated intensity: by central differences (the 27 "
               "voxels around the sample read once, mitvol's default: mean normal error 0.3° on a sampled ball) or forward "
               "differences (`<string name=\"gradient\" value=\"forward\"/>`, three lookups: 2.4°); VTK "
