@@ -73,3 +73,53 @@ def test_forward_mode_matches_reverse_mode():
     dr.backward(dr.mean(mi.render(scene, params, seed=1, seed_grad=7), axis=None))
     reverse = float(np.sum(np.array(dr.grad(params[KEY])) * direction, dtype=np.float64))
     assert forward == pytest.approx(reverse, rel=1e-4)
+
+
+def _dense_scene(threshold):
+    # Optical depth 10-30 across the box: most rays stop early at the default threshold
+    return mi.load_dict({
+        "type": "scene", "integrator": {"type": "raymarch", "jitter": False, "step_size": 0.05,
+                                        "opacity_threshold": threshold},
+        "sensor": {"type": "perspective", "fov": 40, "to_world": T().look_at([2.5, 1.5, 2], [0, 0, 0], [0, 0, 1]),
+                   "film": {"type": "hdrfilm", "width": 16, "height": 16, "rfilter": {"type": "box"}},
+                   "sampler": {"type": "independent", "sample_count": 1}},
+        "box": {"type": "cube", "bsdf": {"type": "null"},
+                "interior": {"type": "heterogeneous", "albedo": 0.0,
+                             "sigma_t": {"type": "gridvolume", "grid": mi.VolumeGrid(DATA * 8.0),
+                                         "to_world": T().translate([-1, -1, -1]).scale(2)}}},
+        "env": {"type": "constant", "radiance": {"type": "rgb", "value": [1.0, 0.5, 0.2]}}})
+
+
+@pytest.mark.parametrize("threshold", [0.9, 0.99])
+def test_gradients_with_early_termination_are_those_of_the_whole_rays(threshold):
+    # The image stops rays at the threshold; its gradient is that of the image without
+    # termination: central differences of the threshold-1 render (the stopped image's
+    # own derivative, which counts the background let through at the stop as if nothing
+    # behind absorbed it, is tens of per cent off here)
+    scene = _dense_scene(threshold)
+    params = mi.traverse(scene)
+    params.keep([KEY])
+    dr.enable_grad(params[KEY])
+    params.update()
+    image = mi.render(scene, params, seed=1, seed_grad=7)
+    dr.backward(dr.mean(image, axis=None))
+    grad = np.array(dr.grad(params[KEY])).ravel()
+
+    def loss(data):
+        scene = _dense_scene(1.0)
+        p = mi.traverse(scene)
+        p[KEY] = mi.TensorXf(data)
+        p.update()
+        return float(np.mean(np.array(mi.render(scene, seed=7)), dtype=np.float64))
+
+    dense, eps = (DATA * 8.0).ravel(), 5e-2
+    for i in (3, 11, 48, 56):                      # voxels on the faces the camera sees
+        up, down = dense.copy(), dense.copy()
+        up[i] += eps
+        down[i] -= eps
+        fd = (loss(up.reshape(DATA.shape)) - loss(down.reshape(DATA.shape))) / (2 * eps)
+        assert grad[i] == pytest.approx(fd, rel=5e-3, abs=1e-7), (i, grad[i], fd)
+    # and the image itself still stops its rays: darker behind than the whole-ray image
+    # can differ only where rays stopped, by at most (1 - θ) of the background
+    whole = np.array(mi.render(_dense_scene(1.0), seed=1))
+    assert np.abs(np.array(image) - whole).max() <= (1 - threshold) * 1.0 + 1e-6

@@ -1,5 +1,6 @@
 from __future__ import annotations  # Delayed parsing of type annotations
 
+import contextlib
 import math
 
 import drjit as dr
@@ -58,7 +59,10 @@ class RayMarchIntegrator(RBIntegrator):
      * - opacity_threshold
        - |float|
        - Early ray termination: a ray stops once its accumulated opacity ``1 - T``
-         reaches this value, in (0, 1]. (Default: 0.99)
+         reaches this value, in (0, 1]. Gradient renders (``render_forward``,
+         ``render_backward``) march whole rays: the gradient is that of the image
+         without termination, which the stopped image's own would miss by far in
+         dense media. (Default: 0.99)
      * - tolerance
        - |float|
        - The largest error wanted in a pixel (absolute, linear RGB, at the pixel's
@@ -249,6 +253,7 @@ class RayMarchIntegrator(RBIntegrator):
 
         self._volumes = None
         self._with_alpha = False   # sample() appends the alpha (see _render_with_alpha)
+        self._whole_rays = False   # gradient passes: no early termination (see render_backward)
         self._boundaries = {}      # shape id -> one-shape scene for its own intersection
         self._media = {}           # medium id -> Mitsuba medium behind the EA interface (with its caches)
         dr.make_opaque(self.step_size, self.opacity_threshold, self.jitter)
@@ -389,6 +394,28 @@ class RayMarchIntegrator(RBIntegrator):
             return super().render(scene, sensor, seed, spp, develop, evaluate)
         return self._render_with_alpha(scene, sensor, seed, spp)
 
+    # Gradients of the image without early termination. A ray stopped at the step where
+    # its opacity passes the threshold drops what lies behind; the stopped image's own
+    # gradient counts the background it lets through (T_stop·L_bg, T_stop up to 1 - θ)
+    # as if nothing behind would absorb it: on dense media 40 % off at θ = 0.99
+    # (docs/inverse.md). The gradient passes (their primal replay and the adjoint one
+    # alike) march whole rays instead; the image itself keeps the threshold.
+    def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
+        with self._marching_whole_rays():
+            return super().render_forward(scene, params, sensor, seed, spp)
+
+    def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
+        with self._marching_whole_rays():
+            return super().render_backward(scene, params, grad_in, sensor, seed, spp)
+
+    @contextlib.contextmanager
+    def _marching_whole_rays(self):
+        self._whole_rays = True
+        try:
+            yield
+        finally:
+            self._whole_rays = False
+
     def _render_with_alpha(self, scene, sensor, seed, spp):
         """``ADIntegrator.render`` with a fractional alpha: Mitsuba's splats the
         ``valid`` mask (0 or 1); a volume's alpha is its opacity, which ``sample()``
@@ -528,7 +555,7 @@ class RayMarchIntegrator(RBIntegrator):
         k = mi.Float(0.0)             # Steps taken since u_seg
         count_steps = self._count_steps
         n_steps = mi.UInt32(0)
-        threshold = self.opacity_threshold
+        threshold = mi.Float(1.0) if self._whole_rays else self.opacity_threshold
         ctx = EAContext(-ray.d, ray.wavelengths, scene, self._lights)
 
         # Empty-space skipping, where the scene's one volume knows its empty bricks.
