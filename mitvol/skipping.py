@@ -69,6 +69,42 @@ def _reduce_axis(values: np.ndarray, axis: int, brick: int, reduce) -> np.ndarra
     return np.moveaxis(block, 0, axis)
 
 
+def piece_bricks(offset, shape, whole, brick: int = BRICK_SIZE) -> tuple:
+    """The bricks of a grid of ``whole`` voxels (z, y, x; bricks cut from its first
+    voxel) that a *piece* of it, ``shape`` voxels from voxel ``offset``, can classify:
+    those that meet the part of the grid where the piece's trilinear lookups are the
+    whole grid's (voxel coordinates ``[offset + ½, offset + shape − ½]``, to the grid's
+    face where the piece reaches it; a sort-last brick's core lies a voxel inside its
+    halo, so within it). Returns ``(first, end)``, the half-open range of such bricks
+    along z, y, x."""
+    first = tuple(o // brick for o in offset)
+    end = tuple((o + r - 1) // brick + 1 for o, r in zip(offset, shape))
+    return first, end
+
+
+def piece_brick_reduce(data: np.ndarray, offset, whole, brick: int = BRICK_SIZE, reduce=np.maximum):
+    """For a piece ``data`` (z, y, x) at voxel ``offset`` of a grid of ``whole`` voxels,
+    :func:`dilated_brick_reduce` of each brick of :func:`piece_bricks` over its
+    footprint ``[b·brick − 1, (b + 1)·brick]`` *clipped to the piece*: the voxels that
+    the brick's points in the piece's exact part blend. Where the footprint lies inside
+    the piece, the whole grid's value. Returns ``(first, values)``: the first brick
+    (z, y, x) and the reduction over bricks ``[first, end)``.
+
+    So a brick the result calls empty has zero extinction at every point of it where
+    the piece's lookups are the whole grid's, not necessarily elsewhere: skipping by
+    it is exact for the steps sampled there (a sort-last brick's own), and only those.
+    """
+    data = np.asarray(data)
+    first, end = piece_bricks(offset, data.shape, whole, brick)
+    values = data
+    for axis, (f, e, o, r) in enumerate(zip(first, end, offset, data.shape)):
+        moved = np.moveaxis(values, axis, 0)
+        layers = [reduce.reduce(moved[max(b * brick - 1, o) - o:min((b + 1) * brick + 1, o + r) - o], axis=0)
+                  for b in range(f, e)]
+        values = np.moveaxis(np.stack(layers), 0, axis)
+    return first, values
+
+
 def brick_slices(index, shape, brick: int = BRICK_SIZE, halo: int = 1) -> tuple:
     """Array slices (z, y, x) of brick ``index = (bz, by, bx)`` of a grid of ``shape``
     voxels, with ``halo`` voxels around it, clamped to the grid. ``halo = 1`` is the
@@ -118,22 +154,41 @@ class BrickGrid:
     voxels, i.e. local ``[-1 + 2·b·brick/N, …)``, and the last brick of an axis
     whose ``N`` is not a multiple of ``brick`` is a partial one. (Cutting the box
     into ``ceil(N/brick)`` equal parts instead misplaces every brick but the first.)
+
+    ``occupied`` may cover a *window* of the grid's bricks, from brick ``origin``
+    (z, y, x): a piece of the volume knows only the bricks its voxels decide
+    (:func:`piece_bricks`, sort-last rendering). Every brick outside the window is
+    occupied: a ring of occupied bricks is added on each side where the window stops
+    short of the grid's face, and points beyond the window clamp into it. The window's
+    placement and size are opaque values, so windows of any size share one kernel.
     """
 
-    def __init__(self, occupied: np.ndarray, grid_shape, brick: int = BRICK_SIZE):
+    def __init__(self, occupied: np.ndarray, grid_shape, brick: int = BRICK_SIZE, origin=None):
         occupied = np.asarray(occupied, bool)
         nz, ny, nx = (int(n) for n in grid_shape[:3])
         expected = tuple(-(-n // brick) for n in (nz, ny, nx))
-        if occupied.shape != expected:
+        if origin is None and occupied.shape != expected:
             raise ValueError(f"BrickGrid: occupancy of shape {occupied.shape} does not cut a grid "
                              f"of {(nz, ny, nx)} voxels into bricks of {brick}: expected {expected}")
-        self.res = (occupied.shape[2], occupied.shape[1], occupied.shape[0])
-        # Local units [-1, 1] per brick edge, and bricks per local unit (from the voxel counts)
-        self.brick_extent = tuple(2.0 * brick / n for n in (nx, ny, nz))
-        self.bricks_per_unit = tuple(0.5 * n / brick for n in (nx, ny, nz))
-        self.distance = mi.Float(empty_distance(occupied).ravel())
+        origin = (0, 0, 0) if origin is None else tuple(int(o) for o in origin)
+        if occupied.ndim != 3 or any(o < 0 or o + m > e or m < 1 for o, m, e in zip(origin, occupied.shape, expected)):
+            raise ValueError(f"BrickGrid: a window of {occupied.shape} bricks from brick {origin} does not lie in "
+                             f"the {expected} bricks of {brick} of a grid of {(nz, ny, nx)} voxels: expected "
+                             "a non-empty window inside them")
         self.fraction = float(occupied.mean())
-        dr.make_opaque(self.distance)
+        before = [int(o > 0) for o in origin]
+        after = [int(o + m < e) for o, m, e in zip(origin, occupied.shape, expected)]
+        occupied = np.pad(occupied, list(zip(before, after)), constant_values=True)
+        origin = tuple(o - b for o, b in zip(origin, before))
+        self.res = (occupied.shape[2], occupied.shape[1], occupied.shape[0])
+        # Kernel inputs, not literals: the window's placement and size
+        self.origin = mi.Vector3f(origin[2], origin[1], origin[0])
+        self.res_v = mi.Vector3i(*self.res)
+        # Local units [-1, 1] per brick edge, and bricks per local unit (from the voxel counts)
+        self.brick_extent = mi.Vector3f(*(2.0 * brick / n for n in (nx, ny, nz)))
+        self.bricks_per_unit = mi.Vector3f(*(0.5 * n / brick for n in (nx, ny, nz)))
+        self.distance = mi.Float(empty_distance(occupied).ravel())
+        dr.make_opaque(self.distance, self.origin, self.res_v, self.brick_extent, self.bricks_per_unit)
 
     @staticmethod
     def local_ray(to_local, o, d):
@@ -143,15 +198,15 @@ class BrickGrid:
         return to_local @ o, d_local, 1.0 / d_local
 
     def brick_of(self, p_local):
-        """Integer brick coordinates of local points ``p_local`` ∈ [-1, 1]³ (clamped)."""
-        res = mi.Vector3f(*self.res)
-        scale = mi.Vector3f(*self.bricks_per_unit)
-        return mi.Vector3i(dr.clip(dr.floor((p_local + 1.0) * scale), 0, res - 1))
+        """Integer brick coordinates, in the window, of local points ``p_local`` ∈ [-1, 1]³
+        (clamped)."""
+        b = dr.floor((p_local + 1.0) * self.bricks_per_unit) - self.origin
+        return mi.Vector3i(dr.clip(b, 0, mi.Vector3f(self.res_v - 1)))
 
     def empty_reach(self, brick, active):
-        """The distance of ``brick`` to occupied space (0: occupied)."""
-        bx, by, _ = self.res
-        index = mi.UInt32((brick.z * by + brick.y) * bx + brick.x)
+        """The distance of ``brick`` (in the window) to occupied space (0: occupied)."""
+        res = self.res_v
+        index = mi.UInt32((brick.z * res.y + brick.y) * res.x + brick.x)
         return dr.gather(mi.Float, self.distance, index, active)
 
     def exit_distance(self, brick, reach, p_local, inv_d_local):
@@ -159,9 +214,10 @@ class BrickGrid:
         ``2·reach - 1`` bricks around ``brick``, given the reciprocal of its local
         direction (``±inf`` for zero components, whose sign picks the face; ``fmin``
         drops the ``0·inf`` of a point on that face)."""
-        size = mi.Vector3f(*self.brick_extent)
-        lo = -1.0 + (mi.Vector3f(brick) - (reach - 1.0)) * size
-        hi = -1.0 + (mi.Vector3f(brick) + reach) * size
+        size = self.brick_extent
+        b = mi.Vector3f(brick) + self.origin
+        lo = -1.0 + (b - (reach - 1.0)) * size
+        hi = -1.0 + (b + reach) * size
         bound = dr.select(inv_d_local > 0.0, hi, lo)
         t = (bound - p_local) * inv_d_local
         return dr.fmin(dr.fmin(t.x, t.y), t.z)

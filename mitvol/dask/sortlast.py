@@ -40,6 +40,14 @@ transmittance in front of it without waiting for it. The single-process image to
 with is rendered with ``opacity_threshold = 1`` (:func:`single_process_scene`); against a
 threshold ``θ < 1`` the image differs by at most ``(1 − θ)·max(c, L_bg)`` (docs/raymarch.md).
 
+**Empty-space skipping inside a brick** (``Frame.skip_empty``; composite, additive): the
+brick's grid is a piece of the whole one (the medium's ``piece_offset``,
+``whole_resolution``), so the medium gives the whole volume's skipping bricks in the box's
+frame, a window of them classified over their footprints clipped to the brick's voxels
+(:func:`mitvol.skipping.piece_brick_reduce`), occupied outside it. A leaped step the brick
+owns lies in its core, where those voxels are all its lookups blend: it would have added
+``α = 0``. The image is the one without skipping, bit for bit (docs/distributed.md).
+
 **Projections** (``Frame.mode`` mip, minip, average): each brick returns, from
 ``raymarch.project``, the maximum or minimum of the samples it owns on the same lattice
 (the chord's ends included, each owned by one brick), or its share ``Σ s·Δ / chord`` of
@@ -174,7 +182,9 @@ class Frame:
     the intensity ``value_range`` and the extinction ``scale``); a constant environment
     ``background`` (RGB radiance, None: black); ``raymarch``'s ``mode`` (one of
     :data:`MODES`) and, for a projection, its ``window`` ``(min, max)`` in the normalised
-    intensity (None: ``raymarch``'s default, the whole volume's value range)."""
+    intensity (None: ``raymarch``'s default, the whole volume's value range);
+    ``skip_empty``: empty-space skipping inside each brick (composite and additive; the
+    image is the same either way, bit for bit)."""
 
     origin: tuple
     target: tuple
@@ -192,6 +202,7 @@ class Frame:
     background: tuple | None = None
     mode: str = "composite"
     window: tuple | None = None
+    skip_empty: bool = True
 
     def sensor_dict(self):
         import mitsuba as mi
@@ -504,6 +515,53 @@ def part_budget() -> float:
     return math.inf if not limit else PART_SHARE * float(limit)
 
 
+def skips(frame: Frame) -> bool:
+    """Whether a brick skips empty space inside it: in the modes whose skipping the
+    extinction decides (``brick_grid``); projections' skipping would need each piece's
+    value ranges on the whole lattice, which are not built."""
+    return bool(frame.skip_empty) and frame.mode in ("composite", "additive")
+
+
+def part_scene(brick: Brick, frame: Frame, to_world, step: float, fill=None, aovs: str = "a:opacity") -> dict:
+    """The scene of :class:`_Part` (``mi.load_dict``'s dictionary): ``raymarch`` with
+    ``aovs`` (``a:opacity`` first) over a grid of ``brick``'s voxels, a piece of the whole
+    volume whose box is the cube."""
+    import mitsuba as mi
+
+    from ..io.scene_dict import classified_volume
+    from ..volumes.placed import PlacedGrid
+    whole = np.asarray(to_world, np.float64)
+    n = np.array(brick.shape[::-1], np.float64)                    # x, y, z voxels
+    lo = -1.0 + 2.0 * np.array(brick.region_lo[::-1], np.float64) / n
+    hi = -1.0 + 2.0 * np.array(brick.region_hi[::-1], np.float64) / n
+    local = np.diag(list((hi - lo) / 2.0) + [1.0])
+    local[:3, 3] = (hi + lo) / 2.0
+    data = brick.data
+    if brick.region.bad:
+        data = filled(np.asarray(data, np.float32), fill)
+    volume = classified_volume(data, frame.transfer_function, to_world=whole @ local,
+                               value_range=frame.value_range, scale=frame.scale)
+    # A piece of the whole grid: its skipping bricks are the whole volume's, on the
+    # box's lattice, decided by these voxels where they hold a brick's footprint
+    volume["interior"]["piece_offset"] = [float(v) for v in brick.region_lo[::-1]]
+    volume["interior"]["whole_resolution"] = [float(v) for v in brick.shape[::-1]]
+    volume["to_world"] = mi.ScalarTransform4f(whole)
+    # The grid's placement opaque (Mitsuba's gridvolume holds it as literals): every
+    # brick launches one march kernel (the texture's resolution is an input too), on
+    # whichever worker
+    grid = volume["interior"]["volume"]
+    volume["interior"]["volume"] = PlacedGrid(grid["data"], np.array(grid["to_world"].matrix, np.float64))
+    # the same float32 values on every worker: a face two bricks share is one value
+    own_min = [float(c / s) for c, s in zip(brick.core_lo[::-1], n)]
+    own_max = [float(c / s) for c, s in zip(brick.core_hi[::-1], n)]
+    return {
+        "type": "scene", "volume": volume,
+        "integrator": {"type": "raymarch", "step_size": float(step), "jitter": bool(frame.jitter),
+                       "opacity_threshold": 1.0, "hide_emitters": True, "skip_empty": skips(frame),
+                       "aovs": aovs, "own_min": own_min, "own_max": own_max,
+                       "mode": frame.mode}}
+
+
 class _Part:
     """One brick as ``raymarch`` renders it on a worker: a scene whose cube is the *whole*
     volume's box (so every ray enters where it enters the whole volume and marches the
@@ -516,35 +574,7 @@ class _Part:
 
     def __init__(self, brick: Brick, frame: Frame, to_world, step: float, fill=None):
         import mitsuba as mi
-
-        from ..io.scene_dict import classified_volume
-        from ..volumes.placed import PlacedGrid
-        whole = np.asarray(to_world, np.float64)
-        n = np.array(brick.shape[::-1], np.float64)                    # x, y, z voxels
-        lo = -1.0 + 2.0 * np.array(brick.region_lo[::-1], np.float64) / n
-        hi = -1.0 + 2.0 * np.array(brick.region_hi[::-1], np.float64) / n
-        local = np.diag(list((hi - lo) / 2.0) + [1.0])
-        local[:3, 3] = (hi + lo) / 2.0
-        data = brick.data
-        if brick.region.bad:
-            data = filled(np.asarray(data, np.float32), fill)
-        volume = classified_volume(data, frame.transfer_function, to_world=whole @ local,
-                                   value_range=frame.value_range, scale=frame.scale)
-        volume["to_world"] = mi.ScalarTransform4f(whole)
-        # The grid's placement opaque (Mitsuba's gridvolume holds it as literals): every
-        # brick launches one march kernel (the texture's resolution is an input too), on
-        # whichever worker
-        grid = volume["interior"]["volume"]
-        volume["interior"]["volume"] = PlacedGrid(grid["data"], np.array(grid["to_world"].matrix, np.float64))
-        # the same float32 values on every worker: a face two bricks share is one value
-        own_min = [float(c / s) for c, s in zip(brick.core_lo[::-1], n)]
-        own_max = [float(c / s) for c, s in zip(brick.core_hi[::-1], n)]
-        self.scene = mi.load_dict({
-            "type": "scene", "volume": volume,
-            "integrator": {"type": "raymarch", "step_size": float(step), "jitter": bool(frame.jitter),
-                           "opacity_threshold": 1.0, "hide_emitters": True, "skip_empty": False,
-                           "aovs": "a:opacity", "own_min": own_min, "own_max": own_max,
-                           "mode": frame.mode}})
+        self.scene = mi.load_dict(part_scene(brick, frame, to_world, step, fill))
         self.integrator = self.scene.integrator()
         self.integrator.prepare_scene(self.scene)
         self.data = brick.data
@@ -573,6 +603,8 @@ class _Part:
                     except Exception:
                         pass
             self.tf, self.scale = dict(frame.transfer_function), frame.scale
+            # The skipping bricks follow the transfer function: found again
+            self.integrator.prepare_scene(self.scene)
         if self.step != float(step) or self.jitter != bool(frame.jitter):
             self.march["step_size"] = mi.Float(float(step))
             self.march["jitter"] = mi.Bool(bool(frame.jitter))
@@ -599,7 +631,7 @@ def _part(brick: Brick, frame: Frame, to_world, step: float, fill=None) -> _Part
     """The worker's :class:`_Part` of ``brick``, built or kept (most recently used last;
     the least recently used are dropped beyond :func:`part_budget`)."""
     key = (brick.index, brick.region_lo, brick.region_hi, np.asarray(to_world, np.float64).tobytes(),
-           frame.transfer_function.get("type"), tuple(frame.value_range), frame.mode)
+           frame.transfer_function.get("type"), tuple(frame.value_range), frame.mode, skips(frame))
     part = _PARTS.pop(key, None)
     if part is not None and part.data is brick.data:
         part.set_frame(frame, step)

@@ -18,7 +18,6 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..skipping import BRICK_SIZE, dilated_brick_reduce
 from ..transfer.base import clamp_unit
 
 
@@ -188,7 +187,7 @@ class PreClassification:
 
     def occupancy(self) -> np.ndarray:
         σ = self.texture.tensor().numpy()[..., 3]
-        return dilated_brick_reduce(σ, BRICK_SIZE) > 0.0
+        return self.medium.footprint_reduce(σ) > 0.0
 
 
 #: The strategies by the name of the ``classification`` parameter.

@@ -15,7 +15,7 @@ from ..io.finite import finite_counts, finite_tensor
 from ..io.progress import bytes_bar
 from ..shading.blinn_phong import headlight
 from ..shading.gradient import gradient, grid_gradient, half_voxel
-from ..skipping import BRICK_SIZE, BrickGrid, brick_slices, dilated_brick_reduce
+from ..skipping import BRICK_SIZE, BrickGrid, brick_slices, dilated_brick_reduce, piece_brick_reduce, piece_bricks
 from ..transfer import presets
 from .classification import CLASSIFICATIONS, normalise
 from .texels import TEXEL_MODES, CompactTexels, choose
@@ -132,6 +132,15 @@ class ClassifiedMedium(mi.Medium):
          ``n = -∇u/|∇u|`` of the normalised intensity. (Default: none, unlit; a
          medium without it compiles the kernel it compiled before shading existed)
        - |exposed| (e.g. ``shading.k_s``)
+     * - whole_resolution, piece_offset
+       - |vector|
+       - The grid is a *piece* of a larger one that fills the box: ``(nx, ny, nz)``
+         voxels of the whole grid, and the voxel ``(x, y, z)`` of it where the piece's
+         first voxel lies (sort-last rendering's bricks, with their halo). Empty-space
+         skipping then follows the whole grid's bricks, classified by the piece's
+         voxels where its lookups are the whole grid's and occupied elsewhere: exact for
+         the steps sampled there, the only ones that may count (sort-last's own box,
+         :meth:`brick_grid`). (Default: none, the grid is the whole)
 
     At a point ``x`` the medium looks up the intensity ``v(x)``, normalises it,
 
@@ -223,6 +232,7 @@ class ClassifiedMedium(mi.Medium):
             raise ValueError(f'{self.plugin}: classification = "{self.classification}" is invalid: '
                              f"expected one of {tuple(CLASSIFICATIONS)}")
 
+        self.piece = self._read_piece(props)
         self.texels = str(props.get("texels", "float"))
         if self.texels not in TEXEL_MODES:
             raise ValueError(f'{self.plugin}: texels = "{self.texels}" is invalid: expected one of {TEXEL_MODES}')
@@ -336,6 +346,21 @@ class ClassifiedMedium(mi.Medium):
             params["data"] = clean
             params.update()
         return None if counts.low is None else (counts.low, counts.high)
+
+    def _read_piece(self, props):
+        """``(offset, whole)`` voxels (z, y, x) of a piece of a whole grid, or None."""
+        given = [props.get(name, None) for name in ("piece_offset", "whole_resolution")]
+        if all(g is None for g in given):
+            return None
+        values = [None if g is None else [float(c) for c in g] for g in given]
+        res = self.voxel_resolution() if self._data() is not None else None
+        if (None in values or res is None or any(c != int(c) for v in values for c in v)
+                or any(not 0 <= o or o + r > n for o, r, n in zip(values[0], res, values[1]))):
+            raise ValueError(f"{self.plugin}: piece_offset = {values[0]}, whole_resolution = {values[1]} are "
+                             f"invalid for a grid of {None if res is None else list(res)} voxels: expected both, "
+                             "integers, the grid inside the whole (0 <= offset, offset + resolution <= whole)")
+        offset, whole = (tuple(int(c) for c in v[::-1]) for v in values)
+        return offset, whole
 
     def _data(self):
         """The grid's voxels (a ``TensorXf``), or None for a volume without them."""
@@ -499,24 +524,64 @@ class ClassifiedMedium(mi.Medium):
         have zero extinction, classified by the current transfer function.
 
         The bricks live in the frame of the box ``box_to_world·[-1, 1]³``, so they are
-        only offered when the grid fills that box exactly; otherwise (or for a volume
-        without voxels) None, and every step is marched. A brick is empty when the
-        extinction is 0 over its trilinear footprint (the voxels its points blend,
+        only offered when the grid fills that box exactly, or is a piece of a grid
+        that does (``piece_offset``, ``whole_resolution``): then they are the whole
+        grid's bricks that meet the piece's exact part (where its lookups are the whole
+        grid's: half a voxel inside its faces), each classified over its footprint
+        clipped to the piece (:func:`~mitvol.skipping.piece_brick_reduce`), and all
+        others occupied. Skipping is then exact for the steps sampled in that exact
+        part, which must be the only ones that count (sort-last: ``raymarch``'s
+        ``own_min``/``own_max``, a brick's core, a voxel inside its halo). Otherwise (or
+        for a volume without voxels) None, and every step is marched. A brick is empty
+        when the extinction is 0 over its trilinear footprint (the voxels its points blend,
         see :mod:`mitvol.skipping`), as the classification order decides it
         (:mod:`mitvol.media.classification`). Skipping then changes no sample that
         contributes. Recomputed after every parameter change.
         """
-        if not self._fills_box(box_to_world):
+        if self._fills_box(box_to_world):
+            whole = tuple(self._data().shape[:3])
+            origin, end = (0, 0, 0), tuple(-(-n // BRICK_SIZE) for n in whole)
+        elif self._is_piece_of(box_to_world):
+            whole = self.piece[1]
+            origin, end = piece_bricks(self.piece[0], self._data().shape[:3], whole)
+        else:
             return None
         key = np.asarray(box_to_world, np.float64).tobytes()
         if key not in self._bricks:
-            shape = self._data().shape
             if float(dr.slice(self.scale)) == 0.0:
-                occupied = np.zeros([-(-n // BRICK_SIZE) for n in shape[:3]], bool)
+                occupied = np.zeros([e - o for o, e in zip(origin, end)], bool)
             else:
                 occupied = self.order.occupancy()
-            self._bricks[key] = BrickGrid(occupied, shape)
+            self._bricks[key] = BrickGrid(occupied, whole, origin=origin)
         return self._bricks[key]
+
+    def footprint_reduce(self, values: np.ndarray, reduce=np.maximum, progress=None) -> np.ndarray:
+        """``values`` (z, y, x, on the grid's voxels) reduced over each skipping brick's
+        trilinear footprint: the grid's own bricks, or for a piece the whole grid's
+        bricks that meet its exact part, over their footprints clipped to it
+        (:func:`~mitvol.skipping.piece_brick_reduce`)."""
+        if self.piece is None:
+            return dilated_brick_reduce(values, BRICK_SIZE, reduce, progress)
+        out = piece_brick_reduce(values, self.piece[0], self.piece[1], BRICK_SIZE, reduce)[1]
+        if progress is not None:
+            progress(values.nbytes)
+        return out
+
+    def _is_piece_of(self, box_to_world) -> bool:
+        """Whether the grid is the piece ``piece_offset`` of a grid of ``whole_resolution``
+        voxels that fills the box (checked as :meth:`_fills_box` checks, on the piece's
+        own part of the box)."""
+        if self.piece is None or box_to_world is None or self._data() is None:
+            return False
+        key = ("piece", np.asarray(box_to_world, np.float64).tobytes())
+        if key not in self._fills:
+            offset, whole = (np.array(v[::-1], np.float64) for v in self.piece)
+            res = np.array(self.voxel_resolution(), np.float64)
+            lo, hi = -1.0 + 2.0 * offset / whole, -1.0 + 2.0 * (offset + res) / whole
+            local = np.diag(list((hi - lo) / 2.0) + [1.0])
+            local[:3, 3] = (hi + lo) / 2.0
+            self._fills[key] = grid_follows_box(self.volume, np.asarray(box_to_world, np.float64) @ local)
+        return self._fills[key]
 
     def grid_frame(self, box_to_world):
         """World → voxel coordinates of the grid, where it fills the box (its placement
@@ -534,6 +599,8 @@ class ClassifiedMedium(mi.Medium):
         """Whether the grid's voxels fill the box (its placement is fixed: checked once)."""
         if box_to_world is None or self._data() is None:
             return False
+        if self.piece is not None and self.piece[1] != tuple(self._data().shape[:3]):
+            return False                          # a piece fills a part of the box (constant data looks whole)
         key = np.asarray(box_to_world, np.float64).tobytes()
         if key not in self._fills:
             self._fills[key] = grid_follows_box(self.volume, box_to_world)
@@ -550,7 +617,7 @@ class ClassifiedMedium(mi.Medium):
             # The min and the max on two threads (numpy lets go of the GIL in reductions;
             # Dr.Jit's threads are idle during set-up): 1.55 -> 0.93 s for 1024³
             with bytes_bar(2 * v.nbytes, "empty-space bricks") as update, ThreadPoolExecutor(2) as pool:
-                lo, hi = (pool.submit(dilated_brick_reduce, v, BRICK_SIZE, reduce, update)
+                lo, hi = (pool.submit(self.footprint_reduce, v, reduce, update)
                           for reduce in (np.minimum, np.maximum))
                 self._ranges = (key, lo.result().astype(np.float64), hi.result().astype(np.float64))
         return self._ranges[1:]

@@ -19,7 +19,10 @@ member                          what
 ``brick_grid(box_to_world)``    a :class:`~mitvol.skipping.BrickGrid` of the bricks whose
                                 extinction is zero, in the frame of the box
                                 ``box_to_world·[-1, 1]³``; None where the grid does not fill
-                                that box or has no voxels (every step is then sampled)
+                                that box or has no voxels (every step is then sampled). A
+                                grid that is a piece of one filling the box may give a
+                                window of the whole grid's bricks, exact where its lookups
+                                are the whole grid's (``classified``'s ``piece_offset``)
 ``eval_value(p, active)``       the scalar field the medium is built on (normalised intensity
                                 ``u`` of ``classified``; the extinction of Mitsuba's media):
                                 what projection modes (MIP, average) and iso-surfaces see
