@@ -62,6 +62,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/dask/scaling.py
 	$(BIN)/python benchmarks/dask/beyond_memory.py
 	$(BIN)/python benchmarks/dask/chunk_stats.py
+	$(BIN)/python benchmarks/dask/brick_skipping.py
 	$(BIN)/python benchmarks/inverse/density_fit.py
 	$(BIN)/python benchmarks/inverse/backward_memory.py
 	$(BIN)/python benchmarks/inverse/registration.py
