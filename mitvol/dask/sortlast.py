@@ -603,8 +603,9 @@ class _Part:
                     except Exception:
                         pass
             self.tf, self.scale = dict(frame.transfer_function), frame.scale
-            # The skipping bricks follow the transfer function: found again
-            self.integrator.prepare_scene(self.scene)
+            if self.integrator.skip_empty:
+                # The skipping bricks follow the transfer function: found again
+                self.integrator.prepare_scene(self.scene)
         if self.step != float(step) or self.jitter != bool(frame.jitter):
             self.march["step_size"] = mi.Float(float(step))
             self.march["jitter"] = mi.Bool(bool(frame.jitter))
