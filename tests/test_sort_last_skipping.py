@@ -23,12 +23,16 @@ CAMERAS = {"outside": ((2.5, -1.8, 1.1), (0.1, 0.0, -0.05)),
 
 
 def sparse(shape, centres, radius=6.0):
-    """Balls of uint8 intensity in exact zeros: most skipping bricks are empty."""
+    """Balls of uint8 intensity in exact zeros: most skipping bricks are empty. And two
+    one-voxel plates on skipping-brick faces (x = 16, z = 24): the bricks before them
+    have zero voxels of their own, and only their footprint's dilation sees the plate."""
     z, y, x = np.meshgrid(*[np.arange(n) for n in shape], indexing="ij")
     data = np.zeros(shape, np.float64)
     for c in centres:
         r = np.sqrt((z - c[0]) ** 2 + (y - c[1]) ** 2 + (x - c[2]) ** 2)
         data = np.maximum(data, np.clip(255 * (1 - r / radius), 0, 255))
+    data[4:12, 20:28, 16] = 200
+    data[24, 3:13, 2:12] = 200
     return data.astype(np.uint8)
 
 
