@@ -25,31 +25,40 @@ def _scene(jitter):
         "env": {"type": "constant", "radiance": {"type": "rgb", "value": [1.0, 0.5, 0.2]}}})
 
 
-def _loss(jitter, data, seed):
-    scene = _scene(jitter)
+def _loss(make_scene, data, seed):
+    """The mean of the image of ``make_scene()`` with the grid's data replaced."""
+    scene = make_scene()
     params = mi.traverse(scene)
     params[KEY] = mi.TensorXf(data)
     params.update()
     return float(np.mean(np.array(mi.render(scene, seed=seed)), dtype=np.float64))
 
 
-@pytest.mark.parametrize("jitter", [False, True])
-def test_reverse_mode_matches_finite_differences(jitter):
-    scene = _scene(jitter)
+def _reverse_gradient(scene):
+    """``(image, d mean(image) / d data)``: reverse mode, the rays of seed 7 replayed."""
     params = mi.traverse(scene)
     params.keep([KEY])
     dr.enable_grad(params[KEY])
     params.update()
-    # The differential phase replays the rays of seed_grad: finite differences use them too.
     image = mi.render(scene, params, seed=1, seed_grad=7)
     dr.backward(dr.mean(image, axis=None))
-    grad = np.array(dr.grad(params[KEY])).ravel()
-    eps = 1e-2
+    return image, np.array(dr.grad(params[KEY])).ravel()
+
+
+def _central_difference(make_scene, data, i, eps):
+    """Central difference of :func:`_loss` in voxel ``i``, with the rays of seed 7 (the
+    differential phase replays those of seed_grad)."""
+    up, down = data.copy().ravel(), data.copy().ravel()
+    up[i] += eps
+    down[i] -= eps
+    return (_loss(make_scene, up.reshape(data.shape), 7) - _loss(make_scene, down.reshape(data.shape), 7)) / (2 * eps)
+
+
+@pytest.mark.parametrize("jitter", [False, True])
+def test_reverse_mode_matches_finite_differences(jitter):
+    _, grad = _reverse_gradient(_scene(jitter))
     for i in (0, 5, 21, 42, 63):
-        up, down = DATA.copy().ravel(), DATA.copy().ravel()
-        up[i] += eps
-        down[i] -= eps
-        fd = (_loss(jitter, up.reshape(DATA.shape), 7) - _loss(jitter, down.reshape(DATA.shape), 7)) / (2 * eps)
+        fd = _central_difference(lambda: _scene(jitter), DATA, i, 1e-2)
         assert grad[i] == pytest.approx(fd, rel=2e-3, abs=2e-7), i
     assert np.all(grad < 0)           # more extinction, darker image in front of a light background
 
@@ -96,28 +105,9 @@ def test_gradients_with_early_termination_are_those_of_the_whole_rays(threshold)
     # termination: central differences of the threshold-1 render (the stopped image's
     # own derivative, which counts the background let through at the stop as if nothing
     # behind absorbed it, is tens of per cent off here)
-    scene = _dense_scene(threshold)
-    params = mi.traverse(scene)
-    params.keep([KEY])
-    dr.enable_grad(params[KEY])
-    params.update()
-    image = mi.render(scene, params, seed=1, seed_grad=7)
-    dr.backward(dr.mean(image, axis=None))
-    grad = np.array(dr.grad(params[KEY])).ravel()
-
-    def loss(data):
-        scene = _dense_scene(1.0)
-        p = mi.traverse(scene)
-        p[KEY] = mi.TensorXf(data)
-        p.update()
-        return float(np.mean(np.array(mi.render(scene, seed=7)), dtype=np.float64))
-
-    dense, eps = (DATA * 8.0).ravel(), 5e-2
+    image, grad = _reverse_gradient(_dense_scene(threshold))
     for i in (3, 11, 48, 56):                      # voxels on the faces the camera sees
-        up, down = dense.copy(), dense.copy()
-        up[i] += eps
-        down[i] -= eps
-        fd = (loss(up.reshape(DATA.shape)) - loss(down.reshape(DATA.shape))) / (2 * eps)
+        fd = _central_difference(lambda: _dense_scene(1.0), DATA * 8.0, i, 5e-2)
         assert grad[i] == pytest.approx(fd, rel=5e-3, abs=1e-7), (i, grad[i], fd)
     # and the image itself still stops its rays: darker behind than the whole-ray image
     # can differ only where rays stopped, by at most (1 - θ) of the background
