@@ -249,7 +249,14 @@ def run_view(line: str, root: Path) -> None:
         with urllib.request.urlopen(url, timeout=30) as response:
             assert response.status == 200
         proc.send_signal(signal.SIGINT)
-        rest, _ = proc.communicate(timeout=30)
+        # Ctrl-C lets the render in progress finish (the service waits up to 60 s for its
+        # worker, then 30 s for the serving thread): wait as long, and say what it printed
+        try:
+            rest, _ = proc.communicate(timeout=TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            rest, _ = proc.communicate()
+            pytest.fail(f"`{line}` did not stop {TIMEOUT_S} s after Ctrl-C:\n{(''.join(seen) + rest)[-3000:]}")
         assert proc.returncode in (0, 130, -signal.SIGINT), \
             f"`{line}` exited with {proc.returncode} after Ctrl-C:\n{(''.join(seen) + rest)[-3000:]}"
     finally:
