@@ -63,6 +63,7 @@ import shlex
 import shutil
 import signal
 import subprocess
+import sys
 import time
 import urllib.request
 import xml.etree.ElementTree as ET
@@ -232,7 +233,10 @@ def is_mitvol(words: list[str]) -> bool:
 
 def run_view(line: str, root: Path) -> None:
     """``mitvol view``: started, its printed address answers, stopped with SIGINT."""
-    proc = subprocess.Popen(["bash", "-c", f"exec {line}"], cwd=root, env=environment(),
+    # SIGINT back to its default first: a job started in the background by a shell (a CI
+    # runner's `cmd &`) inherits it ignored, and the viewer would then rightly ignore Ctrl-C
+    reset = "import os, signal, sys; signal.signal(signal.SIGINT, signal.SIG_DFL); os.execvp('bash', sys.argv[1:])"
+    proc = subprocess.Popen([sys.executable, "-c", reset, "bash", "-c", f"exec {line}"], cwd=root, env=environment(),
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             start_new_session=True)
     try:
