@@ -539,8 +539,12 @@ def test_the_url_carries_a_per_session_token(viewer, scenes):
     ("POST", "api/save", {"path": "no-token.png"}), ("GET", "api/nothing", None)])
 def test_requests_without_the_right_token_are_refused(viewer, scenes, method, path, data):
     renders = viewer.service.stats["renders"]
-    for token, why in (("", "token is missing"), ("x" + viewer.token[1:], "token is wrong"),
+    # One character changed (a token starting with "x" got "x" back: 1 session in 64 passed
+    # the right token as the wrong one), and the case changed
+    one_off = ("y" if viewer.token[0] == "x" else "x") + viewer.token[1:]
+    for token, why in (("", "token is missing"), (one_off, "token is wrong"),
                        (viewer.token.upper(), "token is wrong")):
+        assert token != viewer.token
         r = api(viewer, path, method, data, token=token)
         assert r.status == 403, (token, r.body)
         assert r.json()["error"].startswith(f"{why}: expected the token of this session")
