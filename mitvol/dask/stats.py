@@ -34,9 +34,7 @@ def count_chunks(path: str, level, indices) -> dict:
 def compute(client, path: str, level=None, tasks_per_worker: int = 4) -> dict:
     """Chunk index -> counts of every chunk, counted on ``client``'s workers."""
     volume = zarr_store.open_volume(path, level=level)
-    if not volume.spatial:
-        raise ValueError(f"{path}: chunk statistics are for (z, y, x) arrays: the array has axes "
-                         f"{volume.axis_roles}: expected three space axes stored z, y, x")
+    chunk_stats.check_spatial(volume, path)
     order = list(itertools.product(*[range(n) for n in chunk_stats.chunk_grid(volume.shape, volume.chunks)]))
     workers = max(1, len(client.scheduler_info()["workers"]))
     run = max(1, -(-len(order) // (tasks_per_worker * workers)))

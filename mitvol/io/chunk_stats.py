@@ -154,6 +154,14 @@ def compute(volume, indices=None) -> dict:
     return {tuple(i): chunk_counts(volume.read_region, i, volume.shape, volume.chunks) for i in indices}
 
 
+def check_spatial(volume, path) -> None:
+    """Refuse, in one line, an array that is not three space axes stored (z, y, x):
+    statistics are kept per chunk of such arrays only."""
+    if not volume.spatial:
+        raise ValueError(f"{path}: chunk statistics are for (z, y, x) arrays: the array has axes "
+                         f"{volume.axis_roles}: expected three space axes stored z, y, x")
+
+
 def read(volume) -> tuple[dict | None, str]:
     """The statistics of a :class:`~mitvol.io.zarr_store.ZarrVolume` (``(counts, "")``),
     or ``(None, why)``: absent, of another version, or not matching its shape and chunks."""

@@ -617,9 +617,7 @@ def write_chunk_stats(path, counts: dict | None = None, level=None) -> dict:
     image's ``level``): ``counts`` as found elsewhere (:func:`mitvol.dask.stats.compute`),
     or computed here chunk by chunk (:mod:`mitvol.io.chunk_stats`). Returns the counts."""
     volume = open_volume(path, level=level)
-    if not volume.spatial:
-        raise ValueError(f"{path}: chunk statistics are for (z, y, x) arrays: the array has axes "
-                         f"{volume.axis_roles}: expected three space axes stored z, y, x")
+    chunk_stats.check_spatial(volume, path)
     if counts is None:
         counts = chunk_stats.compute(volume)
     value = chunk_stats.encode(volume.shape, volume.chunks, counts)
