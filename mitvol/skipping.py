@@ -18,6 +18,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from .gathers import unmasked
+
 #: Voxels per brick edge. 8 gives 32³ bricks for a 256³ grid: small enough to
 #: follow thin features, large enough that a jump saves many half-voxel steps.
 BRICK_SIZE = 8
@@ -199,15 +201,18 @@ class BrickGrid:
 
     def brick_of(self, p_local):
         """Integer brick coordinates, in the window, of local points ``p_local`` ∈ [-1, 1]³
-        (clamped)."""
+        (clamped as integers: whatever ``p_local`` holds, NaN included, the brick is in
+        the window, so :meth:`empty_reach` may gather without a mask)."""
         b = dr.floor((p_local + 1.0) * self.bricks_per_unit) - self.origin
-        return mi.Vector3i(dr.clip(b, 0, mi.Vector3f(self.res_v - 1)))
+        return dr.clip(mi.Vector3i(b), 0, self.res_v - 1)
 
     def empty_reach(self, brick, active):
-        """The distance of ``brick`` (in the window) to occupied space (0: occupied)."""
+        """The distance of ``brick`` (in the window, :meth:`brick_of`) to occupied space
+        (0: occupied)."""
         res = self.res_v
         index = mi.UInt32((brick.z * res.y + brick.y) * res.x + brick.x)
-        return dr.gather(mi.Float, self.distance, index, active)
+        with unmasked(active, self.distance) as mask:    # brick clamped into the window
+            return dr.gather(mi.Float, self.distance, index, mask)
 
     def exit_distance(self, brick, reach, p_local, inv_d_local):
         """Distance from ``p_local`` to where the ray leaves the empty cube of

@@ -18,6 +18,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..gathers import unmasked
 from ..transfer.base import clamp_unit
 
 
@@ -178,7 +179,9 @@ class PreClassification:
     def classify(self, p, active, v=None):
         # As a Point3f: a Transform4f drops the translation of a Vector3f (and the
         # marcher's p = o + t·d may arrive as one)
-        σc_r, σc_g, σc_b, σ = self.texture.eval(self.to_local @ mi.Point3f(p), active)
+        # The texture clamps its texel indices as integers: unmasked gathers (mitvol.gathers)
+        with unmasked(active, self.texture.tensor().array) as mask:
+            σc_r, σc_g, σc_b, σ = self.texture.eval(self.to_local @ mi.Point3f(p), mask)
         c = mi.Color3f(σc_r, σc_g, σc_b) / dr.select(σ > 0.0, σ, 1.0)
         return σ * self.medium.scale, dr.select(σ > 0.0, c, 0.0)
 

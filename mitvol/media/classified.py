@@ -10,6 +10,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..gathers import unmasked
 from ..geometry import box_to_index, grid_follows_box
 from ..io.finite import finite_counts, finite_tensor
 from ..io.progress import bytes_bar
@@ -56,6 +57,13 @@ def data_range(volume, plugin: str = "classified") -> tuple[float, float]:
 
 
 # ---------------------------------------------------------------------- the plugin
+
+
+def _clamped_texture(volume) -> bool:
+    """Whether ``volume``'s lookups are a ``Texture3f``'s, whose texel indices are clamped
+    as integers (or wrapped: ``repeat``, ``mirror``) into the grid for any point, NaN
+    included: Mitsuba's ``gridvolume`` and mitvol's placed grid."""
+    return volume.class_name() == "GridVolume" or bool(getattr(volume, "clamped_lookups", False))
 
 
 class ClassifiedMedium(mi.Medium):
@@ -426,10 +434,17 @@ class ClassifiedMedium(mi.Medium):
         return self.order.classify(p, active)
 
     def raw_intensity(self, p, active=True):
-        """The volume's intensity ``v(x)`` at world points ``p``."""
+        """The volume's intensity ``v(x)`` at world points ``p``. The texture lookups of
+        Mitsuba's ``gridvolume`` and mitvol's placed grid clamp their texel indices as
+        integers, so inside symbolic loops their gathers go unmasked
+        (:mod:`mitvol.gathers`)."""
         it = dr.zeros(mi.Interaction3f)
         it.p = p
-        return self.volume.eval_1(it, active)
+        data = self._data() if _clamped_texture(self.volume) else None
+        if data is None:
+            return self.volume.eval_1(it, active)
+        with unmasked(active, data.array) as mask:
+            return self.volume.eval_1(it, mask)
 
     def intensity(self, p, active=True):
         """Normalised intensity ``u(x)`` at world points ``p``."""

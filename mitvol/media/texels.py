@@ -28,7 +28,8 @@ end. The padding costs ``(n + 5)³/n³`` of the 4 bytes per voxel (6 % at 256³,
 512³). Cell indices are clamped to the padded grid as integers (float ``min`` and
 ``max`` cost several instructions each at 8 lanes), so a point further outside reads
 an edge cell: memory-safe, though not the texture's clamp, and not asked for by the
-marcher, which samples inside the box.
+marcher, which samples inside the box. Being memory-safe for any point (NaN included),
+the lookups gather without the march's mask (:mod:`mitvol.gathers`).
 
 The arithmetic is the texture's: value weights ``(1 - f, f)`` per axis for the
 lookup; for the gradient the weights of
@@ -42,6 +43,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..gathers import unmasked
 from ..shading.gradient import index_weights
 
 #: The ``texels`` choices of the ``classified`` medium.
@@ -177,16 +179,17 @@ class CompactTexels:
         px, py, _ = self.padded
         base = (jz * py + jy) * px + jx
 
-        if self.bits == 8:
-            def layer(offset):
-                (k00, k10), (k01, k11) = self._unpack(dr.gather(mi.UInt32, self.words, base + offset, active))
-                return dr.lerp(dr.lerp(k00, k10, f[0]), dr.lerp(k01, k11, f[0]), f[1])
-            k = dr.lerp(layer(0), layer(px * py), f[2])
-        else:
-            def row(offset):
-                k0, k1 = self._unpack(dr.gather(mi.UInt32, self.words, base + offset, active))
-                return dr.lerp(k0, k1, f[0])
-            k = dr.lerp(dr.lerp(row(0), row(px), f[1]), dr.lerp(row(px * py), row(px * py + px), f[1]), f[2])
+        with unmasked(active, self.words) as mask:      # indices clamped (_cells): no mask
+            if self.bits == 8:
+                def layer(offset):
+                    (k00, k10), (k01, k11) = self._unpack(dr.gather(mi.UInt32, self.words, base + offset, mask))
+                    return dr.lerp(dr.lerp(k00, k10, f[0]), dr.lerp(k01, k11, f[0]), f[1])
+                k = dr.lerp(layer(0), layer(px * py), f[2])
+            else:
+                def row(offset):
+                    k0, k1 = self._unpack(dr.gather(mi.UInt32, self.words, base + offset, mask))
+                    return dr.lerp(k0, k1, f[0])
+                k = dr.lerp(dr.lerp(row(0), row(px), f[1]), dr.lerp(row(px * py), row(px * py + px), f[1]), f[2])
         return dr.fma(k, self.step, self.lo)
 
     def gradient(self, to_index, p, active=True):
@@ -205,19 +208,20 @@ class CompactTexels:
         base = (jz * py + jy) * px + jx
 
         rows = {}                                   # (z, y) -> the three voxels along x
-        for z in range(3):
-            layer = base + z * px * py
-            if self.bits == 8:
-                quads = {(y, x): self._unpack(dr.gather(mi.UInt32, self.words, layer + y * px + x, active))
-                         for y in (0, 2) for x in (0, 2)}
-                for y in range(3):
-                    q0, q2 = quads[y & 2, 0][y & 1], quads[y & 2, 2][y & 1]
-                    rows[z, y] = (q0[0], q0[1], q2[0])
-            else:
-                for y in range(3):
-                    a = self._unpack(dr.gather(mi.UInt32, self.words, layer + y * px, active))
-                    b = self._unpack(dr.gather(mi.UInt32, self.words, layer + y * px + 2, active))
-                    rows[z, y] = (a[0], a[1], b[0])
+        with unmasked(active, self.words) as mask:      # indices clamped (_cells): no mask
+            for z in range(3):
+                layer = base + z * px * py
+                if self.bits == 8:
+                    quads = {(y, x): self._unpack(dr.gather(mi.UInt32, self.words, layer + y * px + x, mask))
+                             for y in (0, 2) for x in (0, 2)}
+                    for y in range(3):
+                        q0, q2 = quads[y & 2, 0][y & 1], quads[y & 2, 2][y & 1]
+                        rows[z, y] = (q0[0], q0[1], q2[0])
+                else:
+                    for y in range(3):
+                        a = self._unpack(dr.gather(mi.UInt32, self.words, layer + y * px, mask))
+                        b = self._unpack(dr.gather(mi.UInt32, self.words, layer + y * px + 2, mask))
+                        rows[z, y] = (a[0], a[1], b[0])
 
         def weigh(w, c):
             return dr.fma(w[0], c[0], dr.fma(w[1], c[1], w[2] * c[2]))

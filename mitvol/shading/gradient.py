@@ -23,6 +23,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..gathers import unmasked
+
 
 def has_analytic_gradient(volume) -> bool:
     """Whether ``volume.eval_gradient`` is implemented exactly (mitvol's implicit volumes)."""
@@ -124,12 +126,13 @@ def grid_gradient(data, resolution, to_index, p, active=True):
     nx, ny = resolution[0], resolution[1]
     # Contract x, then y, then z: value weights along the axes not differenced.
     by_zy_v, by_zy_d = {}, {}
-    for z in range(3):
-        for y in range(3):
-            row = (columns[2][z] * ny + columns[1][y]) * nx
-            c = [dr.gather(mi.Float, data, row + columns[0][x], active) for x in range(3)]
-            by_zy_v[z, y] = dr.fma(V[0][0], c[0], dr.fma(V[0][1], c[1], V[0][2] * c[2]))
-            by_zy_d[z, y] = dr.fma(D[0][0], c[0], dr.fma(D[0][1], c[1], D[0][2] * c[2]))
+    with unmasked(active, data) as mask:            # indices clamped above: no mask (primal only)
+        for z in range(3):
+            for y in range(3):
+                row = (columns[2][z] * ny + columns[1][y]) * nx
+                c = [dr.gather(mi.Float, data, row + columns[0][x], mask) for x in range(3)]
+                by_zy_v[z, y] = dr.fma(V[0][0], c[0], dr.fma(V[0][1], c[1], V[0][2] * c[2]))
+                by_zy_d[z, y] = dr.fma(D[0][0], c[0], dr.fma(D[0][1], c[1], D[0][2] * c[2]))
 
     def along_y(w, rows, z):
         return dr.fma(w[0], rows[z, 0], dr.fma(w[1], rows[z, 1], w[2] * rows[z, 2]))

@@ -25,6 +25,9 @@ class PlacedGrid(mi.Volume):
     (``to_world`` a 4×4 array), looked up as ``gridvolume`` looks up, its placement held
     opaque."""
 
+    #: Its lookups clamp their texel indices as integers (mitvol.gathers may unmask them)
+    clamped_lookups = True
+
     def __init__(self, data: mi.TensorXf, to_world):
         to_world = np.asarray(to_world, np.float64)
         if data.ndim != 4 or data.shape[3] != 1:

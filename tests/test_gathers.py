@@ -1,0 +1,150 @@
+"""Unmasked gathers (``mitvol.gathers``): the march's images are bit for bit those of
+masked gathers (float, 16- and 8-bit texels, pre-classification, shaded and not,
+empty-space skipping on and off, a prime-sized grid with NaN and infinite voxels, a
+camera inside the volume and one outside whose rays mostly miss it), the march
+kernel's gathers carry no mask, and the masks stay where they must (outside symbolic
+code, on differentiated data, and when disabled)."""
+
+import re
+import warnings
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+import mitvol.transfer as transfer
+from mitvol import gathers
+from mitvol.io.scene_dict import classified_volume
+
+T = mi.ScalarTransform4f
+
+
+@pytest.fixture
+def masked_and_unmasked():
+    """Renders ``scene`` with masked and with unmasked gathers (the setting restored)."""
+    def render(scene):
+        images = []
+        before = gathers.enabled()
+        try:
+            for on in (False, True):
+                gathers.set_enabled(on)
+                images.append(np.array(mi.render(scene)))
+        finally:
+            gathers.set_enabled(before)
+        return images
+    return render
+
+
+def _data(shape=(13, 17, 11), top=None):
+    """A blob on a prime-sized grid, with NaN and infinite voxels in it."""
+    z, y, x = np.meshgrid(*[np.linspace(-1, 1, n) for n in shape], indexing="ij")
+    f = np.clip(1.1 - np.sqrt(x**2 + 1.4 * y**2 + 0.7 * z**2), 0.0, 1.0) + 0.05 * np.sin(7 * x) * np.cos(5 * z)
+    if top is not None:
+        return np.clip(np.rint(f * top), 0, top)
+    f[6, 8, 5], f[2, 3, 4], f[10, 12, 9] = np.nan, np.inf, -np.inf
+    return f
+
+
+def _scene(data, texels, shading, eye, skip_empty=True, value_range=(0.0, 1.0), classification="post"):
+    tf = transfer.Piecewise(colour=[(0.0, (0.9, 0.6, 0.3)), (1.0, (0.3, 0.6, 0.9))],
+                            opacity=[(0.0, 0.0), (0.25, 0.0), (1.0, 40.0)])
+    volume = classified_volume(data, tf, to_world=T().scale([0.8, 0.6, 0.5]), value_range=value_range)
+    volume["interior"]["texels"] = texels
+    volume["interior"]["classification"] = classification
+    if shading:
+        volume["interior"]["shading"] = {"type": "blinn_phong", "k_a": 0.2, "k_d": 0.7, "k_s": 0.3,
+                                         "shininess": 12.0}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")            # the non-finite voxels' warning
+        return mi.load_dict({
+            "type": "scene", "volume": volume,
+            "integrator": {"type": "raymarch", "jitter": False, "skip_empty": skip_empty},
+            "light": {"type": "directional", "direction": [-0.4, -0.6, -0.7]},
+            "sensor": {"type": "perspective", "fov": 70,
+                       "to_world": T().look_at(eye, [0.05, 0.02, 0.0], [0, 0, 1]),
+                       "film": {"type": "hdrfilm", "width": 29, "height": 23, "rfilter": {"type": "box"}},
+                       "sampler": {"type": "independent", "sample_count": 1}},
+        })
+
+
+INSIDE, OUTSIDE = [0.3, -0.2, 0.1], [3.5, 2.2, 2.6]
+
+
+@pytest.mark.parametrize("texels", ["float", "uint16"])
+@pytest.mark.parametrize("shading", [False, True])
+@pytest.mark.parametrize("eye", [INSIDE, OUTSIDE], ids=["inside", "outside"])
+def test_images_are_those_of_masked_gathers(masked_and_unmasked, texels, shading, eye):
+    masked, unmasked = masked_and_unmasked(_scene(_data(), texels, shading, eye))
+    assert np.abs(masked[..., :3] - masked[..., :3].mean()).max() > 0.05      # something is seen
+    assert np.array_equal(masked, unmasked, equal_nan=True)
+
+
+@pytest.mark.parametrize("skip_empty", [False, True])
+def test_uint8_texels_and_no_skipping_too(masked_and_unmasked, skip_empty):
+    scene = _scene(_data((11, 7, 13), top=255), "uint8", True, OUTSIDE, skip_empty, value_range=(0.0, 255.0))
+    masked, unmasked = masked_and_unmasked(scene)
+    assert np.array_equal(masked, unmasked, equal_nan=True)
+
+
+@pytest.mark.parametrize("eye", [INSIDE, OUTSIDE], ids=["inside", "outside"])
+def test_pre_classification_too(masked_and_unmasked, eye):
+    masked, unmasked = masked_and_unmasked(_scene(_data(), "float", True, eye, classification="pre"))
+    assert np.abs(masked[..., :3] - masked[..., :3].mean()).max() > 0.05
+    assert np.array_equal(masked, unmasked, equal_nan=True)
+
+
+def _gather_masks(ir: str):
+    """Per ``llvm.masked.gather`` call of the IR: whether its mask is a splat of true."""
+    splats = set(re.findall(r"(%p\w+) = shufflevector <\d+ x i1> (%p\w+)_1, ", ir))
+    trues = set(re.findall(r"(%p\w+)_1 = insertelement <\d+ x i1> undef, i1 1, i32 0", ir))
+    masks = re.findall(r"call <\d+ x \w+> @llvm\.masked\.gather\.[^(]+\([^,]+, i32 \d+, <\d+ x i1> (%p\w+)", ir)
+    return [m in {s for s, _ in splats} and m in trues for m in masks]
+
+
+def _march_ir(scene):
+    dr.kernel_history()
+    with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+        dr.eval(mi.render(scene))
+        history = dr.kernel_history()
+    kernels = [k for k in history if k["type"] == dr.KernelType.JIT and "ir" in k]
+    ir = max(kernels, key=lambda k: len(k["ir"].getvalue()))["ir"].getvalue()   # the march
+    return ir
+
+
+@pytest.mark.parametrize("texels,gathers_per_step", [("float", 1 + 8 + 27), ("uint16", 1 + 4 + 18)])
+def test_the_march_gathers_without_masks(texels, gathers_per_step):
+    """Every gather of the shaded march (brick distance, lookup, gradient) carries the
+    constant true mask, which LLVM's AVX2 targets load without per-lane branches; with
+    the setting off, none does."""
+    scene = _scene(_data(), texels, True, OUTSIDE)
+    before = gathers.enabled()
+    try:
+        unmasked = _gather_masks(_march_ir(scene))
+        gathers.set_enabled(False)
+        masked = _gather_masks(_march_ir(scene))
+    finally:
+        gathers.set_enabled(before)
+    assert len(unmasked) == len(masked) == gathers_per_step
+    assert all(unmasked) and not any(masked)
+
+
+def test_masks_stay_outside_symbolic_code_and_on_differentiated_data():
+    data = mi.Float(np.arange(10, dtype=np.float32))
+    diff = mi.Float(data)
+    dr.enable_grad(diff)
+    with gathers.unmasked(mi.Bool(False), data) as mask:         # not in a loop: kept
+        assert isinstance(mask, mi.Bool) and dr.width(mask) == 1
+    seen = []
+
+    def body(i, acc):
+        with gathers.unmasked(i < 2, data) as mask:
+            seen.append(mask is True)
+            v = dr.gather(mi.Float, data, mi.UInt32(dr.clip(mi.Int32(i) * 3, 0, 9)), mask)
+        with gathers.unmasked(i < 2, diff) as mask:              # attached to AD: kept
+            seen.append(mask is True)
+        return i + 1, acc + v
+
+    _, acc = dr.while_loop((mi.UInt32(0), mi.Float(0.0)), lambda i, acc: i < 4, body)
+    assert seen == [True, False]
+    assert float(acc[0]) == 0.0 + 3.0 + 6.0 + 9.0
