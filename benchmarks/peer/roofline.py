@@ -22,7 +22,9 @@ the frame's rays (one symbolic loop, as the march), less the same loop doing not
 
 The sum of the parts a frame needs, times its steps over the machine's cores, is the
 frame time of a march with no other cost (no loop control, empty-space leaps, masks or
-divergence): the roofline. Measured beside it, the real frame. Run once per SIMD
+divergence): the roofline. Measured beside it, the real frame, with the march's gathers
+unmasked (the default, :mod:`mitvol.gathers`) and masked, alternating, and whether the
+two images are bit for bit the same. Run once per SIMD
 width, each in a fresh process (:mod:`benchmarks.common.width`). Writes
 ``roofline.json`` and the fragment ``31-roofline.md``.
 """
@@ -38,6 +40,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
 if __package__ in (None, ""):               # run as a script: import the suite as the package it is
@@ -73,6 +77,7 @@ def measure(width: str) -> dict:
     lanes = vector_width() if width == "native" else force_vector_width(int(width))
 
     import mitvol  # noqa: F401
+    from mitvol import gathers
     from mitvol.compositing import step_terms
     from mitvol.media import EAContext
     from mitvol.media.texels import CompactTexels, choose
@@ -91,11 +96,21 @@ def measure(width: str) -> dict:
     scenes = {"unshaded": unshaded, "shaded": shaded,
               "unshaded, 16-bit texels": peer_scene(data, texels="uint16"),
               "shaded, 16-bit texels": shaded_peer_scene(data, RES, texels="uint16")}
-    for scene in scenes.values():
-        time_frame(scene)
+    masked, identical = {}, {}
+    for name, scene in scenes.items():           # the march with its gathers masked, and not
+        images = []
+        for on in (False, True):
+            gathers.set_enabled(on)
+            images.append(time_frame(scene)[0].numpy())
+        identical[name] = bool(np.array_equal(*images, equal_nan=True))
     for i in range(RUNS):                        # frames alternate: each scene sees the same load
         for name, scene in scenes.items():
-            frames[name] = min(frames.get(name, float("inf")), time_frame(scene, seed=i)[1]["wall_s"])
+            for on in ((True, False) if i % 2 else (False, True)):
+                gathers.set_enabled(on)
+                t = time_frame(scene, seed=i)[1]["wall_s"]
+                into = frames if on else masked
+                into[name] = min(into.get(name, float("inf")), t)
+    gathers.set_enabled(True)
     for name, scene in scenes.items():
         counting = mi.load_dict({"type": "raymarch", "step_size": 1 / 512, "jitter": False,
                                  "opacity_threshold": 0.99, "aovs": "n:steps"})
@@ -140,7 +155,8 @@ def measure(width: str) -> dict:
     def lookup(p, t):
         si = dr.zeros(mi.Interaction3f)
         si.p = p
-        return volume.eval_1(si)
+        with gathers.unmasked(True, voxels) as mask:      # as the march looks up
+            return volume.eval_1(si, mask)
 
     def gradient(p, t):
         return grid_gradient(voxels, medium.voxel_resolution(), to_grid, p).x
@@ -183,7 +199,8 @@ def measure(width: str) -> dict:
     for name in need:
         per_step = sum(parts[p] for p in need[name])
         rows[name] = {"steps": steps[name], "frame_s": frames[name], "roofline_s": steps[name] * per_step,
-                      "per_step_ns": frames[name] / steps[name] * 1e9, "parts_ns": per_step * 1e9}
+                      "per_step_ns": frames[name] / steps[name] * 1e9, "parts_ns": per_step * 1e9,
+                      "masked_frame_s": masked[name], "identical": identical[name]}
     return {"machine": machine.describe(), "lanes": lanes, "cores": cores, "loop_s": nothing / (n * K),
             "parts_s": parts, "rows": rows}
 
@@ -216,25 +233,52 @@ def fragment(results: list[dict]) -> str:
                          f"{row['frame_s'] / row['roofline_s']:.2f}× |")
     lines += ["", "**Reading it.** At 16 lanes the unshaded march runs at about 1.7× the sum of its parts and "
               "the shaded one near it (the roofline counts shading on every step; the march shades only where "
-              "σ > 0). At 8 lanes an iteration of the march costs about what it costs at 16 (one core: about "
-              "163 ns against 147 ns, measured on the march kernel's own time), so a step costs twice as much. "
+              "σ > 0). At 8 lanes an iteration of the march cost about what it costs at 16 before its gathers "
+              "went unmasked (one core: about 163 ns against 147 ns, measured on the march kernel's own time), "
+              "so a step cost twice as much. "
               "The cause, in the compiled code: for the 8-lane AVX2 target (`haswell`; LLVM gives `broadwell`, "
               "`znver2` and `znver3` the same treatment) LLVM turns every masked gather into per-lane branches "
-              "and loads, as its cost model rates those CPUs' gather instructions slow: the unshaded loop is 1133 "
-              "instructions with 147 branches at 8 lanes against 443 with 4 at 16 (shaded: 3562 and 562 against "
-              "1044 and 5). Compiled for `skylake` or `alderlake` the same IR keeps real gathers (about 550 "
-              "instructions, 4 branches); adding `+fast-gather` to the forced target, a diagnostic only, makes "
-              "the 8-lane frames 11 % (unshaded) and 25 % (shaded) faster. Register spills (36 per iteration at "
-              "8 lanes, 5 at 16) are a small effect; checking the brick only on entering a new one, dropping the "
-              "symbolic branch, fused multiply-adds and planning the next step ahead were tried and gave 0-4 %. "
-              "So the forced width-8 figures stand for an AMD Zen 2/3 or an older Intel AVX2 CPU, not for an "
-              "Intel AVX2 CPU from Skylake on. Tried for the lookup alone (best of 15, same process): Dr.Jit's "
-              "packet gathers of aligned voxel pairs, which compile without branches at 8 lanes, are slower "
-              "(2.34 against 1.54 ns at 16 lanes, 5.53 against 3.07 at 8); a trilinear lookup written from the "
-              "grid's frame (as the 27-voxel gradient) is 13-14 % faster than Mitsuba's at both widths, about "
-              "4 % of a frame.", ""]
+              "and loads, as its cost model rates those CPUs' gather instructions slow: with masked gathers the "
+              "unshaded loop is 1128 instructions with 125 conditional branches at 8 lanes against 450 with 3 at "
+              "16 (shaded: 3576 and 499 against 1043 and 4; LLVM 19's `opt -O3` and `llc` on the march kernel's "
+              "IR, the blocks of the march loop). Compiled for `skylake` or `alderlake` the same IR keeps real "
+              "gathers (about 550 instructions, 4 branches); adding `+fast-gather` to the forced target, a "
+              "diagnostic only, made the 8-lane frames 11 % (unshaded) and 25 % (shaded) faster. Register spills "
+              "(36 per iteration at 8 lanes, 5 at 16) are a small effect; checking the brick only on entering a "
+              "new one, dropping the symbolic branch, fused multiply-adds and planning the next step ahead were "
+              "tried and gave 0-4 %. So the forced width-8 figures stand for an AMD Zen 2/3 or an older Intel "
+              "AVX2 CPU, not for an Intel AVX2 CPU from Skylake on. Tried for the lookup alone (best of 15, same "
+              "process): Dr.Jit's packet gathers of aligned voxel pairs, which compile without branches at 8 "
+              "lanes, are slower (2.34 against 1.54 ns at 16 lanes, 5.53 against 3.07 at 8); a trilinear lookup "
+              "written from the grid's frame (as the 27-voxel gradient) is 13-14 % faster than Mitsuba's at both "
+              "widths, about 4 % of a frame.", ""]
+    lines += [unmasked_reading(results), ""]
     lines += [packed_reading(results), ""]
     return "\n".join(lines + [""])
+
+
+def unmasked_reading(results: list[dict]) -> str:
+    """What gathering without the loop's mask (mitvol.gathers) changes, from the measured rows."""
+    def change(row):
+        g = (1.0 - row["frame_s"] / row["masked_frame_s"]) * 100
+        return (f"{row['masked_frame_s'] * 1e3:.0f} → {row['frame_s'] * 1e3:.0f} ms "
+                f"({abs(g):.0f} % {'faster' if g >= 0 else 'slower'})")
+
+    frames = "; ".join(f"{r['lanes']} lanes: " + ", ".join(f"{name} {change(row)}" for name, row in r["rows"].items())
+                       for r in results)
+    same = all(row["identical"] for r in results for row in r["rows"].values())
+    return ("**Gathers without the loop's mask.** Dr.Jit gives every gather in a symbolic loop the loop's active "
+            "mask. Where every index is clamped as an integer into its array (the packed texels, the 27-voxel "
+            "gradient, the brick distances, the clamped `Texture3f` lookup of `gridvolume`), the march pushes a "
+            "literal true mask around its gathers (`mitvol/gathers.py`): they read for inactive lanes too, in "
+            "bounds whatever those lanes hold, and LLVM loads them without branches. At 8 lanes the unshaded "
+            "loop drops from 1128 instructions with 125 conditional branches to 766 with 3 (shaded: 3576 and 499 "
+            "to 2090 and 4; 16-bit texels: 839 and 72 to 651 and 3 unshaded, 2669 and 318 to 1715 and 4 shaded); "
+            "at 16 lanes, where the gathers stay gathers, the count hardly moves (450 to 446 unshaded). Frames, "
+            "masked → unmasked, the best of 9 alternating in one process: "
+            f"{frames}. The images are {'bit for bit the same in every row' if same else 'NOT the same in some rows'}"
+            ". Much of what is left at 8 lanes is the scalarized loads themselves: about 28 instructions per "
+            "8-lane gather (addresses extracted lane by lane, 8 loads and inserts), a third of the unshaded loop.")
 
 
 def packed_reading(results: list[dict]) -> str:
