@@ -75,6 +75,16 @@ def _canonical_cube_vertices(variant: str) -> np.ndarray:
     return np.array(mi.traverse(cube)["vertex_positions"], np.float64).reshape(-1, 3)
 
 
+def host_values(x) -> np.ndarray:
+    """A small Dr.Jit value of one lane (a ``Matrix4f`` of a sensor's transform, a
+    colour) as float64 numpy, read entry by entry with ``dr.slice``: ``np.array`` of it
+    launches a kernel each time (measured: one per call), which a render's set-up
+    would pay at every frame."""
+    if dr.depth_v(x) == 1:
+        return np.array([dr.slice(x[i]) for i in range(len(x))], np.float64)
+    return np.array([host_values(x[i]) for i in range(len(x))], np.float64)
+
+
 def cube_to_world(shape) -> np.ndarray | None:
     """The 4×4 affine matrix that maps ``[-1, 1]³`` onto a Mitsuba ``cube`` shape.
 

@@ -14,6 +14,7 @@ from benchmarks.accuracy.tolerance import SMALL, TOLERANCES, errors
 from conftest import new_kernels
 from mitvol import classified_volume
 from mitvol import reference as R
+from mitvol.integrators import probes
 from mitvol.integrators import tolerance as tol
 from raytools import T, float32_rays, march, to_matrix
 
@@ -59,6 +60,17 @@ def test_the_step_is_not_needlessly_small_where_the_bound_is_tight(contract):
         r = contract["transmittance", t]
         assert r["by_hand"][2.0] >= 0.5 * t, (t, r)
         assert r["by_hand"][4.0] > r["by_hand"][2.0] > r["max_error"], (t, r)
+
+
+def test_the_probes_lengthen_the_step_where_the_bound_is_loose(contract):
+    # The a-priori bound's step is 4-25x below the largest that meets the tolerance on
+    # these scenes; the probes take a step at least twice the bound's (measured 4.7-9.5x
+    # at 32x32 pixels), and the errors stay within the tolerance (the test above)
+    for name in ("marschner_lobb", "ct_like", "dense"):
+        for t in (1e-2, 1e-3):
+            r = contract[name, t]
+            assert r["step"] >= 2.0 * r["bound_step"], (name, t, r)
+            assert r["estimate"] <= t, (name, t, r)
 
 
 def test_a_homogeneous_box_takes_one_exact_step_and_the_threshold_alone(contract):
@@ -303,6 +315,8 @@ def test_a_camera_inside_the_volume():
         choices.append(sc.integrator().choice)
         assert np.abs(L - ref.L).max() <= 1e-3
     assert choices[1].step < choices[0].step, choices
+    # The probes start outside: a camera inside takes the bound's step alone
+    assert choices[1].probed is None and choices[1].step == choices[1].bound_step
 
 
 def test_an_rgb_grid_medium_before_an_environment_map():
@@ -426,3 +440,85 @@ def test_the_crossings_slopes_are_within_their_bound(box):
     # differences stand for every face)
     assert max(worst) <= 1.0 + 1e-9, worst
     assert worst[0] > 0.3 and worst[1] > 0.05 and worst[2] > 0.02, worst    # the chords reach the bounds' scale
+
+
+# ------------------------------------------------------------------ the probes
+
+def test_probe_rays_start_outside_and_cross_the_box():
+    lo, hi = np.array([-0.3, -1.0, 0.2]), np.array([0.5, 0.1, 0.4])       # a flat, off-centre box
+    o, d = probes.probe_rays(lo, hi, directions=12, per_side=9)
+    assert o.shape == d.shape == (12 * 81, 3)
+    assert np.allclose(np.linalg.norm(d, axis=1), 1.0)
+    assert np.all(np.any((o < lo) | (o > hi), axis=1))                    # every origin outside
+    with np.errstate(divide="ignore", invalid="ignore"):                  # the slab test, float64
+        t0, t1 = (lo - o) / d, (hi - o) / d
+    near = np.nanmax(np.minimum(t0, t1), axis=1)
+    far = np.nanmin(np.maximum(t0, t1), axis=1)
+    hit = near < far
+    # The rays of a direction cover the box's outline seen along it: at least a third
+    # of each bundle hits it (a hexagon in its bounding rectangle), none in front of
+    # the origin
+    assert np.all(hit.reshape(12, -1).mean(axis=1) >= 1 / 3), hit.reshape(12, -1).mean(axis=1)
+    assert np.all(near[hit] > 0.0)
+
+
+def test_the_probe_directions_cover_the_sphere():
+    for n in (8, 32, 64):
+        w = probes.fibonacci_directions(n)
+        assert np.allclose(np.linalg.norm(w, axis=1), 1.0) and np.linalg.norm(w.mean(axis=0)) < 0.05
+    # Every direction is within the covering angle of one of them (a fresh sample)
+    x = np.random.default_rng(11).normal(size=(5000, 3))
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    nearest = np.arccos(np.clip((x @ probes.PROBE_DIRECTIONS.T).max(axis=1), -1, 1))
+    assert nearest.max() <= probes.COVERING
+    assert probes.in_view(probes.PROBE_DIRECTIONS[3], 0.0)[3]
+
+
+def test_lengthen_takes_the_largest_step_every_smaller_one_meets():
+    # diff = c_k·h² per direction k, allowed 1: MARGIN·c·h² <= 1 holds for the smaller
+    # candidates of c = 0.1 and 0.4 (fewer), and for none of c = 100
+    steps = probes.FACTOR ** np.arange(1, 12)
+    c = np.array([0.1, 100.0, 0.4])
+    diffs = np.zeros((len(steps), probes.DIRECTIONS))
+    diffs[:, :3] = c * steps[:, None] ** 2
+    table = probes.Table(steps, diffs)
+
+    def taken(*k):
+        mask = np.zeros(probes.DIRECTIONS, bool)
+        mask[list(k)] = True
+        return mask
+
+    def largest(cc):
+        ok = probes.MARGIN * cc * steps ** 2 <= 1.0
+        assert ok[0] and not ok[-1]                  # the test's candidates bracket it
+        return steps[ok].max()
+
+    step, measured = probes.lengthen(table, 1.0, 1.0, taken(0))
+    assert step == largest(0.1) and measured == pytest.approx(0.1 * step ** 2)
+    assert probes.lengthen(table, 1.0, 1.0, taken(0, 1)) == (1.0, None)   # the bound's step
+    assert probes.lengthen(table, 1.0, 1.0, taken(0, 2))[0] == largest(0.4) < largest(0.1)
+    assert probes.lengthen(table, 1.0, 1.0, taken(5))[0] == steps[-1]     # all 0: the largest
+    diffs[2, 0] = np.nan                                                   # a NaN fails its step
+    assert probes.lengthen(table, 1.0, 1e9, taken(0))[0] == steps[1]
+
+
+def test_a_camera_move_picks_from_the_probes_and_renders_none(kernel_history):
+    sc = _scene({"tolerance": 1e-2})
+    mi.render(sc, spp=1)
+    integrator = sc.integrator()
+    first = integrator.choice
+    assert first.step > first.bound_step and first.probe_s > 0.0
+    params = mi.traverse(sc)
+    key = next(k for k in params.keys() if k.endswith("to_world") and "sensor" in k.lower()
+               or k == "PerspectiveCamera.to_world")
+    params[key] = mi.ScalarTransform4f().look_at([2.5, 1.0, 1.5], [0, 0, 0], [0, 0, 1])
+    params.update()
+    with kernel_history() as kernels:
+        image = np.array(mi.render(sc, spp=1))
+    second = integrator.choice
+    assert np.all(np.isfinite(image)) and second.bound_step == first.bound_step
+    assert second.step >= second.bound_step
+    # The probes ran once: only the frame's own kernel runs (the probes' has the rays'
+    # count of lanes)
+    n_probes = probes.DIRECTIONS * probes.RAYS_PER_SIDE ** 2
+    assert not any(k["size"] == n_probes for k in kernels if k["type"] == dr.KernelType.JIT)

@@ -40,7 +40,7 @@ def errors(scene, width: int, tolerance: float, ref, factors=(1.0, 2.0)) -> dict
     s = _scene(scene, width, {"type": "raymarch", "tolerance": float(tolerance)})
     image = np.array(mi.render(s))
     choice = s.integrator().choice
-    out = {"tolerance": tolerance, "step": choice.step, "threshold": choice.threshold, "bound": choice.bound,
+    out = {"tolerance": tolerance, "step": choice.step, "bound_step": choice.bound_step, "estimate": choice.estimate, "probe_s": choice.probe_s, "threshold": choice.threshold, "bound": choice.bound,
            "max_error": ref.error(image)["max_error"], "finite": bool(np.all(np.isfinite(image)))}
     if np.isfinite(choice.step):
         hand = _scene(scene, width, {"type": "raymarch", "jitter": False, "step_size": choice.step,

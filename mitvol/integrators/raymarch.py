@@ -2,6 +2,7 @@ from __future__ import annotations  # Delayed parsing of type annotations
 
 import contextlib
 import math
+import time
 
 import drjit as dr
 import mitsuba as mi
@@ -17,6 +18,7 @@ from ..shading.lights import SceneLights
 from ..skipping import leap
 from .aovs import AOV_CHANNELS, aov_names, aov_values, parse_aovs
 from .segment_integration import check_segment_medium, march_segments
+from . import probes
 from .tolerance import FLOAT32_FLOOR, background_bound, choose, rays_start_outside
 from .modes import ModeSettings, march_iso, march_projection, window_value
 from .pose import Pose
@@ -68,7 +70,9 @@ class RayMarchIntegrator(RBIntegrator):
        - The largest error wanted in a pixel (absolute, linear RGB, at the pixel's
          centre, jitter off): ``step_size`` and ``opacity_threshold`` are then chosen,
          at each render, from the data and the transfer function so that the sum of
-         their error bounds meets it (see :mod:`mitvol.integrators.tolerance`). Not
+         their error bounds meets it (see :mod:`mitvol.integrators.tolerance`), the
+         step lengthened where probe rays along the cameras' directions show the
+         bound loose (:mod:`mitvol.integrators.probes`; cameras outside the volumes). Not
          with ``step_size`` or ``opacity_threshold`` (refused: set them by hand
          instead), nor with jitter; at least 1e-5. Composite mode, ``midpoint``,
          unshaded media whose grids fill their cubes, before an environment.
@@ -215,8 +219,7 @@ class RayMarchIntegrator(RBIntegrator):
                 raise ValueError(f"raymarch: jitter = true with tolerance = {tolerance}: expected jitter = false "
                                  "(the tolerance bounds the error at pixel centres, jitter off)")
             self.auto_step = False
-        self.choice = None                     # what tolerance chose at the last render (tolerance.Choice)
-        self._bounds = {}                      # the data side of the tolerance's bound, per volume
+        self._tol = _ToleranceState()
 
         self.jitter = mi.Bool(bool(props.get("jitter", tolerance is None)))
         self.aovs = parse_aovs(props.get("aovs", ""))
@@ -359,6 +362,8 @@ class RayMarchIntegrator(RBIntegrator):
         self._lights = SceneLights(scene)    # Python-side: traced only by a medium that shades
         if self.mode != "composite":
             self.modes.prepare(volumes, self.skip_empty)
+        if self.tolerance is not None:
+            self._lengthen_by_probes(scene)
 
     def _apply_tolerance(self, scene, volumes):
         """Choose the step and the threshold for ``tolerance`` (:func:`.tolerance.choose`),
@@ -375,16 +380,75 @@ class RayMarchIntegrator(RBIntegrator):
         # Where rays may start or be cut inside a volume, the bound's end terms hold anywhere in it
         anywhere = (not rays_start_outside(scene, volumes) or self.cuts.cuts_into(volumes)
                     or self.cuts.own is not None or self.pose is not None)
-        self.choice = choose(volumes, tolerance, background_bound(scene, self.hide_emitters), self._bounds, anywhere)
-        for target, value in ((self.step_size, self.choice.step), (self.opacity_threshold, self.choice.threshold)):
-            if float(dr.slice(target)) != float(np.float32(value)):
-                mi.set_property(target, mi.Float(value))
-        dr.make_opaque(self.step_size, self.opacity_threshold)
+        self._tol.choice = choose(volumes, tolerance, background_bound(scene, self.hide_emitters), self._tol.bounds,
+                                  anywhere)
+        # The step is written once the probes have lengthened it (_lengthen_by_probes)
+        if float(dr.slice(self.opacity_threshold)) != float(np.float32(self.choice.threshold)):
+            mi.set_property(self.opacity_threshold, mi.Float(self.choice.threshold))
+            dr.make_opaque(self.opacity_threshold)
         try:
             self._check_step_count(self.choice.step)
         except ValueError as e:
             raise ValueError(f"raymarch: tolerance = {tolerance:g} is invalid for this scene: its step "
                              f"({self.choice.step:.3g}) is too small ({e})") from None
+
+    @property
+    def choice(self):
+        """What ``tolerance`` chose at the last render (:class:`.tolerance.Choice`), or None."""
+        return self._tol.choice
+
+    def _lengthen_by_probes(self, scene):
+        """Lengthen the bound's step where the probe rays show it loose
+        (:mod:`.probes`): their table is measured once per what the choice depends on,
+        and each render takes from it the directions its cameras look along. Not
+        where rays may start inside a volume (the probes start outside)."""
+        c = self.choice
+        if math.isfinite(c.step) and not c.entry_anywhere:
+            self._probe(scene, c)
+        if float(dr.slice(self.step_size)) != float(np.float32(c.step)):
+            mi.set_property(self.step_size, mi.Float(c.step))
+            dr.make_opaque(self.step_size)
+
+    def _probe(self, scene, c):
+        allowed = float(dr.slice(self.tolerance)) - c.reference_bound
+        if c.key not in self._tol.probed:
+            start = time.perf_counter()
+            whole, self._whole_rays = self._whole_rays, False
+            try:
+                table = probes.measure(self._probe_radiance(scene), c.bound_step, c.max_step, c.reference_step,
+                                       allowed)
+            finally:
+                self._whole_rays = whole
+            self._tol.probed[c.key] = table, time.perf_counter() - start
+        table, c.probe_s = self._tol.probed[c.key]
+        taken = np.zeros(probes.DIRECTIONS, bool)
+        for sensor in scene.sensors():
+            taken |= probes.in_view(*probes.view_cone(sensor))
+        c.step, c.probed = probes.lengthen(table, c.bound_step, allowed, taken)
+
+    def _probe_radiance(self, scene):
+        """``Δ ↦`` the probe rays' radiance at step ``Δ`` (numpy). The rays and the
+        sampler are made once per scene box and kept: Dr.Jit orders a kernel's inputs
+        by variable index, so inputs made anew at each call come in new orders, each a
+        new kernel."""
+        bbox = scene.bbox()
+        box = np.r_[np.array(bbox.min, np.float64).ravel(), np.array(bbox.max, np.float64).ravel()]
+        if self._tol.probe_rays is None or not np.array_equal(self._tol.probe_rays[0], box):
+            o, d = probes.probe_rays(box[:3], box[3:])
+            ray = mi.Ray3f(mi.Point3f(*(mi.Float(x) for x in o.T)), mi.Vector3f(*(mi.Float(x) for x in d.T)))
+            sampler = mi.load_dict({"type": "independent"})
+            sampler.seed(0, len(o))
+            dr.eval(ray, sampler)
+            self._tol.probe_rays = box, ray, sampler
+        _, ray, sampler = self._tol.probe_rays
+
+        def radiance(step):
+            mi.set_property(self.step_size, mi.Float(step))
+            dr.make_opaque(self.step_size)
+            with dr.suspend_grad():
+                L = self.sample(dr.ADMode.Primal, scene, sampler.clone(), ray, None, None, mi.Bool(True))[0]
+            return np.array(L, np.float64).T          # (rays, channels)
+        return radiance
 
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         self.prepare_scene(scene)
@@ -714,6 +778,20 @@ class RayMarchIntegrator(RBIntegrator):
         return (f"RayMarchIntegrator[step_size={self.step_size}, "
                 f"opacity_threshold={self.opacity_threshold}, jitter={self.jitter}, "
                 f"aovs={self.aovs}, nested={self.nested}]")
+
+
+class _ToleranceState:
+    """What ``tolerance`` keeps between renders: the choice, the data side of the bound
+    per volume, the probes' tables and rays. A plain object, not attributes of the
+    integrator: Dr.Jit traverses those while it traces ``sample()`` (dataclasses, dicts
+    and tuples included), and with these caches among them tracing took 1.5 ms longer
+    per frame (measured: 2.8 against 1.3 ms on a 64³ grid)."""
+
+    def __init__(self):
+        self.choice = None
+        self.bounds = {}
+        self.probed = {}
+        self.probe_rays = None
 
 
 def _lit(volumes) -> bool:

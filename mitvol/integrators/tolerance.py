@@ -36,11 +36,16 @@ slopes ``|s'|`` sum to at most ``G + V/2`` (:func:`slope_variations`) and the cr
 number at most :data:`CROSSINGS_PER_BRICK`; ``σ`` of a kink or jump is the extinction at
 its control point.
 :func:`largest_step` solves for the step; the threshold takes :data:`TERMINATION_SHARE`
-of the tolerance.
+of the tolerance. That step holds for every ray and is loose (10-25× below the largest
+that meets the tolerance on the benchmark's scenes): where every camera is outside the
+volumes, the integrator lengthens it with probe rays (:mod:`.probes`), from the
+``reference_step`` this module chooses for :data:`~.probes.REFERENCE_SHARE` of the
+budget.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from dataclasses import dataclass
@@ -49,7 +54,9 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..geometry import host_values
 from ..skipping import BRICK_SIZE, dilated_brick_reduce
+from .probes import MARGIN, REFERENCE_SHARE
 
 #: Float32 error per step on long rays through a constant medium, where the midpoint
 #: rule is exact (benchmarks/accuracy/float_floor.py: at most 1.75e-8 per step over
@@ -73,7 +80,13 @@ MAX_STEP_VOXELS = 2.0
 class Choice:
     """What ``tolerance`` chose: ``step`` (world units), ``threshold`` (the opacity
     threshold), and the bound's parts: ``a``, ``b`` (step terms), ``C``, the
-    chord ``D``, and the bound at the chosen step."""
+    chord ``D``, and the bound at the chosen step. The probe rays
+    (:mod:`.probes`) lengthen ``step`` from the bound's own, ``bound_step``: they
+    compare with the ``reference_step`` (bound ``reference_bound``), up to
+    ``max_step``; ``probed`` is their largest difference at ``step`` (None: not
+    lengthened; nor where rays may start inside a volume, ``entry_anywhere``) and
+    ``probe_s`` the seconds they took when first run (0: cached or none), ``key``
+    what the choice depends on (for caching the probes)."""
     step: float
     threshold: float
     a: float
@@ -81,6 +94,22 @@ class Choice:
     C: float
     D: float
     bound: float
+    bound_step: float = math.inf
+    reference_step: float | None = None
+    reference_bound: float | None = None
+    max_step: float = math.inf
+    probed: float | None = None
+    probe_s: float = 0.0
+    entry_anywhere: bool = True
+    key: tuple = ()
+
+    @property
+    def estimate(self) -> float:
+        """The error the choice meets: the bound's at ``bound_step`` where the probes
+        did not lengthen the step, else the probes' (see :mod:`.probes`)."""
+        if self.probed is None:
+            return self.bound
+        return MARGIN * self.probed + self.reference_bound
 
 
 # ------------------------------------------------------------------ the data
@@ -441,7 +470,8 @@ def choose(volumes, tolerance: float, L_bg: float, cache: dict, entry_anywhere: 
     ``tolerance`` in front of a background of at most ``L_bg``; ``entry_anywhere``: rays
     may start or be cut inside a volume (see :meth:`VolumeBound.coefficients`). ``cache``
     keeps each medium's :class:`VolumeBound` across renders (until its data, range or
-    box change) and the coefficients of each transfer function seen with it."""
+    box change), the coefficients of each transfer function seen with it, and the last
+    choice (returned again, as a copy, while nothing it depends on changes)."""
     fields = []
     for v in volumes:
         field = _medium_field(v.medium)
@@ -458,6 +488,7 @@ def choose(volumes, tolerance: float, L_bg: float, cache: dict, entry_anywhere: 
         return Choice(math.inf, threshold, 0.0, 0.0, C, 0.0, ε_end)
     a = b = D = 0.0
     max_step = math.inf
+    keys = [tolerance, L_bg, entry_anywhere]
     for v, voxels, table, key in fields:
         key = (key, np.asarray(v.to_world, np.float64).tobytes())
         if id(v.medium) not in cache or cache[id(v.medium)][0] != key:    # new data: a new bound
@@ -467,8 +498,12 @@ def choose(volumes, tolerance: float, L_bg: float, cache: dict, entry_anywhere: 
         if terms not in per_tf:                            # the transfer function's side, per edit
             per_tf[terms] = bound.coefficients(table, C, entry_anywhere)
         av, bv, Dv = per_tf[terms]
+        keys.append((key, terms))
         a, b, D = a + av, b + bv, D + Dv * C        # F was measured at C = 1: round-off scales with C
         max_step = min(max_step, MAX_STEP_VOXELS * 2.0 * v.default_step)
+    keys = (tuple(keys), max_step)
+    if "choice" in cache and cache["choice"][0] == keys:  # nothing changed: no bisection again
+        return dataclasses.replace(cache["choice"][1])
     budget = tolerance - ε_end
     step = largest_step(a, b, D, budget, max_step)
     if step is None:
@@ -476,7 +511,14 @@ def choose(volumes, tolerance: float, L_bg: float, cache: dict, entry_anywhere: 
         raise ValueError(f"raymarch: tolerance = {tolerance:g} is invalid for this scene: below its float32 "
                          f"floor (the bound reaches {least:.3g} at best): expected tolerance >= {least:.3g}")
     bound = _bound(a, b, D, step) + ε_end
-    return Choice(step, threshold, a, b, C, D, bound)
+    # The probes' reference: the bound's step for a share of the budget, or where the
+    # bound is least if that share is below the float32 floor
+    reference = largest_step(a, b, D, REFERENCE_SHARE * budget, max_step) or _least(a, b, D, max_step)
+    choice = Choice(step, threshold, a, b, C, D, bound, bound_step=step, reference_step=reference,
+                    reference_bound=_bound(a, b, D, reference) + ε_end,
+                    max_step=max_step, entry_anywhere=entry_anywhere, key=keys)
+    cache["choice"] = keys, choice
+    return dataclasses.replace(choice)
 
 
 def rays_start_outside(scene, volumes) -> bool:
@@ -486,7 +528,7 @@ def rays_start_outside(scene, volumes) -> bool:
     for sensor in scene.sensors():
         if sensor.class_name() != "PerspectiveCamera":
             return False
-        eye = np.array(sensor.world_transform().translation(), np.float64).ravel()
+        eye = host_values(sensor.world_transform().matrix)[:3, 3]
         reach = 10.0 * float(sensor.near_clip())
         for v in volumes:
             if v.to_world is None:
@@ -508,6 +550,8 @@ def background_bound(scene, hidden: bool) -> float:
         return 0.0
     name = env.class_name()
     params = mi.traverse(env)
+    if "Constant" in name and "radiance.value" in params.keys():
+        return float(np.max(host_values(params["radiance.value"])))
     if "Constant" in name:
         si = dr.zeros(mi.SurfaceInteraction3f)
         si.wi = mi.Vector3f(0.0, 0.0, 1.0)

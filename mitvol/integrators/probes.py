@@ -1,0 +1,176 @@
+r"""Probe rays: the step that ``tolerance`` takes where its a-priori bound is loose.
+
+The bound of :mod:`.tolerance` holds for every ray, and so it is loose: it takes the
+largest slope, kink and crossing count of every brick along the worst line through
+the grid. On the benchmark's scenes its step is 10–25× smaller than the largest step
+that meets the tolerance (docs/benchmarks/15-tolerance.md, before probes). So the
+bound's step ``Δ_b`` is only where the choice starts. It then renders a fixed set of
+*probe rays* through the scene's volumes,
+
+* once at a *reference step* ``Δ_r``, the bound's step for :data:`REFERENCE_SHARE` of
+  the step budget (its error is at most ``E_r``, the bound at ``Δ_r`` with termination's
+  share, on every ray), and
+* at ``Δ_b·2^{k/4}``, k = 1, 2, …, up to :data:`MAX_PROBED` times ``Δ_b`` and the
+  largest step :func:`~.tolerance.choose` allows,
+
+and takes the largest of those steps at which every smaller one passed
+
+.. math::
+
+    \text{MARGIN}\cdot\max_\text{probes} |L_Δ - L_{Δ_r}| + E_r \le ε .
+
+On the probe rays this is a bound (the triangle inequality, with ``E_r`` bounded);
+on rays it did not follow, :data:`MARGIN` stands for what the probes miss. The probes
+are view-independent, as the a-priori bound is: :data:`DIRECTIONS` directions spread
+over the sphere (a Fibonacci lattice), each with ``RAYS_PER_SIDE²`` parallel rays
+through the scene's bounding box at stratified, seeded offsets, starting outside
+every volume. So a camera move chooses nothing again; an edit of the tolerance, the
+transfer function or the data does (cached per what the bound depends on).
+
+Where rays may start inside a volume (a camera inside, a cut, a pose) the probes would
+not follow them: there the bound's step is taken alone.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..geometry import host_values
+
+#: Probe directions, spread over the sphere.
+DIRECTIONS = 64
+#: Parallel probe rays per side of each direction's bundle (``RAYS_PER_SIDE²`` each).
+RAYS_PER_SIDE = 24
+#: The share of the step budget the reference step's bound takes.
+REFERENCE_SHARE = 0.25
+#: The measured difference counts this many times (for rays the probes miss).
+MARGIN = 1.25
+#: Candidate steps: the bound's step times powers of this factor.
+FACTOR = 2.0 ** 0.25
+#: The largest candidate, in bound's steps.
+MAX_PROBED = 256.0
+
+
+def fibonacci_directions(n: int) -> np.ndarray:
+    """``n`` unit vectors spread evenly over the sphere (a Fibonacci lattice), ``(n, 3)``."""
+    k = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * k / n
+    φ = math.pi * (3.0 - math.sqrt(5.0)) * k
+    r = np.sqrt(1.0 - z * z)
+    return np.stack([r * np.cos(φ), r * np.sin(φ), z], -1)
+
+
+def probe_rays(lo, hi, directions: int = DIRECTIONS, per_side: int = RAYS_PER_SIDE, seed: int = 0):
+    """Probe rays through the box ``[lo, hi]``: per direction, ``per_side²`` parallel
+    rays over the box's outline seen along it, one per cell of a grid, at a seeded
+    random place in its cell (no alignment with the voxels). Origins lie outside the
+    box's bounding sphere. Returns ``(o, d)``, ``(N, 3)`` float64 each."""
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    centre, radius = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
+    corners = np.array([[(lo, hi)[(i >> a) & 1][a] for a in range(3)] for i in range(8)]) - centre
+    rng = np.random.default_rng(seed)
+    o, d = [], []
+    for w in fibonacci_directions(directions):
+        u = np.cross(w, [1.0, 0.0, 0.0] if abs(w[0]) < 0.9 else [0.0, 1.0, 0.0])
+        u /= np.linalg.norm(u)
+        v = np.cross(w, u)
+        pu, pv = corners @ u, corners @ v
+        cells = (np.stack(np.meshgrid(np.arange(per_side), np.arange(per_side), indexing="ij"), -1).reshape(-1, 2)
+                 + rng.uniform(size=(per_side * per_side, 2))) / per_side
+        a = pu.min() + cells[:, 0] * (pu.max() - pu.min())
+        b = pv.min() + cells[:, 1] * (pv.max() - pv.min())
+        o.append(centre + a[:, None] * u + b[:, None] * v - 2.0 * max(radius, 1e-6) * w)
+        d.append(np.broadcast_to(w, (len(a), 3)))
+    return np.concatenate(o), np.concatenate(d)
+
+
+def covering_angle(directions: np.ndarray, samples: int = 20000, seed: int = 1) -> float:
+    """The largest angle from a unit vector to its nearest of ``directions`` (radians),
+    over a seeded sample of the sphere, 5 % added for what the sample misses."""
+    x = np.random.default_rng(seed).normal(size=(samples, 3))
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    return 1.05 * float(np.arccos(np.clip((x @ directions.T).max(axis=1), -1.0, 1.0)).max())
+
+
+@dataclass
+class Table:
+    """The probes' differences: ``steps`` (the candidates, increasing) and
+    ``diffs[i, k]`` the largest ``|L_Δ - L_ref|`` over direction ``k``'s rays at
+    ``steps[i]``."""
+    steps: np.ndarray
+    diffs: np.ndarray
+
+
+def measure(radiance, step: float, max_step: float, reference_step: float, allowed: float) -> Table:
+    """The probes' table from the reference render and the candidates ``step·FACTOR^k``,
+    k = 1, 2, … (at most ``max_step`` and ``MAX_PROBED·step``), until no direction
+    passes (``MARGIN·diff ≤ allowed``). ``radiance(Δ)``: the probes' radiance at step
+    ``Δ``, ``(N, channels)`` numpy, the rays of one direction after another."""
+    ref = radiance(reference_step)
+    steps, diffs = [], []
+    k = 1
+    while step * FACTOR ** k <= min(max_step, MAX_PROBED * step) * (1.0 + 1e-9):
+        h = step * FACTOR ** k
+        per_ray = np.abs(radiance(h) - ref).max(axis=-1)
+        per_direction = np.nan_to_num(per_ray, nan=np.inf).reshape(DIRECTIONS, -1).max(axis=1)
+        steps.append(h)
+        diffs.append(per_direction)
+        if not np.any(MARGIN * per_direction <= allowed):
+            break
+        k += 1
+    return Table(np.array(steps), np.array(diffs).reshape(len(steps), DIRECTIONS))
+
+
+def in_view(axis, half_angle: float) -> np.ndarray:
+    """Which probe directions stand for a camera's rays, those within ``half_angle`` of
+    its view ``axis``: the directions within that plus :data:`COVERING` (every ray's
+    direction then has a probe direction within ``COVERING`` taken)."""
+    axis = np.asarray(axis, np.float64) / np.linalg.norm(axis)
+    return np.arccos(np.clip(PROBE_DIRECTIONS @ axis, -1.0, 1.0)) <= half_angle + COVERING
+
+
+def lengthen(table: Table, step: float, allowed: float, taken: np.ndarray):
+    """The largest of ``table``'s steps at which it and every smaller one has
+    ``MARGIN·diff ≤ allowed`` over the ``taken`` directions, or ``step`` (the bound's)
+    if the first fails. Returns ``(step, measured)``, ``measured`` the largest taken
+    difference at it (None: not lengthened)."""
+    best, measured = step, None
+    for h, d in zip(table.steps, table.diffs):
+        worst = float(np.max(d[taken])) if np.any(taken) else math.inf
+        if not MARGIN * worst <= allowed:
+            break
+        best, measured = float(h), worst
+    return best, measured
+
+
+_CONES = {}
+
+
+def view_cone(sensor) -> tuple[np.ndarray, float]:
+    """A sensor's view axis and the largest angle from it to its rays (through the
+    film's centre and corners, at the aperture's centre), kept per sensor while its
+    transform, film size and field of view stay."""
+    import mitsuba as mi
+    params = mi.traverse(sensor)
+    key = (id(sensor), host_values(sensor.world_transform().matrix).tobytes(),
+           tuple(sensor.film().size()), float(params["x_fov"][0]) if "x_fov" in params else None)
+    if key in _CONES:
+        return _CONES[key]
+    corners = [(0.5, 0.5), (0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)]
+    d = []
+    for x, y in corners:
+        ray, _ = sensor.sample_ray(0.0, 0.5, mi.Point2f(x, y), mi.Point2f(0.5, 0.5))
+        d.append(np.array(ray.d, np.float64).ravel())
+    d = np.array(d) / np.linalg.norm(d, axis=1, keepdims=True)
+    if len(_CONES) > 64:
+        _CONES.clear()
+    _CONES[key] = d[0], float(np.arccos(np.clip(d[1:] @ d[0], -1.0, 1.0)).max())
+    return _CONES[key]
+
+
+#: The probe directions and their covering angle.
+PROBE_DIRECTIONS = fibonacci_directions(DIRECTIONS)
+COVERING = covering_angle(PROBE_DIRECTIONS)
