@@ -148,3 +148,38 @@ def test_masks_stay_outside_symbolic_code_and_on_differentiated_data():
     _, acc = dr.while_loop((mi.UInt32(0), mi.Float(0.0)), lambda i, acc: i < 4, body)
     assert seen == [True, False]
     assert float(acc[0]) == 0.0 + 3.0 + 6.0 + 9.0
+
+
+_EIGHT_LANES = r"""
+import json, sys
+from mitvol.llvm import select_libllvm
+select_libllvm()
+import drjit as dr, mitsuba as mi
+mi.set_variant("llvm_ad_rgb")
+from benchmarks.common.width import force_vector_width
+force_vector_width(8)
+sys.path.insert(0, "tests")
+import test_gathers as t
+ir = t._march_ir(t._scene(t._data(), sys.argv[1], True, t.OUTSIDE))
+print(json.dumps({"masks": t._gather_masks(ir), "width8": "<8 x float>" in ir and "<16 x float>" not in ir}))
+"""
+
+
+@pytest.mark.parametrize("texels", ["float", "uint16"])
+def test_the_8_lane_march_gathers_without_masks(texels):
+    """At 8 lanes (the AVX2 target ``haswell``, forced in a process of its own) the
+    march's gathers carry the constant true mask too: the kernel LLVM scalarizes into
+    loads without per-lane branches."""
+    import json
+    import os
+    import pathlib
+    import subprocess
+    import sys
+    root = pathlib.Path(__file__).resolve().parent.parent
+    env = dict(os.environ, PYTHONPATH=str(root))
+    out = subprocess.run([sys.executable, "-c", _EIGHT_LANES, texels], cwd=root, env=env, capture_output=True,
+                         text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["width8"]
+    assert len(got["masks"]) == (36 if texels == "float" else 23) and all(got["masks"])
