@@ -4,6 +4,8 @@ largest pixel error, against the float64 reference (pixel centres, jitter off).
 The benchmark (benchmarks/accuracy/tolerance.py) runs the same contract on the
 full-size scenes with times; here small versions of its scenes and hard cases."""
 
+import math
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
@@ -502,6 +504,35 @@ def test_lengthen_takes_the_largest_step_every_smaller_one_meets():
     assert probes.lengthen(table, 1.0, 1e9, taken(0))[0] == steps[1]
 
 
+def test_refine_bisects_to_the_largest_step_that_meets_it():
+    # Probe radiance off its reference by c·h² on direction 0's rays: the largest step
+    # with MARGIN·c·h² <= allowed is sqrt(allowed / (MARGIN·c)); the candidates find it
+    # within FACTOR, the two bisections within FACTOR^(1/4), never above it
+    rays = probes.RAYS_PER_SIDE ** 2
+    c, allowed = 0.3, 1.0
+    reference = np.zeros((probes.DIRECTIONS * rays, 3))
+
+    def radiance(h):
+        L = reference.copy()
+        L[:rays] = c * h * h
+        return L
+
+    table = probes.measure(radiance, 1.0, 100.0, 1e-6, allowed)     # the reference step's error: 3e-13
+    taken = np.zeros(probes.DIRECTIONS, bool)
+    taken[:2] = True
+    exact = math.sqrt(allowed / (probes.MARGIN * c))
+    coarse, _ = probes.lengthen(table, 1.0, allowed, taken)
+    fine, measured = probes.refine(radiance, table, 1.0, allowed, taken)
+    assert exact / probes.FACTOR < coarse <= fine <= exact
+    assert fine > exact / probes.FACTOR ** 0.25 and measured == pytest.approx(c * fine * fine)
+    # The table goes on while a direction passes (here those without error): up to the
+    # largest step allowed
+    assert 100.0 / probes.FACTOR < table.steps[-1] <= 100.0
+    # ... and stops at the first candidate where none does
+    everywhere = probes.measure(lambda h: reference + c * h * h, 1.0, 100.0, 1e-6, allowed)
+    assert everywhere.steps[-1] > exact >= everywhere.steps[-2]
+
+
 def test_a_camera_move_picks_from_the_probes_and_renders_none(kernel_history):
     sc = _scene({"tolerance": 1e-2})
     mi.render(sc, spp=1)
@@ -511,14 +542,21 @@ def test_a_camera_move_picks_from_the_probes_and_renders_none(kernel_history):
     params = mi.traverse(sc)
     key = next(k for k in params.keys() if k.endswith("to_world") and "sensor" in k.lower()
                or k == "PerspectiveCamera.to_world")
-    params[key] = mi.ScalarTransform4f().look_at([2.5, 1.0, 1.5], [0, 0, 0], [0, 0, 1])
-    params.update()
-    with kernel_history() as kernels:
-        image = np.array(mi.render(sc, spp=1))
-    second = integrator.choice
-    assert np.all(np.isfinite(image)) and second.bound_step == first.bound_step
-    assert second.step >= second.bound_step
-    # The probes ran once: only the frame's own kernel runs (the probes' has the rays'
-    # count of lanes)
     n_probes = probes.DIRECTIONS * probes.RAYS_PER_SIDE ** 2
-    assert not any(k["size"] == n_probes for k in kernels if k["type"] == dr.KernelType.JIT)
+
+    def move(eye):
+        before = probes.in_view(*probes.view_cone(sc.sensors()[0]))
+        params[key] = mi.ScalarTransform4f().look_at(eye, [0, 0, 0], [0, 0, 1])
+        params.update()
+        with kernel_history() as kernels:
+            image = np.array(mi.render(sc, spp=1))
+        assert np.all(np.isfinite(image))
+        assert integrator.choice.bound_step == first.bound_step <= integrator.choice.step
+        same = np.array_equal(before, probes.in_view(*probes.view_cone(sc.sensors()[0])))
+        return same, sum(k["size"] == n_probes for k in kernels if k["type"] == dr.KernelType.JIT)
+
+    # A small move keeps the directions the camera stands for: no probe renders
+    assert move([0.05, -3, 0.5]) == (True, 0)
+    # Another view takes other directions: the table is kept, at most the bisections render
+    same, renders = move([2.5, 1.0, 1.5])
+    assert not same and renders <= probes.REFINE

@@ -115,29 +115,35 @@ def fragment(rows, machine: str, width: int) -> str:
         "*Achieved*: the largest error over the covered pixels and channels. *Best by hand*: the fastest "
         f"step among the chosen one × 2^(k/4), k = {SWEEP[0]}…{SWEEP[-1]}, that meets the tolerance, at the same "
         "opacity threshold (≥: the sweep's largest step met it, the best may be larger still). The two are rendered in turn (at least 15 pairs, 4 s); times are the best of their "
-        "renders, the ratio theirs, the tolerance's time over the best hand step's (the contract: at most 2).",
+        "renders, the ratio theirs, the tolerance's time over the best hand step's (the contract: at most 2). "
+        "*Bound's step*: the a-priori bound's (`choice.bound_step`), which the probe rays lengthen to the chosen "
+        "step (`mitvol/integrators/probes.py`; docs/raymarch.md); *probes*: their time, once per tolerance and "
+        "transfer function, kernels compiled (the first tolerance of a scene) included; *estimate*: the error "
+        "the probes stand for.",
         "",
-        "| scene | tolerance | achieved | bound | chosen step | threshold | best step by hand | its error | "
-        "time | best hand time | ratio |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| scene | tolerance | achieved | estimate | bound's step | chosen step | threshold | best step by hand | "
+        "its error | time | best hand time | ratio | probes |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         if "refused" in r:
             least = r["refused"].rsplit(">= ", 1)[-1]
             lines.append(f"| `{r['scene']}` | {r['tolerance']:g} | refused: the bound's float32 floor is {least} "
-                         "| | | | | | | | |")
+                         "| | | | | | | | | | |")
             continue
         step = "∞ (one step per segment)" if not np.isfinite(r["step"]) else f"{r['step']:.3g}"
         best = "—" if r.get("best_step") is None or not np.isfinite(r["best_step"]) else f"{r['best_step']:.3g}"
         if r.get("best_at_end"):
             best = "≥ " + best
-        lines.append(f"| `{r['scene']}` | {r['tolerance']:g} | {r['max_error']:.2g} | {r['bound']:.2g} | {step} | "
+        bound_step = "∞" if not np.isfinite(r["bound_step"]) else f"{r['bound_step']:.3g}"
+        lines.append(f"| `{r['scene']}` | {r['tolerance']:g} | {r['max_error']:.2g} | {r['estimate']:.2g} | "
+                     f"{bound_step} | {step} | "
                      f"{r['threshold']:.5g} | {best} | "
                      + ("—" if r.get("best_error") is None else f"{r['best_error']:.2g}")
                      + f" | {r['time_s'] * 1e3:.3g} ms | "
                      + ("—" if r.get("best_time_s") is None else f"{r['best_time_s'] * 1e3:.3g} ms")
                      + " | " + ("—" if r.get("ratio") is None else ("≥ " if r.get("best_at_end") else "") + f"{r['ratio']:.2f}")
-                     + " |")
+                     + f" | {r['probe_s']:.2g} s |")
     taken = [r for r in rows if "refused" not in r]
     met = sum(r["max_error"] <= r["tolerance"] for r in taken)
     within = sum(r.get("ratio") is not None and r["ratio"] <= 2.0 for r in taken)

@@ -52,6 +52,8 @@ MARGIN = 1.25
 FACTOR = 2.0 ** 0.25
 #: The largest candidate, in bound's steps.
 MAX_PROBED = 256.0
+#: Bisections between the last candidate that passed and the first that failed.
+REFINE = 2
 
 
 def fibonacci_directions(n: int) -> np.ndarray:
@@ -99,9 +101,15 @@ def covering_angle(directions: np.ndarray, samples: int = 20000, seed: int = 1) 
 class Table:
     """The probes' differences: ``steps`` (the candidates, increasing) and
     ``diffs[i, k]`` the largest ``|L_Δ - L_ref|`` over direction ``k``'s rays at
-    ``steps[i]``."""
+    ``steps[i]``; ``reference``, the reference render (kept for :func:`refine`)."""
     steps: np.ndarray
     diffs: np.ndarray
+    reference: np.ndarray | None = None
+
+
+def _per_direction(L, reference) -> np.ndarray:
+    per_ray = np.abs(L - reference).max(axis=-1)
+    return np.nan_to_num(per_ray, nan=np.inf).reshape(DIRECTIONS, -1).max(axis=1)
 
 
 def measure(radiance, step: float, max_step: float, reference_step: float, allowed: float) -> Table:
@@ -114,14 +122,13 @@ def measure(radiance, step: float, max_step: float, reference_step: float, allow
     k = 1
     while step * FACTOR ** k <= min(max_step, MAX_PROBED * step) * (1.0 + 1e-9):
         h = step * FACTOR ** k
-        per_ray = np.abs(radiance(h) - ref).max(axis=-1)
-        per_direction = np.nan_to_num(per_ray, nan=np.inf).reshape(DIRECTIONS, -1).max(axis=1)
+        per_direction = _per_direction(radiance(h), ref)
         steps.append(h)
         diffs.append(per_direction)
         if not np.any(MARGIN * per_direction <= allowed):
             break
         k += 1
-    return Table(np.array(steps), np.array(diffs).reshape(len(steps), DIRECTIONS))
+    return Table(np.array(steps), np.array(diffs).reshape(len(steps), DIRECTIONS), ref)
 
 
 def in_view(axis, half_angle: float) -> np.ndarray:
@@ -144,6 +151,26 @@ def lengthen(table: Table, step: float, allowed: float, taken: np.ndarray):
             break
         best, measured = float(h), worst
     return best, measured
+
+
+def refine(radiance, table: Table, step: float, allowed: float, taken: np.ndarray, levels: int = REFINE):
+    """:func:`lengthen`, then ``levels`` bisections (in log scale) between its step and
+    the first candidate that failed, over the ``taken`` directions: candidates
+    ``FACTOR`` apart leave up to 19 % of the step, 2 bisections 4 %. Returns ``(step,
+    measured)`` as :func:`lengthen`."""
+    best, measured = lengthen(table, step, allowed, taken)
+    failed = table.steps[table.steps > best * (1.0 + 1e-9)]
+    if not len(failed) or not np.any(taken):
+        return best, measured
+    lo, hi = best, float(failed[0])
+    for _ in range(levels):
+        mid = math.sqrt(lo * hi)
+        worst = float(np.max(_per_direction(radiance(mid), table.reference)[taken]))
+        if MARGIN * worst <= allowed:
+            lo, measured = mid, worst
+        else:
+            hi = mid
+    return lo, measured
 
 
 _CONES = {}

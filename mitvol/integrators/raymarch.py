@@ -413,18 +413,21 @@ class RayMarchIntegrator(RBIntegrator):
         allowed = float(dr.slice(self.tolerance)) - c.reference_bound
         if c.key not in self._tol.probed:
             start = time.perf_counter()
-            whole, self._whole_rays = self._whole_rays, False
-            try:
-                table = probes.measure(self._probe_radiance(scene), c.bound_step, c.max_step, c.reference_step,
-                                       allowed)
-            finally:
-                self._whole_rays = whole
+            table = probes.measure(self._probe_radiance(scene), c.bound_step, c.max_step, c.reference_step, allowed)
             self._tol.probed[c.key] = table, time.perf_counter() - start
         table, c.probe_s = self._tol.probed[c.key]
         taken = np.zeros(probes.DIRECTIONS, bool)
         for sensor in scene.sensors():
             taken |= probes.in_view(*probes.view_cone(sensor))
-        c.step, c.probed = probes.lengthen(table, c.bound_step, allowed, taken)
+        # The bisections depend on the directions taken: cached per set of them (a
+        # camera move that keeps it renders no probe)
+        refined = (c.key, taken.tobytes())
+        if refined not in self._tol.refined:
+            if len(self._tol.refined) > 256:
+                self._tol.refined.clear()
+            self._tol.refined[refined] = probes.refine(self._probe_radiance(scene), table, c.bound_step, allowed,
+                                                       taken)
+        c.step, c.probed = self._tol.refined[refined]
 
     def _probe_radiance(self, scene):
         """``Δ ↦`` the probe rays' radiance at step ``Δ`` (numpy). The rays and the
@@ -445,8 +448,12 @@ class RayMarchIntegrator(RBIntegrator):
         def radiance(step):
             mi.set_property(self.step_size, mi.Float(step))
             dr.make_opaque(self.step_size)
-            with dr.suspend_grad():
-                L = self.sample(dr.ADMode.Primal, scene, sampler.clone(), ray, None, None, mi.Bool(True))[0]
+            whole, self._whole_rays = self._whole_rays, False     # as the image: with termination
+            try:
+                with dr.suspend_grad():
+                    L = self.sample(dr.ADMode.Primal, scene, sampler.clone(), ray, None, None, mi.Bool(True))[0]
+            finally:
+                self._whole_rays = whole
             return np.array(L, np.float64).T          # (rays, channels)
         return radiance
 
@@ -791,6 +798,7 @@ class _ToleranceState:
         self.choice = None
         self.bounds = {}
         self.probed = {}
+        self.refined = {}
         self.probe_rays = None
 
 
