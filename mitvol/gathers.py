@@ -25,11 +25,17 @@ integer texel indices: ``smax``/``smin`` after ``fptosi`` in its IR). Values in 
 lanes are the same, so images are bit for bit those of masked gathers
 (tests/test_gathers.py).
 
-Only inside symbolic code (``dr.while_loop``, symbolic ``if``: the march), only on the
-LLVM backend (CUDA's gathers are not scalarized: nothing changes there), and only where
-the gathered array is not attached to AD (a differentiated gather's reverse pass
-scatters, and keeps its mask). ``MITVOL_MASKED_GATHERS=1`` in the environment (read at
-import), or :func:`set_enabled` (False), keeps every gather masked.
+Only inside mitvol's own march (:func:`allowed`: the emission–absorption protocol's
+``eval_ea`` and the empty-space leap enter it) and there inside symbolic code
+(``dr.while_loop``, symbolic ``if``), only on the LLVM backend (CUDA's gathers are not
+scalarized: nothing changes there), and only where the gathered array is not attached
+to AD (a differentiated gather's reverse pass scatters, and keeps its mask). Not inside
+Dr.Jit's symbolic *calls*: Mitsuba's ``volpath`` reaches a medium through a virtual call,
+whose body reads each array's address per lane from the call's table, null in the
+lanes outside the call, so that an unmasked gather there dereferences null (a
+segmentation fault, seen). mitvol's marchers trace their loops in Python and call the
+medium directly. ``MITVOL_MASKED_GATHERS=1`` in the environment (read at import), or
+:func:`set_enabled` (False), keeps every gather masked.
 """
 
 from __future__ import annotations
@@ -37,11 +43,13 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import os
+import threading
 
 import drjit as dr
 
 _enabled = os.environ.get("MITVOL_MASKED_GATHERS", "") in ("", "0")
 _lib = None
+_local = threading.local()            # the depth of allowed() per thread (Dr.Jit's mask stack is per thread)
 
 
 def enabled() -> bool:
@@ -71,20 +79,31 @@ def _core():
 
 
 @contextlib.contextmanager
+def allowed():
+    """The block is mitvol's own march, traced in Python, not inside a Dr.Jit symbolic
+    call: :func:`unmasked` may drop masks there (see the module)."""
+    _local.depth = getattr(_local, "depth", 0) + 1
+    try:
+        yield
+    finally:
+        _local.depth -= 1
+
+
+@contextlib.contextmanager
 def unmasked(active, *sources):
     """The mask to give the gathers from ``sources`` traced inside the block: ``True``
     with the mask stack's top a literal ``True`` (unmasked gathers), or ``active`` as it
-    was (outside a symbolic loop or branch, another backend, a source attached to AD,
-    or disabled). The caller promises that every index is clamped into its array as an
-    integer.
+    was (outside :func:`allowed`, outside a symbolic loop or branch, another backend, a
+    source attached to AD, or disabled). The caller promises that every index is
+    clamped into its array as an integer.
 
     Lanes where ``active`` is false then read real voxels instead of zeros: inside a
     symbolic loop or ``if`` Dr.Jit discards what inactive lanes compute, and mitvol's
     callers select by their own masks (``sample_media``: ``σ`` where active). Outside
     symbolic code (direct calls, whose callers may read masked lanes as zeros) the
     masks are kept: no hot kernel runs there."""
-    if not _enabled or not sources or not dr.flag(dr.JitFlag.SymbolicScope) or any(dr.backend_v(s) != dr.JitBackend.LLVM or dr.grad_enabled(s)
-                                          for s in sources):
+    if (not _enabled or not sources or not getattr(_local, "depth", 0) or not dr.flag(dr.JitFlag.SymbolicScope)
+            or any(dr.backend_v(s) != dr.JitBackend.LLVM or dr.grad_enabled(s) for s in sources)):
         yield active
         return
     push, pop = _core()

@@ -18,7 +18,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .gathers import unmasked
+from .gathers import allowed, unmasked
 
 #: Voxels per brick edge. 8 gives 32³ bricks for a 256³ grid: small enough to
 #: follow thin features, large enough that a jump saves many half-voxel steps.
@@ -211,7 +211,7 @@ class BrickGrid:
         (0: occupied)."""
         res = self.res_v
         index = mi.UInt32((brick.z * res.y + brick.y) * res.x + brick.x)
-        with unmasked(active, self.distance) as mask:    # brick clamped into the window
+        with allowed(), unmasked(active, self.distance) as mask:   # the marcher's own; brick clamped
             return dr.gather(mi.Float, self.distance, index, mask)
 
     def exit_distance(self, brick, reach, p_local, inv_d_local):

@@ -145,9 +145,30 @@ def test_masks_stay_outside_symbolic_code_and_on_differentiated_data():
             seen.append(mask is True)
         return i + 1, acc + v
 
-    _, acc = dr.while_loop((mi.UInt32(0), mi.Float(0.0)), lambda i, acc: i < 4, body)
+    with gathers.allowed():
+        _, acc = dr.while_loop((mi.UInt32(0), mi.Float(0.0)), lambda i, acc: i < 4, body)
     assert seen == [True, False]
     assert float(acc[0]) == 0.0 + 3.0 + 6.0 + 9.0
+    dr.while_loop((mi.UInt32(0), mi.Float(0.0)), lambda i, acc: i < 4, body)   # not allowed(): kept
+    assert seen == [True, False, False, False]
+
+
+@pytest.mark.parametrize("classification", ["post", "pre"])
+def test_volpath_keeps_its_masks(classification):
+    """Mitsuba's volpath reaches the medium through a symbolic virtual call, whose body
+    reads the texture's address per lane (null outside the call): there the gathers keep
+    their masks (an unmasked one crashed the process) and the images are the same."""
+    scene = _scene(_data(), "float", False, OUTSIDE, classification=classification)
+    vp = mi.load_dict({"type": "volpath", "max_depth": 64})
+    images = []
+    before = gathers.enabled()
+    try:
+        for on in (False, True):
+            gathers.set_enabled(on)
+            images.append(np.array(mi.render(scene, integrator=vp, spp=4, seed=3)))
+    finally:
+        gathers.set_enabled(before)
+    assert np.array_equal(images[0], images[1], equal_nan=True)
 
 
 _EIGHT_LANES = r"""

@@ -146,7 +146,8 @@ def measure(width: str) -> dict:
             def step(i, acc):
                 t = mi.Float(i) * (1.0 / K)
                 p = mi.Point3f(0.1 + 0.8 * fx, 0.1 + 0.8 * fy, 0.05 + 0.9 * t)
-                return i + 1, acc + body(p, t)
+                with gathers.allowed():                    # as in the march: clamped gathers unmasked
+                    return i + 1, acc + body(p, t)
             return dr.while_loop((i, acc), cond, step)[1]
         return run
 

@@ -10,7 +10,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..gathers import unmasked
+from ..gathers import allowed, unmasked
 from ..geometry import box_to_index, grid_follows_box
 from ..io.finite import finite_counts, finite_tensor
 from ..io.progress import bytes_bar
@@ -459,6 +459,12 @@ class ClassifiedMedium(mi.Medium):
     grey = True                            # one extinction for all channels
 
     def eval_ea(self, p, ctx, active):
+        # mitvol's marchers, which call the medium directly (no symbolic call): clamped
+        # gathers may go unmasked (mitvol.gathers), not in Mitsuba's volpath
+        with allowed():
+            return self._eval_ea(p, ctx, active)
+
+    def _eval_ea(self, p, ctx, active):
         texels = self.compact_texels(getattr(ctx, "to_grid", None))      # callers may pass no context
         if self.shading is None:           # Python-side: without shading nothing more is traced
             if texels is None:
