@@ -25,8 +25,8 @@ integer texel indices: ``smax``/``smin`` after ``fptosi`` in its IR). Values in 
 lanes are the same, so images are bit for bit those of masked gathers
 (tests/test_gathers.py).
 
-Only inside mitvol's own march (:func:`allowed`: the emission–absorption protocol's
-``eval_ea`` and the empty-space leap enter it) and there inside symbolic code
+Only inside mitvol's own marchers (:func:`allowed`: the emission–absorption protocol's
+``eval_ea`` and ``eval_value`` and the empty-space leap enter it) and there inside symbolic code
 (``dr.while_loop``, symbolic ``if``), only on the LLVM backend (CUDA's gathers are not
 scalarized: nothing changes there), and only where the gathered array is not attached
 to AD (a differentiated gather's reverse pass scatters, and keeps its mask). Not inside

@@ -94,6 +94,23 @@ def test_pre_classification_too(masked_and_unmasked, eye):
     assert np.array_equal(masked, unmasked, equal_nan=True)
 
 
+@pytest.mark.parametrize("mode", ["mip", "average", "iso"])
+def test_the_projection_and_iso_modes_too(masked_and_unmasked, mode):
+    scene = _scene(_data(), "float", False, OUTSIDE)
+    extra = {"iso_value": 0.5} if mode == "iso" else {}
+    integrator = mi.load_dict({"type": "raymarch", "jitter": False, "mode": mode, **extra})
+    images = []
+    before = gathers.enabled()
+    try:
+        for on in (False, True):
+            gathers.set_enabled(on)
+            images.append(np.array(mi.render(scene, integrator=integrator)))
+    finally:
+        gathers.set_enabled(before)
+    assert np.abs(images[0][..., :3] - images[0][..., :3].mean()).max() > 0.05
+    assert np.array_equal(images[0], images[1], equal_nan=True)
+
+
 def _gather_masks(ir: str):
     """Per ``llvm.masked.gather`` call of the IR: whether its mask is a splat of true."""
     splats = set(re.findall(r"(%p\w+) = shufflevector <\d+ x i1> (%p\w+)_1, ", ir))

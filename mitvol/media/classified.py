@@ -646,8 +646,9 @@ class ClassifiedMedium(mi.Medium):
     # ------------------------------------------------------------------ values (modes, iso-surfaces, pieces)
 
     def eval_value(self, p, active=True):
-        """The normalised intensity ``u``."""
-        return self.intensity(p, active)
+        """The normalised intensity ``u`` (for mitvol's marchers: gathers as in :meth:`eval_ea`)."""
+        with allowed():
+            return self.intensity(p, active)
 
     def eval_value_gradient(self, p, active=True):
         """``(u, ∇u)``: the volume's gradient (analytic or central differences) over
