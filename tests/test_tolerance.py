@@ -560,3 +560,16 @@ def test_a_camera_move_picks_from_the_probes_and_renders_none(kernel_history):
     # Another view takes other directions: the table is kept, at most the bisections render
     same, renders = move([2.5, 1.0, 1.5])
     assert not same and renders <= probes.REFINE
+
+
+def test_the_probes_tables_kept_are_bounded():
+    # Each table holds its reference render: a viewer's many edits must not pile them up
+    from mitvol.integrators.raymarch import PROBE_TABLES
+    sc = _scene({"tolerance": 1e-2})
+    params = mi.traverse(sc)
+    for t in np.geomspace(1e-2, 2e-3, PROBE_TABLES + 3):
+        params["integrator.tolerance"] = float(t)
+        params.update()
+        mi.render(sc, spp=1)
+        assert sc.integrator().choice.probed is not None
+    assert len(sc.integrator()._tol.probed) == PROBE_TABLES

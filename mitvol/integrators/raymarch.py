@@ -414,6 +414,8 @@ class RayMarchIntegrator(RBIntegrator):
         if c.key not in self._tol.probed:
             start = time.perf_counter()
             table = probes.measure(self._probe_radiance(scene), c.bound_step, c.max_step, c.reference_step, allowed)
+            while len(self._tol.probed) >= PROBE_TABLES:     # each holds the reference render (0.9 MB)
+                del self._tol.probed[next(iter(self._tol.probed))]
             self._tol.probed[c.key] = table, time.perf_counter() - start
         table, c.probe_s = self._tol.probed[c.key]
         taken = np.zeros(probes.DIRECTIONS, bool)
@@ -785,6 +787,10 @@ class RayMarchIntegrator(RBIntegrator):
         return (f"RayMarchIntegrator[step_size={self.step_size}, "
                 f"opacity_threshold={self.opacity_threshold}, jitter={self.jitter}, "
                 f"aovs={self.aovs}, nested={self.nested}]")
+
+
+#: The probes' tables kept (the latest: a viewer's edits back and forth find theirs).
+PROBE_TABLES = 8
 
 
 class _ToleranceState:
