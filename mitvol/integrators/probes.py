@@ -1,31 +1,38 @@
 r"""Probe rays: the step that ``tolerance`` takes where its a-priori bound is loose.
 
-The bound of :mod:`.tolerance` holds for every ray, and so it is loose: it takes the
-largest slope, kink and crossing count of every brick along the worst line through
-the grid. On the benchmark's scenes its step is 10–25× smaller than the largest step
-that meets the tolerance (docs/benchmarks/15-tolerance.md, before probes). So the
-bound's step ``Δ_b`` is only where the choice starts. It then renders a fixed set of
-*probe rays* through the scene's volumes,
+The bound of :mod:`.tolerance` holds for every ray of every view, and so it is loose:
+it takes the largest slope, kink and crossing count of every brick along the worst
+line through the grid. On the benchmark's scenes its step was 4–25× below the largest
+step that meets the tolerance, and a render took up to 12× the time of the best step
+set by hand (docs/benchmarks/15-tolerance.md before the probes: 6 of 13 within 2×).
+So the bound's step ``Δ_b`` is where the choice starts. A fixed set of *probe rays*
+through the scene's volumes is rendered
 
 * once at a *reference step* ``Δ_r``, the bound's step for :data:`REFERENCE_SHARE` of
-  the step budget (its error is at most ``E_r``, the bound at ``Δ_r`` with termination's
-  share, on every ray), and
-* at ``Δ_b·2^{k/4}``, k = 1, 2, …, up to :data:`MAX_PROBED` times ``Δ_b`` and the
-  largest step :func:`~.tolerance.choose` allows,
+  the step budget (or where the bound is least, when that share is below its float32
+  floor): its error is at most ``E_r``, the bound at ``Δ_r`` with termination's share,
+  on every ray;
+* at ``Δ_b·FACTOR^k``, k = 1, 2, … (at most :data:`MAX_PROBED` times ``Δ_b`` and the
+  largest step :func:`~.tolerance.choose` allows), until no direction passes; the
+  largest difference from the reference per direction makes a :class:`Table`.
 
-and takes the largest of those steps at which every smaller one passed
+A render then takes the directions its cameras look along (:func:`in_view`), the
+largest step of the table at which it and every smaller one pass
 
 .. math::
 
-    \text{MARGIN}\cdot\max_\text{probes} |L_Δ - L_{Δ_r}| + E_r \le ε .
+    \text{MARGIN}\cdot\max_\text{probes taken} |L_Δ - L_{Δ_r}| + E_r \le ε ,
 
-On the probe rays this is a bound (the triangle inequality, with ``E_r`` bounded);
-on rays it did not follow, :data:`MARGIN` stands for what the probes miss. The probes
-are view-independent, as the a-priori bound is: :data:`DIRECTIONS` directions spread
-over the sphere (a Fibonacci lattice), each with ``RAYS_PER_SIDE²`` parallel rays
-through the scene's bounding box at stratified, seeded offsets, starting outside
-every volume. So a camera move chooses nothing again; an edit of the tolerance, the
-transfer function or the data does (cached per what the bound depends on).
+and :data:`REFINE` bisections towards the next (:func:`refine`). On the probe rays this
+is a bound (the triangle inequality, with ``E_r`` bounded); on the camera's own rays an
+estimate, :data:`MARGIN` standing for what the probes miss. The probes do not depend
+on the view: :data:`DIRECTIONS` directions over the sphere (a Fibonacci lattice, each
+direction within :data:`COVERING` of one), each with ``RAYS_PER_SIDE²`` parallel rays
+over the box's outline at seeded places in their cells, starting outside every volume.
+So a camera move renders no probe again unless it changes the directions taken (then
+the bisections); an edit of the tolerance, the transfer function or the data measures
+the table again. Measured (docs/benchmarks/15-tolerance.md): within 2× of the best
+hand step 12 of 13 cases, the errors 0.09–0.9 of the tolerance, the table 0.1–10 s.
 
 Where rays may start inside a volume (a camera inside, a cut, a pose) the probes would
 not follow them: there the bound's step is taken alone.
