@@ -808,8 +808,10 @@ def test_keyboard_shortcuts_reset_the_view_and_save(page, viewer, scenes):
 def test_the_tolerance_field_reaches_the_scene(browser, scenes, page):
     """A scene whose raymarch has a tolerance shows a tolerance field instead of the
     step and jitter; what is typed reaches the scene, a tolerance the scene cannot meet
-    is explained and reverted. A scene without one has no field."""
+    is explained and reverted. The switch turns it off (the step and jitter back) and
+    on again; a scene without one shows the switch, off."""
     assert page.is_hidden("#tolerance") and page.is_visible("#step")
+    assert page.is_visible("#tolerance-on") and not page.is_checked("#tolerance-on")
     text = open(os.path.join(scenes, "ct_like.xml")).read()
     with open(os.path.join(scenes, "tolerance_page.xml"), "w") as f:
         f.write(text.replace('<boolean name="jitter" value="false"/>', '<float name="tolerance" value="0.01"/>'))
@@ -832,6 +834,16 @@ def test_the_tolerance_field_reaches_the_scene(browser, scenes, page):
             assert "render.tolerance = 0.0001 is invalid" in pg.inner_text("#error")
             assert "below its float32 floor" in pg.inner_text("#error")
             assert float(pg.input_value("#tolerance")) == pytest.approx(0.03)
+            assert pg.is_checked("#tolerance-on")
+            pg.uncheck("#tolerance-on")                 # off: loaded anew with the hand step
+            n = wait_idle(pg, n)
+            assert pg.is_hidden("#tolerance") and pg.is_visible("#step") and pg.is_visible("#jitter")
+            assert "tolerance" not in server_values(v)["integrator"]
+            assert api(v, "api/state").json()["state"]["render"]["tolerance"] is None
+            pg.check("#tolerance-on")                   # on again, at the tolerance last shown
+            n = wait_idle(pg, n)
+            assert pg.is_visible("#tolerance") and pg.is_hidden("#step")
+            assert server_values(v)["integrator"]["tolerance"] == pytest.approx(0.03)
         finally:
             pg.close()
         assert errors == []

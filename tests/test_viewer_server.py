@@ -69,11 +69,12 @@ def test_state_comes_from_the_scene(viewer):
     assert s["camera"]["up"] == [0.0, 0.0, 1.0]          # the scene's <lookat up="0, 0, 1">
     assert s["camera"]["fov"] == 35.0
     assert s["render"] == {"width": RES, "height": RES, "spp": 4,
-                           "step_size": pytest.approx(s["render"]["step_size"]), "jitter": True}
+                           "step_size": pytest.approx(s["render"]["step_size"]), "jitter": True,
+                           "tolerance": None}       # raymarch's tolerance, off
     # raymarch's default step: half the smallest voxel extent of the 32³ grid.
     assert 0.005 < s["render"]["step_size"] < 0.05
     assert info["default"] == s
-    assert info["marches"] is True
+    assert info["marches"] is True and info["switches_tolerance"] is True
 
 
 def test_render_returns_png_with_frame_time_and_size(viewer):
@@ -465,10 +466,107 @@ def test_the_tolerance_is_edited_checked_and_saved(scenes, viewer):
         v.stop()
     xml = open(os.path.join(scenes, "tolerance_edited.xml")).read()
     assert '<float name="tolerance" value="0.03"' in xml and 'name="step_size"' not in xml
-    # A scene without a tolerance has no such field
-    r = render(viewer, {"render": {"tolerance": 0.01}})
-    assert r.status == 400 and r.json()["parameter"] == "render.tolerance"
-    assert api(viewer, "api/state").json()["tolerates"] is False
+    assert api(viewer, "api/state").json()["tolerates"] is False       # a scene without one
+
+
+def _reference(scenes, tolerance):
+    """The CT-like scene (32 pixels a side) loaded with raymarch's ``tolerance``,
+    rendered with mi.render: the image (as the page shows it), the step and threshold chosen."""
+    text = open(os.path.join(scenes, "ct_like.xml")).read()
+    path = os.path.join(scenes, f"reference-{tolerance}.xml")
+    with open(path, "w") as f:
+        f.write(text.replace('<boolean name="jitter" value="false"/>', f'<float name="tolerance" value="{tolerance}"/>'))
+    scene = mi.load_file(path, res="32")
+    image = srgb8(mi.render(scene))
+    q = mi.traverse(scene.integrator())
+    return image, float(dr.slice(q["step_size"])), float(dr.slice(q["opacity_threshold"]))
+
+
+def test_the_tolerance_is_switched_on_and_off(scenes):
+    """render.tolerance on a raymarch scene loaded without one: a number loads the
+    scene anew with the tolerance (its step, threshold and jitter left to it), and the
+    frame is that of the scene loaded with it, at the step raymarch chose; an edit then
+    compiles nothing; null goes back to the hand step's frame. Saves carry what is on."""
+    reference, step, threshold = _reference(scenes, 0.01)
+    with serve(scenes, "ct_like.xml", 32, state_path=False) as v:
+        info = api(v, "api/state").json()
+        assert info["switches_tolerance"] is True and info["tolerates"] is False
+        assert info["state"]["render"]["tolerance"] is None
+        hand = info["state"]["render"]["step_size"]
+        r = render(v)
+        assert r.status == 200 and float(r.headers["X-Step-Size"]) == hand
+        off = decode_png(r.body)
+        r = render(v, {"render": {"tolerance": 0.01}})
+        assert r.status == 200, r.body
+        on = decode_png(r.body)
+        np.testing.assert_array_equal(on, reference)
+        assert not np.array_equal(on, off)
+        chosen = values(v)["values"]["integrator"]
+        assert chosen == {"tolerance": pytest.approx(0.01), "step_size": step, "opacity_threshold": threshold}
+        assert float(r.headers["X-Step-Size"]) == step != hand
+        info = api(v, "api/state").json()
+        assert (info["tolerates"], info["marches"], info["state"]["render"]["tolerance"]) == (True, False, 0.01)
+        assert info["state"]["render"]["step_size"] == hand              # kept for the way back
+        r = render(v, {"render": {"tolerance": 0.03}})
+        assert r.status == 200 and r.headers["X-Kernels-Compiled"] == "0"
+        assert values(v)["values"]["integrator"]["step_size"] > step
+        shown = decode_png(r.body)
+        assert api(v, "api/save", "POST", {"path": "switched-on.xml"}).status == 200
+        r = render(v, {"render": {"tolerance": None}})
+        assert r.status == 200, r.body
+        np.testing.assert_array_equal(decode_png(r.body), off)
+        assert values(v)["values"]["integrator"] == {"step_size": hand, "jitter": False}
+        assert api(v, "api/state").json()["marches"] is True
+        assert render(v, {"render": {"step_size": 2 * hand}}).headers["X-Kernels-Compiled"] == "0"
+        assert api(v, "api/save", "POST", {"path": "switched-off.xml"}).status == 200
+        off2 = decode_png(render(v).body)
+    on_xml = open(os.path.join(scenes, "switched-on.xml")).read()
+    assert '<float name="tolerance" value="0.03"' in on_xml
+    assert not any(f'name="{name}"' in on_xml for name in ("step_size", "opacity_threshold", "jitter"))
+    np.testing.assert_array_equal(srgb8(mi.render(mi.load_file(os.path.join(scenes, "switched-on.xml")))), shown)
+    off_xml = open(os.path.join(scenes, "switched-off.xml")).read()
+    assert 'name="tolerance"' not in off_xml and f'<float name="step_size" value="{2 * hand!r}"' in off_xml
+    np.testing.assert_array_equal(srgb8(mi.render(mi.load_file(os.path.join(scenes, "switched-off.xml")))), off2)
+
+
+def test_a_tolerance_the_scene_refuses_is_a_400_naming_it(scenes):
+    """What raymarch refuses with a tolerance (a shaded preset, mode mip, a tolerance
+    below the scene's float32 floor) is a 400 naming render.tolerance when the
+    tolerance is switched on, and naming the mode or the preset when they are switched
+    while it is on; the scene and the state before stay."""
+    def refused(state, parameter, message):
+        before = api(v, "api/state").json()["state"]
+        r = render(v, state)
+        assert r.status == 400 and r.json()["parameter"] == parameter, r.body
+        assert message in r.json()["error"] and "\n" not in r.json()["error"], r.json()["error"]
+        assert "Traceback" not in r.json()["error"] and "mitvol-view-" not in r.json()["error"]
+        assert api(v, "api/state").json()["state"] == before
+
+    with serve(scenes, "ct_like.xml", 32, state_path=False) as v:
+        off = decode_png(render(v).body)
+        for bad, message in ((1.5, "render.tolerance = 1.5 is invalid: expected a number in (0, 1), or null (off)"),
+                             ("0.01", 'render.tolerance = "0.01" is invalid'),
+                             (1e-6, "expected a tolerance this scene takes: raymarch: tolerance = 1e-06 is invalid: "
+                                    "expected a value in [1e-05, 1)"),
+                             (1e-4, "below its float32 floor")):
+            refused({"render": {"tolerance": bad}}, "render.tolerance", message)
+        np.testing.assert_array_equal(decode_png(render(v).body), off)       # the scene before
+        assert render(v, {"transfer": {"preset": "mr-default"}}).status == 200      # shaded
+        refused({"render": {"tolerance": 0.01}}, "render.tolerance", "bounds unshaded media")
+        assert render(v, {"transfer": {"preset": None}, "mode": {"name": "mip"}}).status == 200
+        refused({"render": {"tolerance": 0.01}}, "render.tolerance",
+                'render.tolerance = 0.01 is invalid: expected a tolerance this scene takes: raymarch: tolerance = '
+                '0.01 chooses the step of mode = "composite", integration = "midpoint": found mode = "mip"')
+        r = render(v, {"mode": {"name": "composite"}, "render": {"tolerance": 0.01}})
+        assert r.status == 200, r.body
+        on = decode_png(r.body)
+        # With the tolerance on, a mode or a shaded preset is refused by its own name
+        refused({"mode": {"name": "mip"}}, "mode.name", 'mode.name = "mip" is invalid: expected a combination '
+                                                        "this scene takes: raymarch: tolerance = 0.01 chooses")
+        refused({"transfer": {"preset": "mr-default"}}, "transfer.preset", "bounds unshaded media")
+        r = render(v)
+        assert r.status == 200 and r.headers["X-Kernels-Compiled"] == "0"
+        np.testing.assert_array_equal(decode_png(r.body), on)
 
 
 def test_saved_images_png_and_exr(viewer, scenes):
@@ -1188,6 +1286,10 @@ def test_a_scene_object_keeps_its_mode_and_cuts_and_offers_no_presets(scenes):
     service = RenderService(None, scene=mi.load_file(path, res="24"), transfer_factory=factory_for)
     try:
         s = service.state
+        # Not loaded anew: no tolerance to switch on
+        assert "tolerance" not in s["render"] and service.switches_tolerance is False
+        with pytest.raises(StateError, match=r"render.tolerance = 0.01 is invalid"):
+            service.schema.validate({"render": {"tolerance": 0.01}}, s)
         assert s["mode"]["name"] == "mip" and s["clip"]["crop_min"] == [0.1, 0.0, 0.0]
         assert service.modes.info()["modes"] == ["mip"] and service.modes.info()["plane"] is False
         service.render(s)

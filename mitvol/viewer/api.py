@@ -118,6 +118,7 @@ def state_info(service: RenderService) -> dict:
             "limits": service.schema.limits(),
             "scene": service.scene_name,
             "folder": service.folder, "marches": service.marches, "tolerates": service.tolerates,
+            "switches_tolerance": service.switches_tolerance,
             "extent": service.extent,
             "refine": service.refinement.info(), "saves_xml": service.document is not None}
     info["state_file"] = {"path": service.state_file.path, "error": service.state_file.error}

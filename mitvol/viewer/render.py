@@ -15,7 +15,10 @@ are never dropped: they run before the next render, in order.
 
 Camera, step size, jitter and transfer function changes reach the kernels as
 opaque Dr.Jit values (``dr.make_opaque``), so they re-use the compiled kernel; only
-a new image size compiles (once per size: Dr.Jit caches kernels by content).
+a new image size compiles (once per size: Dr.Jit caches kernels by content). What
+is fixed when a scene loads (the classification order, shading, the mode, which
+cuts exist, whether raymarch's ``tolerance`` chooses the step) is a structural
+change: the scene is loaded anew from its edited document (:meth:`RenderService._reload`).
 
 A request may name the size of the view it is shown in (the page's image area, in
 device pixels): the frame is rendered at that size, framed so that it shows the
@@ -27,8 +30,10 @@ chooses for the frame-time budget.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import math
 import os
+import re
 import tempfile
 import threading
 
@@ -41,7 +46,7 @@ from .camera import camera_from_sensor, look_at_transform
 from .modes import ModeAdapter, add_cuts
 from .refine import LEVELS, Plan, RefinementController, level_plan
 from .scenexml import SceneDocument
-from .state import Schema, StateError, StateFile
+from .state import Schema, StateError, StateFile, shortest_float32
 
 
 #: The ``raymarch`` plugin's class, by module and name.
@@ -138,6 +143,14 @@ def one_line(message: str) -> str:
     return " ".join(kept) or message.strip()
 
 
+def plugin_reason(message: str) -> str:
+    """A plugin's refusal on one line, without the loader's frame around it (where in
+    the viewer's temporary copy of the scene, and the traceback's first line)."""
+    line = one_line(message)
+    inner = re.search(r"Traceback \(most recent call last\):\s*(?:[\w.]+\.)?\w*(?:Error|Exception): (.*)", line)
+    return inner.group(1) if inner else line
+
+
 def _volume_bbox(scene) -> tuple[np.ndarray, np.ndarray]:
     """The bounding box of the scene's volumes (shapes with an interior medium), or of
     the whole scene if it has none."""
@@ -187,13 +200,17 @@ class RenderService:
         self._transfer_factory = transfer_factory
         self.transfer = transfer_factory(self) if transfer_factory is not None else None
         self.modes = ModeAdapter(self) if self.raymarches else None
+        # Whether the state may switch raymarch's tolerance on and off (render.tolerance
+        # null: off): a structural change, so only where the scene can be loaded anew.
+        self.switches_tolerance = self.document is not None and self.raymarches
         # Through self: a structural change replaces the adapters (see _reload).
         sections = {"transfer": lambda patch, base: self.transfer.validate(patch, base)} \
             if self.transfer is not None else {}
         if self.modes is not None:
             sections["mode"] = lambda patch, base: self.modes.validate_mode(patch, base)
             sections["clip"] = lambda patch, base: self.modes.validate_clip(patch, base)
-        self.schema = Schema(self.extent, sections, tolerance=self.tolerates)
+        self.schema = Schema(self.extent, sections, tolerance=self.tolerates or self.switches_tolerance,
+                             switchable=self.switches_tolerance)
         self.default_state = self._scene_state(self.center)
         self.state_file = StateFile(state_path)
         self.state = self.state_file.load(self.schema, self.default_state)
@@ -270,7 +287,8 @@ class RenderService:
                 # A combination the scene's plugins refuse (a lit preset on a posed
                 # volume): the request is at fault, and the scene before stays.
                 name, value = self._structural_change(state)
-                raise StateError(name, value, f"a combination this scene takes: {one_line(str(e))}") from None
+                what = "a tolerance" if name == "render.tolerance" and value is not None else "a combination"
+                raise StateError(name, value, f"{what} this scene takes: {plugin_reason(str(e))}") from None
         if self.transfer is not None:
             self.transfer = self._transfer_factory(self, previous=self.transfer,
                                                    shading=state["transfer"].get("shading"),
@@ -291,20 +309,30 @@ class RenderService:
     def _structural_change(self, state: dict) -> tuple[str, object]:
         """The first of ``state``'s structural fields that differs from the loaded
         scene's, as (name, value): what a refused reload is reported as."""
-        names = [("transfer.classification", "transfer.shading", "transfer.preset"), ("mode.name", "clip", "clip")]
+        names = [("transfer.classification", "transfer.shading", "transfer.preset"), ("mode.name", "clip", "clip"),
+                 ("render.tolerance",)]
         changed = [(name, a) for part, (wanted, loaded) in enumerate(zip(self._structure(state), self._structure()))
                    for name, a, b in zip(names[part], wanted or (), loaded or ()) if a != b]
-        # A preset brings its shading: the preset is what was asked for
-        changed.sort(key=lambda c: c[0] != "transfer.preset")
+        # A tolerance switched on (or off) is judged against the rest of the scene; a
+        # preset brings its shading: the preset is what was asked for
+        changed.sort(key=lambda c: {"render.tolerance": 0, "transfer.preset": 1}.get(c[0], 2))
         if not changed:
             return "state", None
         name, value = changed[0]
+        if name == "render.tolerance":
+            return name, state["render"].get("tolerance")
         return name, (state["clip"] if name == "clip" else value)
 
     def _structure(self, state: dict | None = None) -> tuple:
         """What of ``state`` (default: the loaded scene) is fixed when the scene loads."""
+        if not self.switches_tolerance:
+            tolerance = None
+        elif state is None:
+            tolerance = (self.tolerates,)
+        else:
+            tolerance = (state["render"].get("tolerance") is not None,)
         return (None if self.transfer is None else self.transfer.structure(state and state["transfer"]),
-                None if self.modes is None else self.modes.structure(state))
+                None if self.modes is None else self.modes.structure(state), tolerance)
 
     # ------------------------------------------------------------------ the scene's own state
 
@@ -323,6 +351,10 @@ class RenderService:
         if self.marches:
             step = float(dr.slice(self.integrator_params["step_size"]))
             jitter = bool(dr.slice(self.integrator_params["jitter"]))
+        elif self.tolerates:
+            # The step the tolerance chose (prepare_scene ran): the hand step should
+            # the tolerance be switched off, jitter off as the tolerance had it
+            step, jitter = float(dr.slice(self.integrator_params["step_size"])), False
         else:
             step, jitter = self.schema.step_range[1], False
         step = min(max(step, self.schema.step_range[0]), self.schema.step_range[1])
@@ -332,7 +364,9 @@ class RenderService:
                        "step_size": step, "jitter": jitter},
         }
         if self.tolerates:
-            state["render"]["tolerance"] = float(dr.slice(self.integrator_params["tolerance"]))
+            state["render"]["tolerance"] = shortest_float32(dr.slice(self.integrator_params["tolerance"]))
+        elif self.switches_tolerance:
+            state["render"]["tolerance"] = None         # off: the state's step and jitter apply
         if self.transfer is not None:
             state["transfer"] = self.transfer.default_state()
         if self.modes is not None:
@@ -479,6 +513,8 @@ class RenderService:
         self.stats["renders"] += 1
         self.stats["compiled"] += compiled
         self.last_values = self.scene_values()
+        if self.tolerates:      # the frame's step: the one the tolerance chose
+            plan = dataclasses.replace(plan, step_size=self.last_values["integrator"]["step_size"], step_factor=1.0)
         return Frame(seq, np.array(image)[..., :3], plan, timed.ms, compiled)
 
     def plan(self, state: dict, preview: bool = False, view: tuple[int, int] | None = None,

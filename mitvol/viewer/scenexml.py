@@ -83,13 +83,17 @@ class SceneDocument:
         root = copy.deepcopy(self.tree.getroot())
         _edit_sensor(root.find("sensor"), camera, render["width"], render["height"], render["spp"])
         integrator = root.find("integrator")
-        # A tolerance chooses raymarch's step and needs jitter off: both are left to it
-        chosen = integrator is not None and integrator.find("*[@name='tolerance']") is not None
-        if integrator is not None and integrator.get("type") == "raymarch" and not chosen:
-            set_property(integrator, "float", "step_size", _num(render["step_size"]))
-            set_property(integrator, "boolean", "jitter", "true" if render["jitter"] else "false")
-        if chosen and "tolerance" in render:
-            set_property(integrator, "float", "tolerance", _num(render["tolerance"]))
+        if integrator is not None and integrator.get("type") == "raymarch":
+            if render.get("tolerance") is not None:
+                # The tolerance chooses raymarch's step and threshold and needs jitter
+                # off: all three are left to it
+                remove_properties(integrator, ("step_size", "opacity_threshold", "jitter"))
+                set_property(integrator, "float", "tolerance", _num(render["tolerance"]))
+            elif "tolerance" in render or integrator.find("*[@name='tolerance']") is None:
+                # Off (null), or never on: the state's step and jitter
+                remove_properties(integrator, ("tolerance",))
+                set_property(integrator, "float", "step_size", _num(render["step_size"]))
+                set_property(integrator, "boolean", "jitter", "true" if render["jitter"] else "false")
         if edit_extra is not None:
             edit_extra(root)
         _relocate_files(root, self.folder, folder)
@@ -142,6 +146,13 @@ def set_property(parent: ET.Element, tag: str, name: str, value: str) -> ET.Elem
             parent.remove(child)
     el = ET.SubElement(parent, tag, {"name": name, "value": value})
     return el
+
+
+def remove_properties(parent: ET.Element, names) -> None:
+    """Remove the children of ``parent`` that set any of the properties ``names``."""
+    for child in list(parent):
+        if child.get("name") in names and child.tag not in ("transform",):
+            parent.remove(child)
 
 
 def _num(x: float) -> str:

@@ -4,7 +4,7 @@ A state is plain JSON::
 
     {"camera":   {"origin": [x, y, z], "target": [x, y, z], "up": [x, y, z], "fov": 35.0},
      "render":   {"width": 512, "height": 512, "spp": 4, "step_size": 0.004, "jitter": true,
-                  "tolerance": 0.001},   # only for scenes whose raymarch has a tolerance
+                  "tolerance": 0.001},   # raymarch scenes: null = off (the step and jitter apply)
      "transfer": {...}}           # only for scenes with a classified medium
 
 The page sends a whole state (or part of one, merged onto the current state) with
@@ -77,6 +77,16 @@ def fraction(name, value):
     return float(value)
 
 
+def fraction_or_off(name, value):
+    """A tolerance, or null: off (a scene file's raymarch may have it switched)."""
+    if value is None:
+        return None
+    try:
+        return fraction(name, value)
+    except StateError:
+        raise StateError(name, value, "a number in (0, 1), or null (off)") from None
+
+
 def boolean(name, value):
     if not isinstance(value, bool):
         raise StateError(name, value, "true or false")
@@ -108,8 +118,9 @@ class Schema:
     ``extent``: the diagonal of the scene's volumes (bounds the step size and the
     camera's coordinates); ``sections``: extra top-level sections, each a callable
     ``(patch, base) -> value`` that validates its own part (the transfer function);
-    ``tolerance``: the scene's raymarch chooses its step from a tolerance, which the
-    state then holds (``render.tolerance``).
+    ``tolerance``: the state holds raymarch's tolerance (``render.tolerance``), which
+    chooses the step; ``switchable``: it may be null too (off: the state's step and
+    jitter apply), for a raymarch scene the viewer can load anew either way.
     """
 
     #: Largest image side and pixel count the server renders: a "huge image size"
@@ -118,7 +129,8 @@ class Schema:
     MAX_PIXELS = 2048 * 2048
     MAX_SPP = 256
 
-    def __init__(self, extent: float, sections: dict | None = None, tolerance: bool = False):
+    def __init__(self, extent: float, sections: dict | None = None, tolerance: bool = False,
+                 switchable: bool = False):
         self.extent = float(extent)
         # Steps: at most 10 000 per diagonal (a smaller step would stall the server
         # for minutes per frame), at least one.
@@ -132,7 +144,7 @@ class Schema:
                        "step_size": number(*self.step_range), "jitter": boolean},
         }
         if tolerance:
-            self.fields["render"]["tolerance"] = fraction
+            self.fields["render"]["tolerance"] = fraction_or_off if switchable else fraction
         self.sections = dict(sections or {})
 
     def limits(self) -> dict:

@@ -62,6 +62,7 @@ const MARKUP = `
         <input id="step" type="number" step="any">
       </label>
       <label class="marching check"><input id="jitter" type="checkbox"> Jitter</label>
+      <label id="tolerance-switch" class="check" hidden title="the renderer chooses the step and the opacity threshold for a largest pixel error (jitter off); the scene is loaded anew, the first frame runs probe rays"><input id="tolerance-on" type="checkbox"> Step from a tolerance</label>
       <label class="tolerating" title="the largest pixel error asked for (linear RGB, at pixel centres): the renderer chooses the step and the opacity threshold that meet it">Tolerance
         <input id="tolerance" type="number" step="any" min="0" max="1">
       </label>
@@ -182,7 +183,8 @@ export function mount(root, transport) {
     mark.dataset.state = mark.textContent;
     mark.title = m.preview
       ? `level ${m.level}: ${m.size.replace("x", "×")}, ${m.spp} spp, step ${Number(m.step).toPrecision(3)} (refined when you stop)`
-      : `${m.size.replace("x", "×")}, ${m.spp} spp, the state's step`;
+      : `${m.size.replace("x", "×")}, ${m.spp} spp, ` +
+        (tolerating() ? `the tolerance's step ${Number(m.step).toPrecision(3)}` : "the state's step");
     drawSaveFrame();
     $("status").textContent =
       `${m.size.replace("x", "×")}${m.preview ? " (preview)" : ""} · render ${m.renderMs.toFixed(0)} ms` +
@@ -235,7 +237,13 @@ export function mount(root, transport) {
     $("step").value = Number(r.step_size.toPrecision(4));
     $("step-slider").value = stepScale.toSlider(r.step_size);
     $("jitter").checked = r.jitter;
-    if (r.tolerance !== undefined) $("tolerance").value = r.tolerance;
+    // The tolerance (on: a number; off: null) or the hand step and jitter, not both
+    const on = tolerating();
+    if (on) $("tolerance").value = r.tolerance;
+    $("tolerance-on").checked = on;
+    const steps = view.info.marches || view.info.switches_tolerance;      // a step the viewer may set
+    for (const el of root.querySelectorAll(".marching")) el.hidden = on || !steps;
+    for (const el of root.querySelectorAll(".tolerating")) el.hidden = !on;
     if (view.state.transfer && view.info.transfer) {
       if (editorKind() !== view.editor) buildEditor();     // a preset replaced the function, or went back
       transfer.sync(view.state.transfer);
@@ -244,6 +252,9 @@ export function mount(root, transport) {
     if (view.state.mode && view.info.modes) modes.sync();
     drawSaveFrame();
   }
+
+  // Whether raymarch's tolerance chooses the step (render.tolerance a number; null: off).
+  const tolerating = () => view.state.render.tolerance != null;
 
   // ---------------------------------------------------------------- the transfer function
 
@@ -310,6 +321,14 @@ export function mount(root, transport) {
     bindNumber("spp", "spp");
     bindNumber("step", "step_size");
     bindNumber("tolerance", "tolerance");
+    $("tolerance-on").addEventListener("change", () => {
+      // Loaded anew on the server: on with the tolerance last shown (0.01 at first),
+      // off back to the state's step and jitter
+      const last = Number($("tolerance").value);
+      view.state.render.tolerance = $("tolerance-on").checked ? (last > 0 && last < 1 ? last : 0.01) : null;
+      syncInputs();
+      requestRender(false);
+    });
     $("step-slider").addEventListener("input", () => {
       view.state.render.step_size = stepScale.fromSlider(Number($("step-slider").value));
       $("step").value = Number(view.state.render.step_size.toPrecision(4));
@@ -481,8 +500,7 @@ export function mount(root, transport) {
     $("spp").max = L.max_spp;
     $("step").min = L.step_size[0];
     $("step").max = L.step_size[1];
-    for (const el of root.querySelectorAll(".marching")) el.hidden = !view.info.marches;
-    for (const el of root.querySelectorAll(".tolerating")) el.hidden = !view.info.tolerates;
+    $("tolerance-switch").hidden = !view.info.switches_tolerance;
     root.querySelector("[data-save='.xml']").hidden = view.info.saves_xml === false;   // a scene object has no file
     if (view.info.transfer) {
       $("transfer").hidden = false;
