@@ -448,9 +448,11 @@ def test_the_crossings_slopes_are_within_their_bound(box):
 
 def test_probe_rays_start_outside_and_cross_the_box():
     lo, hi = np.array([-0.3, -1.0, 0.2]), np.array([0.5, 0.1, 0.4])       # a flat, off-centre box
-    o, d = probes.probe_rays(lo, hi, directions=12, per_side=9)
+    ray, _ = probes.probe_rays(lo, hi, directions=12, per_side=9)
+    o, d = np.array(ray.o, np.float64).T, np.array(ray.d, np.float64).T
     assert o.shape == d.shape == (12 * 81, 3)
-    assert np.allclose(np.linalg.norm(d, axis=1), 1.0)
+    # One direction per bundle, those of the Fibonacci lattice (in_view's)
+    assert np.allclose(d, np.repeat(probes.fibonacci_directions(12), 81, axis=0), atol=1e-6)
     assert np.all(np.any((o < lo) | (o > hi), axis=1))                    # every origin outside
     with np.errstate(divide="ignore", invalid="ignore"):                  # the slab test, float64
         t0, t1 = (lo - o) / d, (hi - o) / d
@@ -573,3 +575,14 @@ def test_the_probes_tables_kept_are_bounded():
         mi.render(sc, spp=1)
         assert sc.integrator().choice.probed is not None
     assert len(sc.integrator()._tol.probed) == PROBE_TABLES
+
+
+def test_the_same_scene_loaded_again_compiles_no_probe_kernel(kernel_history):
+    # The probe rays are traced from the lanes' indices, not made as arrays, so their
+    # kernels do not depend on the order in which a new load allocates its variables
+    # (the viewer loads a scene again to switch the tolerance on)
+    mi.render(_scene({"tolerance": 3e-3}), spp=1)
+    with kernel_history() as kernels:
+        mi.render(_scene({"tolerance": 3e-3}), spp=1)
+    n_probes = probes.DIRECTIONS * probes.RAYS_PER_SIDE ** 2
+    assert not [k for k in new_kernels(kernels) if k["size"] == n_probes]

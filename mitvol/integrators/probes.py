@@ -72,28 +72,51 @@ def fibonacci_directions(n: int) -> np.ndarray:
     return np.stack([r * np.cos(φ), r * np.sin(φ), z], -1)
 
 
+#: The golden angle, radians: the Fibonacci lattice's turn per direction.
+GOLDEN_ANGLE = math.pi * (3.0 - math.sqrt(5.0))
+
+
 def probe_rays(lo, hi, directions: int = DIRECTIONS, per_side: int = RAYS_PER_SIDE, seed: int = 0):
-    """Probe rays through the box ``[lo, hi]``: per direction, ``per_side²`` parallel
-    rays over the box's outline seen along it, one per cell of a grid, at a seeded
+    """Probe rays through the box ``[lo, hi]`` and the sampler they drew from: per
+    direction of :func:`fibonacci_directions` (one after another), ``per_side²``
+    parallel rays over the box's outline seen along it, one per cell of a grid, at a
     random place in its cell (no alignment with the voxels). Origins lie outside the
-    box's bounding sphere. Returns ``(o, d)``, ``(N, 3)`` float64 each."""
+    box's bounding sphere. Traced from the lanes' indices and the box (literals), so
+    the kernels that march them take no input of their own: Dr.Jit orders a kernel's
+    inputs by variable index, and arrays made anew would come in new orders, each a
+    new kernel (measured: 2-4 after a scene was loaded again)."""
+    import drjit as dr
+    import mitsuba as mi
     lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
-    centre, radius = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
+    centre, radius = 0.5 * (lo + hi), max(0.5 * float(np.linalg.norm(hi - lo)), 1e-6)
     corners = np.array([[(lo, hi)[(i >> a) & 1][a] for a in range(3)] for i in range(8)]) - centre
-    rng = np.random.default_rng(seed)
-    o, d = [], []
-    for w in fibonacci_directions(directions):
-        u = np.cross(w, [1.0, 0.0, 0.0] if abs(w[0]) < 0.9 else [0.0, 1.0, 0.0])
-        u /= np.linalg.norm(u)
-        v = np.cross(w, u)
-        pu, pv = corners @ u, corners @ v
-        cells = (np.stack(np.meshgrid(np.arange(per_side), np.arange(per_side), indexing="ij"), -1).reshape(-1, 2)
-                 + rng.uniform(size=(per_side * per_side, 2))) / per_side
-        a = pu.min() + cells[:, 0] * (pu.max() - pu.min())
-        b = pv.min() + cells[:, 1] * (pv.max() - pv.min())
-        o.append(centre + a[:, None] * u + b[:, None] * v - 2.0 * max(radius, 1e-6) * w)
-        d.append(np.broadcast_to(w, (len(a), 3)))
-    return np.concatenate(o), np.concatenate(d)
+    n = per_side * per_side
+    i = dr.arange(mi.UInt32, directions * n)
+    k, cell = i // n, i % n
+    t = mi.Float(k) + 0.5
+    z = 1.0 - 2.0 * t / directions                    # as fibonacci_directions
+    r = dr.safe_sqrt(1.0 - z * z)
+    w = mi.Vector3f(r * dr.cos(GOLDEN_ANGLE * t), r * dr.sin(GOLDEN_ANGLE * t), z)
+    u = dr.normalize(dr.cross(w, dr.select(dr.abs(w.x) < 0.9, mi.Vector3f(1, 0, 0), mi.Vector3f(0, 1, 0))))
+    v = dr.cross(w, u)
+    pu = [dr.dot(mi.Vector3f(*map(float, c)), u) for c in corners]
+    pv = [dr.dot(mi.Vector3f(*map(float, c)), v) for c in corners]
+    lo_u, hi_u = _fold(dr.minimum, pu), _fold(dr.maximum, pu)
+    lo_v, hi_v = _fold(dr.minimum, pv), _fold(dr.maximum, pv)
+    sampler = mi.load_dict({"type": "independent"})
+    sampler.seed(seed, directions * n)
+    ξ = sampler.next_2d()
+    a = lo_u + (mi.Float(cell // per_side) + ξ.x) / per_side * (hi_u - lo_u)
+    b = lo_v + (mi.Float(cell % per_side) + ξ.y) / per_side * (hi_v - lo_v)
+    o = mi.Point3f(*map(float, centre)) + a * u + b * v - 2.0 * radius * w
+    return mi.Ray3f(o, w), sampler
+
+
+def _fold(op, xs):
+    out = xs[0]
+    for x in xs[1:]:
+        out = op(out, x)
+    return out
 
 
 def covering_angle(directions: np.ndarray, samples: int = 20000, seed: int = 1) -> float:

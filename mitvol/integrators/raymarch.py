@@ -432,20 +432,9 @@ class RayMarchIntegrator(RBIntegrator):
         c.step, c.probed = self._tol.refined[refined]
 
     def _probe_radiance(self, scene):
-        """``Δ ↦`` the probe rays' radiance at step ``Δ`` (numpy). The rays and the
-        sampler are made once per scene box and kept: Dr.Jit orders a kernel's inputs
-        by variable index, so inputs made anew at each call come in new orders, each a
-        new kernel."""
+        """``Δ ↦`` the probe rays' radiance at step ``Δ`` (numpy, rays × channels)."""
         bbox = scene.bbox()
         box = np.r_[np.array(bbox.min, np.float64).ravel(), np.array(bbox.max, np.float64).ravel()]
-        if self._tol.probe_rays is None or not np.array_equal(self._tol.probe_rays[0], box):
-            o, d = probes.probe_rays(box[:3], box[3:])
-            ray = mi.Ray3f(mi.Point3f(*(mi.Float(x) for x in o.T)), mi.Vector3f(*(mi.Float(x) for x in d.T)))
-            sampler = mi.load_dict({"type": "independent"})
-            sampler.seed(0, len(o))
-            dr.eval(ray, sampler)
-            self._tol.probe_rays = box, ray, sampler
-        _, ray, sampler = self._tol.probe_rays
 
         def radiance(step):
             mi.set_property(self.step_size, mi.Float(step))
@@ -453,7 +442,8 @@ class RayMarchIntegrator(RBIntegrator):
             whole, self._whole_rays = self._whole_rays, False     # as the image: with termination
             try:
                 with dr.suspend_grad():
-                    L = self.sample(dr.ADMode.Primal, scene, sampler.clone(), ray, None, None, mi.Bool(True))[0]
+                    ray, sampler = probes.probe_rays(box[:3], box[3:])      # traced anew: see there
+                    L = self.sample(dr.ADMode.Primal, scene, sampler, ray, None, None, mi.Bool(True))[0]
             finally:
                 self._whole_rays = whole
             return np.array(L, np.float64).T          # (rays, channels)
@@ -795,7 +785,7 @@ PROBE_TABLES = 8
 
 class _ToleranceState:
     """What ``tolerance`` keeps between renders: the choice, the data side of the bound
-    per volume, the probes' tables and rays. A plain object, not attributes of the
+    per volume, the probes' tables. A plain object, not attributes of the
     integrator: Dr.Jit traverses those while it traces ``sample()`` (dataclasses, dicts
     and tuples included), and with these caches among them tracing took 1.5 ms longer
     per frame (measured: 2.8 against 1.3 ms on a 64³ grid)."""
@@ -805,7 +795,6 @@ class _ToleranceState:
         self.bounds = {}
         self.probed = {}
         self.refined = {}
-        self.probe_rays = None
 
 
 def _lit(volumes) -> bool:
