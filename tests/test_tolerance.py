@@ -514,7 +514,7 @@ def test_refine_bisects_to_the_largest_step_that_meets_it():
     c, allowed = 0.3, 1.0
     reference = np.zeros((probes.DIRECTIONS * rays, 3))
 
-    def radiance(h):
+    def radiance(h, **_):
         L = reference.copy()
         L[:rays] = c * h * h
         return L
@@ -531,7 +531,7 @@ def test_refine_bisects_to_the_largest_step_that_meets_it():
     # largest step allowed
     assert 100.0 / probes.FACTOR < table.steps[-1] <= 100.0
     # ... and stops at the first candidate where none does
-    everywhere = probes.measure(lambda h: reference + c * h * h, 1.0, 100.0, 1e-6, allowed)
+    everywhere = probes.measure(lambda h, **_: reference + c * h * h, 1.0, 100.0, 1e-6, allowed)
     assert everywhere.steps[-1] > exact >= everywhere.steps[-2]
 
 

@@ -10,8 +10,9 @@ through the scene's volumes is rendered
 
 * once at a *reference step* ``Δ_r``, the bound's step for :data:`REFERENCE_SHARE` of
   the step budget (or where the bound is least, when that share is below its float32
-  floor): its error is at most ``E_r``, the bound at ``Δ_r`` with termination's share,
-  on every ray;
+  floor), and at a threshold closer to 1 than the image's (termination's share
+  :data:`REFERENCE_TERMINATION` of the tolerance instead of a tenth): its error is at
+  most ``E_r``, the bound at ``Δ_r`` with that share, on every ray;
 * at ``Δ_b·FACTOR^k``, k = 1, 2, … (at most :data:`MAX_PROBED` times ``Δ_b`` and the
   largest step :func:`~.tolerance.choose` allows), until no direction passes; the
   largest difference from the reference per direction makes a :class:`Table`.
@@ -53,6 +54,10 @@ DIRECTIONS = 64
 RAYS_PER_SIDE = 24
 #: The share of the step budget the reference step's bound takes.
 REFERENCE_SHARE = 0.25
+#: The share of the tolerance the reference's early termination takes (the image's:
+#: :data:`~.tolerance.TERMINATION_SHARE`). The candidates' own termination is in what
+#: the probes measure.
+REFERENCE_TERMINATION = 0.01
 #: The measured difference counts this many times (for rays the probes miss).
 MARGIN = 1.25
 #: Candidate steps: the bound's step times powers of this factor.
@@ -146,8 +151,9 @@ def measure(radiance, step: float, max_step: float, reference_step: float, allow
     """The probes' table from the reference render and the candidates ``step·FACTOR^k``,
     k = 1, 2, … (at most ``max_step`` and ``MAX_PROBED·step``), until no direction
     passes (``MARGIN·diff ≤ allowed``). ``radiance(Δ)``: the probes' radiance at step
-    ``Δ``, ``(N, channels)`` numpy, the rays of one direction after another."""
-    ref = radiance(reference_step)
+    ``Δ``, ``(N, channels)`` numpy, the rays of one direction after another
+    (``reference=True``: at the reference's opacity threshold)."""
+    ref = radiance(reference_step, reference=True)
     steps, diffs = [], []
     k = 1
     while step * FACTOR ** k <= min(max_step, MAX_PROBED * step) * (1.0 + 1e-9):

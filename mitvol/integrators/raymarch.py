@@ -405,9 +405,10 @@ class RayMarchIntegrator(RBIntegrator):
         c = self.choice
         if math.isfinite(c.step) and not c.entry_anywhere:
             self._probe(scene, c)
-        if float(dr.slice(self.step_size)) != float(np.float32(c.step)):
-            mi.set_property(self.step_size, mi.Float(c.step))
-            dr.make_opaque(self.step_size)
+        for target, value in ((self.step_size, c.step), (self.opacity_threshold, c.threshold)):
+            if float(dr.slice(target)) != float(np.float32(value)):
+                mi.set_property(target, mi.Float(value))
+                dr.make_opaque(target)
 
     def _probe(self, scene, c):
         allowed = float(dr.slice(self.tolerance)) - c.reference_bound
@@ -436,9 +437,13 @@ class RayMarchIntegrator(RBIntegrator):
         bbox = scene.bbox()
         box = np.r_[np.array(bbox.min, np.float64).ravel(), np.array(bbox.max, np.float64).ravel()]
 
-        def radiance(step):
-            mi.set_property(self.step_size, mi.Float(step))
-            dr.make_opaque(self.step_size)
+        def radiance(step, reference=False):
+            # The reference terminates later than the image (its bound's share, see choose())
+            threshold = self.choice.reference_threshold if reference else self.choice.threshold
+            for target, value in ((self.step_size, step), (self.opacity_threshold, threshold)):
+                if float(dr.slice(target)) != float(np.float32(value)):
+                    mi.set_property(target, mi.Float(value))
+                    dr.make_opaque(target)
             whole, self._whole_rays = self._whole_rays, False     # as the image: with termination
             try:
                 with dr.suspend_grad():

@@ -56,7 +56,7 @@ import numpy as np
 
 from ..geometry import host_values
 from ..skipping import BRICK_SIZE, dilated_brick_reduce
-from .probes import MARGIN, REFERENCE_SHARE
+from .probes import MARGIN, REFERENCE_SHARE, REFERENCE_TERMINATION
 
 #: Float32 error per step on long rays through a constant medium, where the midpoint
 #: rule is exact (benchmarks/accuracy/float_floor.py: at most 1.75e-8 per step over
@@ -82,7 +82,8 @@ class Choice:
     threshold), and the bound's parts: ``a``, ``b`` (step terms), ``C``, the
     chord ``D``, and the bound at the chosen step. The probe rays
     (:mod:`.probes`) lengthen ``step`` from the bound's own, ``bound_step``: they
-    compare with the ``reference_step`` (bound ``reference_bound``), up to
+    compare with the ``reference_step`` at ``reference_threshold`` (bound
+    ``reference_bound``), up to
     ``max_step``; ``probed`` is their largest difference at ``step`` (None: not
     lengthened; nor where rays may start inside a volume, ``entry_anywhere``) and
     ``probe_s`` the seconds they took when first run (0: cached or none), ``key``
@@ -96,6 +97,7 @@ class Choice:
     bound: float
     bound_step: float = math.inf
     reference_step: float | None = None
+    reference_threshold: float = 1.0
     reference_bound: float | None = None
     max_step: float = math.inf
     probed: float | None = None
@@ -514,8 +516,10 @@ def choose(volumes, tolerance: float, L_bg: float, cache: dict, entry_anywhere: 
     # The probes' reference: the bound's step for a share of the budget, or where the
     # bound is least if that share is below the float32 floor
     reference = largest_step(a, b, D, REFERENCE_SHARE * budget, max_step) or _least(a, b, D, max_step)
+    ε_ref = REFERENCE_TERMINATION * tolerance           # the reference terminates later
     choice = Choice(step, threshold, a, b, C, D, bound, bound_step=step, reference_step=reference,
-                    reference_bound=_bound(a, b, D, reference) + ε_end,
+                    reference_threshold=1.0 if C <= 0.0 else max(1.0 - ε_ref / C, 0.5),
+                    reference_bound=_bound(a, b, D, reference) + ε_ref,
                     max_step=max_step, entry_anywhere=entry_anywhere, key=keys)
     cache["choice"] = keys, choice
     return dataclasses.replace(choice)
