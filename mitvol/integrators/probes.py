@@ -33,7 +33,8 @@ over the box's outline at seeded places in their cells, starting outside every v
 So a camera move renders no probe again unless it changes the directions taken (then
 the bisections); an edit of the tolerance, the transfer function or the data measures
 the table again. Measured (docs/benchmarks/15-tolerance.md): within 2× of the best
-hand step 12 of 13 cases, the errors 0.06–0.9 of the tolerance, the table 0.1–10 s.
+hand step 13 of 13 cases (at most 1.77×), the errors 0.05–0.7 of the tolerance, the table
+measured in 0.005–8.5 s.
 
 Where rays may start inside a volume (a camera inside, a cut, a pose) the probes would
 not follow them: there the bound's step is taken alone.
