@@ -30,6 +30,12 @@ from .segments import (Clipping, colour_to_spectrum, distance_to_hit, is_null, o
 #: step of 1e-9 would hang the render for hours, uninterruptibly inside one kernel).
 MAX_STEPS_PER_DIAGONAL = 100_000
 
+#: The primal composite march of one unshaded, post-classified volume is software-
+#: pipelined (``RayMarchIntegrator.march_pipelined``): each loop iteration interpolates
+#: the next step's value while it classifies and composites the step before. False: the
+#: plain march (the same image bit for bit; kept for comparisons).
+PIPELINE = True
+
 #: Ways to integrate a composite step (see the ``integration`` parameter).
 INTEGRATIONS = ("midpoint", "segments")
 
@@ -581,6 +587,61 @@ class RayMarchIntegrator(RBIntegrator):
             δL = δL + dr.forward_to(Lo)
         return L, δL
 
+    @staticmethod
+    def _step_plan(bricks, ray_local, u, u_seg, k, Δt, inv_Δt, ξ, u_end, u0s, u1s, march):
+        """One step's extent, sample point and leap, and the loop state after it (before
+        termination): ``(u_s, Δ, skip, u_b, u_seg, k)``."""
+        u_b, u_event, in_any = step_end(u, u_seg, k, Δt, u_end, u0s, u1s)
+        Δ = u_b - u
+        u_s = u + ξ * Δ
+        skip = mi.Bool(False)
+        if bricks is not None:
+            skip, u_b, k = leap(bricks, ray_local, u_s, u_seg, k, Δt, inv_Δt, ξ, u_b, u_event, march, in_any)
+        at_event = u_b >= u_event
+        u_seg = dr.select(at_event, u_b, u_seg)
+        k = dr.select(at_event, 0.0, k + 1.0)
+        return u_s, Δ, skip, u_b, u_seg, k
+
+    @dr.syntax
+    def march_pipelined(self, volume, o, d, ξ, Δt, inv_Δt, u_end, ctx, bricks, ray_local,
+                        threshold, count_steps, march, L, T, u, u_seg, k, n_steps):
+        """The primal composite march of one grey volume whose medium splits its sample
+        (``splits_ea``), software-pipelined: each iteration plans the next step and
+        interpolates its value while it classifies and composites the step before."""
+        medium = volume.medium
+        ctx = ctx.in_grid(volume.to_grid)
+        u0s, u1s = [mi.Float(0.0)], [u_end]
+        pending = mi.Bool(False)          # step n is planned, its value read
+        sampled = mi.Bool(False)          # ... and sampled (not leapt over)
+        Δ = mi.Float(0.0)
+        u_s = mi.Float(0.0)
+        v = mi.Float(0.0)
+        u_next, u_seg_next, k_next = mi.Float(u), mi.Float(u_seg), mi.Float(k)
+        while dr.hint(march, label="raymarch"):
+            u, u_seg, k = mi.Float(u_next), mi.Float(u_seg_next), mi.Float(k_next)
+            # ----------- Plan step n + 1 (where step n does not end the segment)
+            ahead = march & (~pending | (u < u_end))
+            u_s1, Δ1, skip1, u_next, u_seg_next, k_next = self._step_plan(
+                bricks, ray_local, u, u_seg, k, Δt, inv_Δt, ξ, u_end, u0s, u1s, ahead)
+            sampled1 = ahead & ~skip1
+            v1 = mi.Float(0.0)
+            T_step = mi.Float(1.0)
+            composite = pending & sampled
+            if composite | sampled1:
+                # ------- Step n + 1's value, and step n classified and composited
+                v1 = medium.ea_value(o + u_s1 * d, ctx, sampled1)
+                σ, c = medium.eval_ea_from(o + u_s * d, v, ctx, composite)
+                Le, T_s = step_terms(T, dr.select(composite, mi.Float(σ), 0.0), colour_to_spectrum(c), Δ)
+                L = dr.select(composite, L + Le, L)
+                T_step = dr.select(composite, T_s, T_step)
+            T *= T_step
+            if dr.hint(count_steps, mode="scalar"):
+                n_steps += dr.select(pending, mi.UInt32(1), mi.UInt32(0))
+            march &= ~pending | ((u < u_end) & (1.0 - T < threshold))
+            pending = mi.Bool(march)
+            sampled, Δ, u_s, v = sampled1, Δ1, u_s1, v1
+        return L, T, u, n_steps
+
     @dr.syntax
     def sample(self,
                mode: dr.ADMode,
@@ -639,57 +700,64 @@ class RayMarchIntegrator(RBIntegrator):
             u = dr.minimum(k * Δt, u_end)             # where the whole lattice's step k starts
             march &= owns
 
-        while dr.hint(march, label="raymarch"):
+        pipelined = (PIPELINE and primal and k_stop is None and grey and len(volumes) == 1
+                     and getattr(volumes[0].medium, "splits_ea", lambda: False)())
+        if dr.hint(pipelined, mode="scalar"):
+            L, T, u, n_steps = self.march_pipelined(volumes[0], o, ray.d, ξ, Δt, inv_Δt, u_end, ctx, bricks,
+                                                    ray_local, threshold, count_steps, march, L, T, u, u_seg, k,
+                                                    n_steps)
+        else:
+            while dr.hint(march, label="raymarch"):
 
-            # ----------- Step end: a full step, cut at the next event -----------
+                # ----------- Step end: a full step, cut at the next event -----------
 
-            u_b, u_event, in_any = step_end(u, u_seg, k, Δt, u_end, u0s, u1s)
-            Δ = u_b - u
-            u_s = u + ξ * Δ                           # where this step is sampled
+                u_b, u_event, in_any = step_end(u, u_seg, k, Δt, u_end, u0s, u1s)
+                Δ = u_b - u
+                u_s = u + ξ * Δ                           # where this step is sampled
 
-            # ----------- Leap: over empty bricks, to the next step sampled beyond
+                # ----------- Leap: over empty bricks, to the next step sampled beyond
 
-            skip = mi.Bool(False)
-            if dr.hint(bricks is not None, mode="scalar"):
-                skip, u_b, k = leap(bricks, ray_local, u_s, u_seg, k, Δt, inv_Δt, ξ, u_b, u_event,
-                                    march, in_any)
+                skip = mi.Bool(False)
+                if dr.hint(bricks is not None, mode="scalar"):
+                    skip, u_b, k = leap(bricks, ray_local, u_s, u_seg, k, Δt, inv_Δt, ξ, u_b, u_event,
+                                        march, in_any)
 
-            # ----------- Sample the media: the step's emission and transmittance
+                # ----------- Sample the media: the step's emission and transmittance
 
-            p = o + u_s * ray.d
-            sampled = march & ~skip
-            if dr.hint(self.cuts.own is not None, mode="scalar"):
-                sampled &= owned(volumes[0], self.cuts.own, p)   # sort-last: this part's steps only
-            T_step = mi.Float(1.0) if grey else mi.Spectrum(1.0)
-            if dr.hint(primal, mode="scalar"):
-                if sampled:        # a symbolic branch: packets leaping through empty space pass it by
-                    Le, T_step = self.step_contribution(volumes, u0s, u1s, p, u, ctx, sampled, grey, T, Δ)
-                    L += Le
+                p = o + u_s * ray.d
+                sampled = march & ~skip
+                if dr.hint(self.cuts.own is not None, mode="scalar"):
+                    sampled &= owned(volumes[0], self.cuts.own, p)   # sort-last: this part's steps only
+                T_step = mi.Float(1.0) if grey else mi.Spectrum(1.0)
+                if dr.hint(primal, mode="scalar"):
+                    if sampled:        # a symbolic branch: packets leaping through empty space pass it by
+                        Le, T_step = self.step_contribution(volumes, u0s, u1s, p, u, ctx, sampled, grey, T, Δ)
+                        L += Le
 
-            # ----------- Differential phase (radiative backpropagation) ---------
+                # ----------- Differential phase (radiative backpropagation) ---------
 
-            else:
-                with dr.resume_grad():
-                    if dr.hint(self.pose is not None, mode="scalar"):
-                        p = self.pose.reattach(p)     # the sample's point as a function of the pose
-                    Le, T_step = self.step_contribution(volumes, u0s, u1s, p, u, ctx, sampled, grey, T, Δ)
-                    L, δL = self.replay_step(mode, Le, T_step, L, δL, march)
+                else:
+                    with dr.resume_grad():
+                        if dr.hint(self.pose is not None, mode="scalar"):
+                            p = self.pose.reattach(p)     # the sample's point as a function of the pose
+                        Le, T_step = self.step_contribution(volumes, u0s, u1s, p, u, ctx, sampled, grey, T, Δ)
+                        L, δL = self.replay_step(mode, Le, T_step, L, δL, march)
 
-            # ----------- Update loop variables ----------------------------------
+                # ----------- Update loop variables ----------------------------------
 
-            T *= dr.detach(T_step)
-            at_event = u_b >= u_event
-            u_seg = dr.select(at_event, u_b, u_seg)
-            k = dr.select(at_event, 0.0, k + 1.0)
-            u = mi.Float(u_b)
-            if dr.hint(count_steps, mode="scalar"):
-                n_steps += 1
+                T *= dr.detach(T_step)
+                at_event = u_b >= u_event
+                u_seg = dr.select(at_event, u_b, u_seg)
+                k = dr.select(at_event, 0.0, k + 1.0)
+                u = mi.Float(u_b)
+                if dr.hint(count_steps, mode="scalar"):
+                    n_steps += 1
 
-            # ----------- Stop: end of the last segment, or early ray termination
+                # ----------- Stop: end of the last segment, or early ray termination
 
-            march &= (u < u_end) & (1.0 - (T if grey else dr.max(T)) < threshold)
-            if dr.hint(k_stop is not None, mode="scalar"):
-                march &= k < k_stop
+                march &= (u < u_end) & (1.0 - (T if grey else dr.max(T)) < threshold)
+                if dr.hint(k_stop is not None, mode="scalar"):
+                    march &= k < k_stop
 
         # --------------------- Background and outputs ----------------------
 

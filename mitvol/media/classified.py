@@ -464,6 +464,30 @@ class ClassifiedMedium(mi.Medium):
         with allowed():
             return self._eval_ea(p, ctx, active)
 
+    def splits_ea(self) -> bool:
+        """Whether ``raymarch`` pipelines its march through :meth:`ea_value` and
+        :meth:`eval_ea_from` (``RayMarchIntegrator.march_pipelined``): post-classified
+        and unshaded. The split holds for shaded media too, but their march gained
+        nothing from it at 8 lanes (measured on the peer scene: 2-4 % slower)."""
+        return self.order.name == "post" and self.shading is None
+
+    def ea_value(self, p, ctx, active):
+        """The first half of :meth:`eval_ea` (where :meth:`splits_ea`): the raw intensity
+        at ``p``, interpolated as ``eval_ea`` interpolates it (the float32 texture or the
+        packed texels)."""
+        with allowed():
+            texels = self.compact_texels(getattr(ctx, "to_grid", None))
+            return self.raw_intensity(p, active) if texels is None else texels.lookup(ctx.to_grid, p, active)
+
+    def eval_ea_from(self, p, v, ctx, active):
+        """The rest of :meth:`eval_ea` from the value ``v = ea_value(p, ctx, active)``:
+        ``eval_ea(p, ctx, active)`` bit for bit."""
+        with allowed():
+            σ, c = self.order.classify(p, active, v)
+            if self.shading is None:
+                return σ, c
+            return σ, self._shade(σ, c, p, ctx, active, v, self.compact_texels(getattr(ctx, "to_grid", None)))
+
     def _eval_ea(self, p, ctx, active):
         texels = self.compact_texels(getattr(ctx, "to_grid", None))      # callers may pass no context
         if self.shading is None:           # Python-side: without shading nothing more is traced

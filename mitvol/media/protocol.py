@@ -63,6 +63,19 @@ member                          what
                                 the grid), the raw data: a piece for distributed rendering
 ==============================  ===============================================================
 
+Optional (the marcher asks with ``getattr``; a medium without them is marched plainly):
+
+==============================  ===============================================================
+``splits_ea()``                 whether ``eval_ea`` is offered in two halves, for the
+                                software-pipelined march (``raymarch``'s ``march_pipelined``:
+                                each iteration reads the next step's value while it
+                                classifies the step before); ``classified``: post-classified
+                                and unshaded
+``ea_value(p, ctx, active)``    the first half: the value at ``p`` that ``eval_ea`` interpolates
+``eval_ea_from(p, v, ctx, …)``  the second: ``eval_ea(p, ctx, active)`` bit for bit from
+                                ``v = ea_value(p, ctx, active)``
+==============================  ===============================================================
+
 ``ctx`` is an :class:`EAContext`: what a medium may need beyond the point.
 """
 
