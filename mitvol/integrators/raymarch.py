@@ -618,11 +618,11 @@ class RayMarchIntegrator(RBIntegrator):
         v = mi.Float(0.0)
         u_next, u_seg_next, k_next = mi.Float(u), mi.Float(u_seg), mi.Float(k)
         while dr.hint(march, label="raymarch"):
-            u, u_seg, k = mi.Float(u_next), mi.Float(u_seg_next), mi.Float(k_next)
+            u = mi.Float(u_next)                      # where step n ends (the exit AOV's, at the last)
             # ----------- Plan step n + 1 (where step n does not end the segment)
             ahead = march & (~pending | (u < u_end))
             u_s1, Δ1, skip1, u_next, u_seg_next, k_next = self._step_plan(
-                bricks, ray_local, u, u_seg, k, Δt, inv_Δt, ξ, u_end, u0s, u1s, ahead)
+                bricks, ray_local, u_next, u_seg_next, k_next, Δt, inv_Δt, ξ, u_end, u0s, u1s, ahead)
             sampled1 = ahead & ~skip1
             v1 = mi.Float(0.0)
             T_step = mi.Float(1.0)
