@@ -96,21 +96,33 @@ def measure(width: str) -> dict:
     scenes = {"unshaded": unshaded, "shaded": shaded,
               "unshaded, 16-bit texels": peer_scene(data, texels="uint16"),
               "shaded, 16-bit texels": shaded_peer_scene(data, RES, texels="uint16")}
-    masked, identical = {}, {}
+    import mitvol.integrators.raymarch as raymarch
+    masked, identical, plain, plain_identical = {}, {}, {}, {}
+    # (gathers unmasked, march pipelined): the default, masked gathers, and the plain
+    # march (unshaded scenes only: the shaded march is not pipelined)
+    variants = {name: [(True, True), (False, True)] + ([(True, False)] if name.startswith("unshaded") else [])
+                for name in scenes}
+
+    def setting(on, pipelined):
+        gathers.set_enabled(on)
+        raymarch.PIPELINE = pipelined
+
     for name, scene in scenes.items():           # the march with its gathers masked, and not
-        images = []
-        for on in (False, True):
-            gathers.set_enabled(on)
-            images.append(time_frame(scene)[0].numpy())
-        identical[name] = bool(np.array_equal(*images, equal_nan=True))
+        images = {}
+        for v in variants[name]:
+            setting(*v)
+            images[v] = time_frame(scene)[0].numpy()
+        identical[name] = bool(np.array_equal(images[True, True], images[False, True], equal_nan=True))
+        if (True, False) in images:
+            plain_identical[name] = bool(np.array_equal(images[True, True], images[True, False], equal_nan=True))
     for i in range(RUNS):                        # frames alternate: each scene sees the same load
         for name, scene in scenes.items():
-            for on in ((True, False) if i % 2 else (False, True)):
-                gathers.set_enabled(on)
+            for v in (variants[name][::-1] if i % 2 else variants[name]):
+                setting(*v)
                 t = time_frame(scene, seed=i)[1]["wall_s"]
-                into = frames if on else masked
+                into = frames if v == (True, True) else (masked if v == (False, True) else plain)
                 into[name] = min(into.get(name, float("inf")), t)
-    gathers.set_enabled(True)
+    setting(True, True)
     for name, scene in scenes.items():
         counting = mi.load_dict({"type": "raymarch", "step_size": 1 / 512, "jitter": False,
                                  "opacity_threshold": 0.99, "aovs": "n:steps"})
@@ -202,6 +214,8 @@ def measure(width: str) -> dict:
         rows[name] = {"steps": steps[name], "frame_s": frames[name], "roofline_s": steps[name] * per_step,
                       "per_step_ns": frames[name] / steps[name] * 1e9, "parts_ns": per_step * 1e9,
                       "masked_frame_s": masked[name], "identical": identical[name]}
+        if name in plain:
+            rows[name].update(plain_frame_s=plain[name], plain_identical=plain_identical[name])
     return {"machine": machine.describe(), "lanes": lanes, "cores": cores, "loop_s": nothing / (n * K),
             "parts_s": parts, "rows": rows}
 
@@ -232,8 +246,11 @@ def fragment(results: list[dict]) -> str:
             lines.append(f"| {r['lanes']} | {name} | {row['steps'] / 1e6:.1f} M | {row['frame_s'] * 1e3:.0f} ms | "
                          f"{row['per_step_ns']:.2f} ns | {row['roofline_s'] * 1e3:.0f} ms | "
                          f"{row['frame_s'] / row['roofline_s']:.2f}× |")
-    lines += ["", "**Reading it.** At 16 lanes the unshaded march runs at about 1.7× the sum of its parts and "
-              "the shaded one near it (the roofline counts shading on every step; the march shades only where "
+    wide = max(results, key=lambda r: r["lanes"])["rows"]
+    lines += ["", f"**Reading it.** At {max(r['lanes'] for r in results)} lanes the unshaded march runs at "
+              f"{wide['unshaded']['frame_s'] / wide['unshaded']['roofline_s']:.1f}× the sum of its parts and "
+              f"the shaded one at {wide['shaded']['frame_s'] / wide['shaded']['roofline_s']:.1f}× "
+              "(the roofline counts shading on every step; the march shades only where "
               "σ > 0). At 8 lanes an iteration of the march cost about what it costs at 16 before its gathers "
               "went unmasked (one core: about 163 ns against 147 ns, measured on the march kernel's own time), "
               "so a step cost twice as much. "
@@ -255,6 +272,7 @@ def fragment(results: list[dict]) -> str:
               "widths, about 4 % of a frame.", ""]
     lines += [unmasked_reading(results), ""]
     lines += [packed_reading(results), ""]
+    lines += [pipelined_reading(results), ""]
     return "\n".join(lines + [""])
 
 
@@ -306,9 +324,49 @@ def packed_reading(results: list[dict]) -> str:
             "`max` are kept out of it (cell indices are clamped as integers): LLVM expands each float one into "
             f"several instructions on AVX2. Measured in the same runs: {parts}. The unshaded march at "
             f"{min(r['lanes'] for r in results)} lanes still runs at {narrow['frame_s'] / narrow['roofline_s']:.1f}× "
-            "the sum of its parts: "
-            "what is left is the loop's own work (the brick walk and its masks, the symbolic branches, the "
-            "float min/max of the step arithmetic, the one brick gather per step), not the lookups.")
+            "the sum of its parts: fewer instructions did not make it faster, as the step is bound by the "
+            "latency of its chain of dependent operations, not by how many there are (next paragraph).")
+
+
+def pipelined_reading(results: list[dict]) -> str:
+    """What the software-pipelined march changes, from the measured rows."""
+    def change(row):
+        g = (1.0 - row["frame_s"] / row["plain_frame_s"]) * 100
+        return (f"{row['plain_frame_s'] * 1e3:.0f} → {row['frame_s'] * 1e3:.0f} ms "
+                f"({abs(g):.0f} % {'faster' if g >= 0 else 'slower'})")
+
+    frames = "; ".join(f"{r['lanes']} lanes: " + ", ".join(f"{name} {change(row)}" for name, row in r["rows"].items()
+                                                           if "plain_frame_s" in row) for r in results)
+    same = all(row.get("plain_identical", True) for r in results for row in r["rows"].values())
+    return ("**A pipelined march.** A step is one chain of dependent operations: its position, the cell's "
+            "index (two integer multiplies), the gathers, the interpolation, the transfer function, the "
+            "logarithm of the alpha-to-extinction conversion, then the step's exponential and series and the "
+            "composite. An iteration of the 8-lane loop is about 900 micro-operations, more than the core's "
+            "out-of-order window, so consecutive iterations barely overlap and the chain's latency is paid in "
+            "full at each step: LLVM's `llvm-mca` (Rocket Lake model) puts one iteration's chain at about 480 "
+            "cycles against 163 for its issue throughput, and dropping the logarithm alone (a diagnostic, not "
+            "the same image) made the 8-lane frame 9 % faster, though it is 3 % of the instructions. So the "
+            "unshaded march of one post-classified volume is software-pipelined "
+            "(`RayMarchIntegrator.march_pipelined`, the medium's `ea_value` and `eval_ea_from`): each "
+            "iteration plans the next step and reads its value while it classifies and composites the step "
+            "whose value the iteration before read, two independent chains side by side; the arithmetic of "
+            "every step is the same, so the image is too. Frames, plain → pipelined march, the best of 9 "
+            f"alternating in one process: {frames}. The images are "
+            f"{'bit for bit the same in every row' if same else 'NOT the same in some rows'}. The shaded march "
+            "keeps the plain loop: pipelined it was 1-4 % slower at 8 lanes (its 27-voxel gradient already "
+            "gives each iteration a long independent chain). The pipeline has a cost where runs of sampled steps "
+            "are short: it takes one iteration more per ray and reads one value past the ray's end, and a "
+            "packet enters the sampling block in the iteration after its last sample too; on the sparse sweep's "
+            "scene (41-sparse-widths, thresholds 0.2-0.85, unshaded) it was 1-6 % slower than the plain march "
+            "at 8 lanes and within 3 % either way at 16 (best of 7 alternating in one process). Tried and dropped (8 lanes, `haswell`, the "
+            "unshaded frame, alternating in one process): two steps per loop iteration, the second masked by "
+            "the first (11 % slower, also with both steps' lookups traced before their classifications); "
+            "carrying the classified sample instead of the value (2-5 % slower); gathering the voxel one step "
+            "ahead as a prefetch (5-12 % slower); packets of 4×2 or 8×2 pixels in tiles instead of rows "
+            "(at most 4 %; the 8-lane packets' loop runs 92 % full in rows already); bricks of 4³ or 16³ "
+            "voxels for the leap instead of 8³ (9 % fewer or 16 % more steps, within 5 % either way). On a "
+            "grid that fits the caches (64³, the same frame and steps, skipping off) a step is 20 % cheaper at "
+            "8 lanes and 32 % at 16 than on the 256³ grid: memory is a part of the chain, not the limit.")
 
 
 def main(argv=None) -> int:
