@@ -607,39 +607,38 @@ class RayMarchIntegrator(RBIntegrator):
                         threshold, count_steps, march, L, T, u, u_seg, k, n_steps):
         """The primal composite march of one grey volume whose medium splits its sample
         (``splits_ea``), software-pipelined: each iteration plans the next step and
-        interpolates its value while it classifies and composites the step before."""
+        interpolates its value while it classifies and composites the step before (the
+        first step is planned and read before the loop). Every step's arithmetic is
+        the plain march's, so the image and the AOVs are too, bit for bit."""
         medium = volume.medium
         ctx = ctx.in_grid(volume.to_grid)
         u0s, u1s = [mi.Float(0.0)], [u_end]
-        pending = mi.Bool(False)          # step n is planned, its value read
-        sampled = mi.Bool(False)          # ... and sampled (not leapt over)
-        Δ = mi.Float(0.0)
-        u_s = mi.Float(0.0)
-        v = mi.Float(0.0)
-        u_next, u_seg_next, k_next = mi.Float(u), mi.Float(u_seg), mi.Float(k)
+        # ----------- Step 0 planned and its value read before the loop
+        u_s, Δ, skip, u_next, u_seg_next, k_next = self._step_plan(
+            bricks, ray_local, u, u_seg, k, Δt, inv_Δt, ξ, u_end, u0s, u1s, march)
+        sampled = march & ~skip
+        v = medium.ea_value(o + u_s * d, ctx, sampled)
         while dr.hint(march, label="raymarch"):
             u = mi.Float(u_next)                      # where step n ends (the exit AOV's, at the last)
             # ----------- Plan step n + 1 (where step n does not end the segment)
-            ahead = march & (~pending | (u < u_end))
+            ahead = march & (u < u_end)
             u_s1, Δ1, skip1, u_next, u_seg_next, k_next = self._step_plan(
                 bricks, ray_local, u_next, u_seg_next, k_next, Δt, inv_Δt, ξ, u_end, u0s, u1s, ahead)
             sampled1 = ahead & ~skip1
             v1 = mi.Float(0.0)
             T_step = mi.Float(1.0)
-            composite = pending & sampled
-            if composite | sampled1:
+            if sampled | sampled1:
                 # ------- Step n + 1's value, and step n classified and composited
                 v1 = medium.ea_value(o + u_s1 * d, ctx, sampled1)
-                σ, c = medium.eval_ea_from(o + u_s * d, v, ctx, composite)
-                Le, T_s = step_terms(T, dr.select(composite, mi.Float(σ), 0.0), colour_to_spectrum(c), Δ)
-                L = dr.select(composite, L + Le, L)
-                T_step = dr.select(composite, T_s, T_step)
+                σ, c = medium.eval_ea_from(o + u_s * d, v, ctx, sampled)
+                Le, T_s = step_terms(T, dr.select(sampled, mi.Float(σ), 0.0), colour_to_spectrum(c), Δ)
+                L = dr.select(sampled, L + Le, L)
+                T_step = dr.select(sampled, T_s, T_step)
             T *= T_step
             if dr.hint(count_steps, mode="scalar"):
-                n_steps += dr.select(pending, mi.UInt32(1), mi.UInt32(0))
-            march &= ~pending | ((u < u_end) & (1.0 - T < threshold))
-            pending = mi.Bool(march)
-            sampled, Δ, u_s, v = sampled1, Δ1, u_s1, v1
+                n_steps += 1
+            march &= (u < u_end) & (1.0 - T < threshold)
+            sampled, Δ, u_s, v = sampled1 & march, Δ1, u_s1, v1
         return L, T, u, n_steps
 
     @dr.syntax
