@@ -6,16 +6,14 @@ kernel's gathers carry no mask, and the masks stay where they must (outside symb
 code, on differentiated data, and when disabled)."""
 
 import re
-import warnings
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
 
-import mitvol.transfer as transfer
+from blobscene import INSIDE, OUTSIDE, blob_data, blob_scene
 from mitvol import gathers
-from mitvol.io.scene_dict import classified_volume
 
 T = mi.ScalarTransform4f
 
@@ -37,38 +35,11 @@ def masked_and_unmasked():
 
 
 def _data(shape=(13, 17, 11), top=None):
-    """A blob on a prime-sized grid, with NaN and infinite voxels in it."""
-    z, y, x = np.meshgrid(*[np.linspace(-1, 1, n) for n in shape], indexing="ij")
-    f = np.clip(1.1 - np.sqrt(x**2 + 1.4 * y**2 + 0.7 * z**2), 0.0, 1.0) + 0.05 * np.sin(7 * x) * np.cos(5 * z)
-    if top is not None:
-        return np.clip(np.rint(f * top), 0, top)
-    f[6, 8, 5], f[2, 3, 4], f[10, 12, 9] = np.nan, np.inf, -np.inf
-    return f
+    return blob_data(shape, top)
 
 
-def _scene(data, texels, shading, eye, skip_empty=True, value_range=(0.0, 1.0), classification="post"):
-    tf = transfer.Piecewise(colour=[(0.0, (0.9, 0.6, 0.3)), (1.0, (0.3, 0.6, 0.9))],
-                            opacity=[(0.0, 0.0), (0.25, 0.0), (1.0, 40.0)])
-    volume = classified_volume(data, tf, to_world=T().scale([0.8, 0.6, 0.5]), value_range=value_range)
-    volume["interior"]["texels"] = texels
-    volume["interior"]["classification"] = classification
-    if shading:
-        volume["interior"]["shading"] = {"type": "blinn_phong", "k_a": 0.2, "k_d": 0.7, "k_s": 0.3,
-                                         "shininess": 12.0}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")            # the non-finite voxels' warning
-        return mi.load_dict({
-            "type": "scene", "volume": volume,
-            "integrator": {"type": "raymarch", "jitter": False, "skip_empty": skip_empty},
-            "light": {"type": "directional", "direction": [-0.4, -0.6, -0.7]},
-            "sensor": {"type": "perspective", "fov": 70,
-                       "to_world": T().look_at(eye, [0.05, 0.02, 0.0], [0, 0, 1]),
-                       "film": {"type": "hdrfilm", "width": 29, "height": 23, "rfilter": {"type": "box"}},
-                       "sampler": {"type": "independent", "sample_count": 1}},
-        })
-
-
-INSIDE, OUTSIDE = [0.3, -0.2, 0.1], [3.5, 2.2, 2.6]
+def _scene(data, texels, shading, eye, skip_empty=True, **kw):
+    return blob_scene(data, texels=texels, shading=shading, eye=eye, skip_empty=skip_empty, **kw)
 
 
 @pytest.mark.parametrize("texels", ["float", "uint16"])
