@@ -6,11 +6,11 @@ bit and the single-process image to 1e-5, while fewer steps are marched."""
 
 import dataclasses
 
-import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
 
+from benchmarks.dask.brick_skipping import steps
 from mitvol.skipping import BRICK_SIZE, BrickGrid, dilated_brick_reduce, piece_brick_reduce, piece_bricks
 from test_sort_last_parts import _sort_last_in_process
 
@@ -126,26 +126,6 @@ def test_bad_piece_is_refused_in_one_line():
 # ------------------------------------------------------------------ images
 
 
-def _steps(data, brick, f):
-    """The steps the bricks' marches take, summed over every brick and pixel (the
-    ``n:steps`` AOV of each brick's own scene)."""
-    from mitvol.dask import sortlast as S
-    layout = S.Layout(data.shape, brick)
-    step = S.default_step(BOX, data.shape)
-    total = 0
-    for index in layout.indices():
-        lo, hi = layout.region(index)
-        b = S.Brick.of(layout, index, data[tuple(slice(a, c) for a, c in zip(lo, hi))])
-        scene = mi.load_dict(S.part_scene(b, f, BOX, step, aovs="a:opacity,n:steps"))
-        integrator = scene.integrator()
-        integrator.prepare_scene(scene)
-        _, sampler, ray, _, _ = S.frame_rays(f)
-        _, _, aovs, _ = integrator.sample(mode=dr.ADMode.Primal, scene=scene, sampler=sampler, ray=ray,
-                                          δL=None, state_in=None, active=mi.Bool(True))
-        total += int(np.sum(np.array(aovs[1])))
-    return total
-
-
 VOLUMES = {
     # 32³ in 1, 8 and 64 bricks (multiples of 8), and 12×11×10 bricks (not)
     "32³": ((32, 32, 32), [(8, 9, 22), (23, 20, 9), (19, 20, 25)], [(32, 32, 32), (16, 16, 16), (8, 8, 8), (12, 11, 10)]),
@@ -179,7 +159,8 @@ def test_bricks_march_fewer_steps_with_skipping(brick):
     and of 12×11×10."""
     data = sparse((32, 32, 32), VOLUMES["32³"][1])
     f = frame("outside")
-    on, off = _steps(data, brick, f), _steps(data, brick, dataclasses.replace(f, skip_empty=False))
+    on = steps(data, brick, f, BOX, skip_taskless=False)
+    off = steps(data, brick, dataclasses.replace(f, skip_empty=False), BOX, skip_taskless=False)
     assert on < 0.8 * off, (on, off)
 
 

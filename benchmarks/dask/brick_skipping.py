@@ -52,20 +52,24 @@ def sparse_volume(n: int):
     return data
 
 
-def steps(data, brick, frame, step):
-    """The steps of every brick's march, summed over bricks and pixels."""
+def steps(data, brick, frame, to_world, skip_taskless: bool = True):
+    """The steps of every brick's march (the ``n:steps`` AOV of each brick's own scene,
+    ``part_scene``, in this process; a leap counts as one), summed over bricks and
+    pixels; with ``skip_taskless``, not those of the bricks the transfer function empties
+    (they get no task: the same with skipping or without)."""
     import drjit as dr
     import mitsuba as mi
     import numpy as np
     from mitvol.dask import sortlast as S
     layout = S.Layout(data.shape, brick)
+    step = S.default_step(to_world, data.shape)
     total = 0
     for index in layout.indices():
         lo, hi = layout.region(index)
         b = S.Brick.of(layout, index, data[tuple(slice(a, c) for a, c in zip(lo, hi))])
-        if S.empty_bricks(np.array([S.brick_range(b.region, None)]), frame)[0]:
-            continue                                   # no task: the same either way
-        scene = mi.load_dict(S.part_scene(b, frame, BOX, step, aovs="a:opacity,n:steps"))
+        if skip_taskless and S.empty_bricks(np.array([S.brick_range(b.region, None)]), frame)[0]:
+            continue
+        scene = mi.load_dict(S.part_scene(b, frame, to_world, step, aovs="a:opacity,n:steps"))
         integrator = scene.integrator()
         integrator.prepare_scene(scene)
         _, sampler, ray, _, _ = S.frame_rays(frame)
@@ -91,7 +95,7 @@ def main(argv=None) -> int:
     mi.set_variant("llvm_ad_rgb")
     import mitvol  # noqa: F401  (plugins)
     from benchmarks.common.machine import describe as describe_machine
-    from mitvol.dask.sortlast import Frame, SortLastRenderer, VolumeSource, default_step
+    from mitvol.dask.sortlast import Frame, SortLastRenderer, VolumeSource
 
     n = args.size
     data = sparse_volume(n)
@@ -120,8 +124,7 @@ def main(argv=None) -> int:
                     march[name].append(r.last.compute - r.last.composite)
             marched = r.last.bricks
             r.close()
-            step = default_step(np.array(BOX), data.shape)
-            counted = {name: steps(data, (edge,) * 3, f, step) for name, f in frames.items()}
+            counted = {name: steps(data, (edge,) * 3, f, BOX) for name, f in frames.items()}
             run = {"brick": edge, "bricks": int(np.prod([-(-n // edge)] * 3)), "marched": marched,
                    "max_difference": float(np.abs(images["on"] - images["off"]).max())}
             for name in frames:
