@@ -94,7 +94,7 @@ import time
 import mitsuba as mi
 import numpy as np
 
-from ..io.finite import FiniteCounts, counts_fill, filled, finite_counts
+from ..io.finite import FiniteCounts, counts_fill, filled, finite_counts, merged
 
 #: Voxels of halo around each brick: the trilinear footprint.
 HALO = 1
@@ -311,10 +311,7 @@ def volume_fill(bricks, source: str) -> tuple[float, float] | None:
     ``(index, core, region)`` summaries: the single process's fill, found without the
     voxels meeting anywhere. Warns with the volume's counts; refuses a volume with no
     finite voxel."""
-    total = None
-    for _, core, _ in bricks:
-        total = core if total is None else total | core
-    return counts_fill(total, source, stacklevel=3)
+    return counts_fill(merged(core for _, core, _ in bricks), source, stacklevel=3)
 
 
 def brick_range(region: FiniteCounts, fill) -> tuple[float, float]:

@@ -42,7 +42,7 @@ import itertools
 
 import numpy as np
 
-from .finite import FiniteCounts, finite_counts
+from .finite import FiniteCounts, finite_counts, merged
 
 #: The attribute's key and format version.
 KEY = "mitvol_chunk_stats"
@@ -131,18 +131,12 @@ def region_counts(counts: dict, chunks, core_lo, core_hi) -> FiniteCounts:
     (every core voxel's neighbours lie in its chunk's halo). Exact for a brick of whole
     chunks; a superset of the region's voxels otherwise."""
     spans = [range(a // c, (b - 1) // c + 1) for a, b, c in zip(core_lo, core_hi, chunks)]
-    total = None
-    for index in itertools.product(*spans):
-        total = counts[index][1] if total is None else total | counts[index][1]
-    return total
+    return merged(counts[index][1] for index in itertools.product(*spans))
 
 
 def volume_counts(counts: dict) -> FiniteCounts:
     """The whole array's counts (the chunks' own counts partition it)."""
-    total = None
-    for core, _ in counts.values():
-        total = core if total is None else total | core
-    return total
+    return merged(core for core, _ in counts.values())
 
 
 def compute(volume, indices=None) -> dict:

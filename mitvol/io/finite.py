@@ -31,6 +31,8 @@ whole volume's fill, found from their :class:`FiniteCounts`.
 from __future__ import annotations
 
 import dataclasses
+import functools
+import operator
 import warnings
 
 import numpy as np
@@ -60,6 +62,11 @@ class FiniteCounts:
         highs = [v for v in (self.high, other.high) if v is not None]
         return FiniteCounts(self.size + other.size, self.nan + other.nan, self.pos + other.pos,
                             self.neg + other.neg, min(lows) if lows else None, max(highs) if highs else None)
+
+
+def merged(counts) -> FiniteCounts:
+    """The counts of the union of disjoint parts, from the parts' ``counts`` (one or more)."""
+    return functools.reduce(operator.or_, counts)
 
 
 def finite_counts(values: np.ndarray, dtype=None) -> FiniteCounts:
