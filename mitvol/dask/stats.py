@@ -11,8 +11,6 @@ client, which writes the attribute (metadata only) once all are in.
 
 from __future__ import annotations
 
-import itertools
-
 from ..io import chunk_stats, zarr_store
 
 #: Chunks this worker process read to count them (``client.run(worker_reads)``).
@@ -35,7 +33,7 @@ def compute(client, path: str, level=None, tasks_per_worker: int = 4) -> dict:
     """Chunk index -> counts of every chunk, counted on ``client``'s workers."""
     volume = zarr_store.open_volume(path, level=level)
     chunk_stats.check_spatial(volume, path)
-    order = list(itertools.product(*[range(n) for n in chunk_stats.chunk_grid(volume.shape, volume.chunks)]))
+    order = chunk_stats.chunk_indices(volume.shape, volume.chunks)
     workers = max(1, len(client.scheduler_info()["workers"]))
     run = max(1, -(-len(order) // (tasks_per_worker * workers)))
     futures = [client.submit(count_chunks, path, level, order[i:i + run], pure=False)

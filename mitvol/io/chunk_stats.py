@@ -57,6 +57,12 @@ def chunk_grid(shape, chunks) -> tuple:
     return tuple(-(-int(n) // int(c)) for n, c in zip(shape, chunks))
 
 
+def chunk_indices(shape, chunks) -> list:
+    """Every chunk's index ``(z, y, x)``, in C order over the chunk grid (the attribute's
+    order)."""
+    return list(itertools.product(*[range(n) for n in chunk_grid(shape, chunks)]))
+
+
 def chunk_slices(index, shape, chunks, halo: int = 0) -> tuple:
     """The slices ``(z, y, x)`` of chunk ``index``, with ``halo`` voxels around it (clamped)."""
     return tuple(slice(max(i * c - halo, 0), min((i + 1) * c + halo, n)) for i, c, n in zip(index, chunks, shape))
@@ -88,14 +94,13 @@ def _encode_counts(counts: dict, order) -> dict:
 def encode(shape, chunks, counts: dict) -> dict:
     """The attribute's value for ``counts`` (chunk index ``(z, y, x)`` -> ``(core, haloed)``,
     every chunk)."""
-    grid = chunk_grid(shape, chunks)
-    order = list(itertools.product(*[range(n) for n in grid]))
+    order = chunk_indices(shape, chunks)
     missing = [i for i in order if i not in counts]
     if missing:
         raise ValueError(f"chunk statistics: {len(missing)} of {len(order)} chunks have no counts "
                          f"(first {missing[0]}): expected every chunk's")
     return {"version": VERSION, "as": "float32", "halo": HALO, "shape": [int(v) for v in shape],
-            "chunks": [int(v) for v in chunks], "grid": list(grid),
+            "chunks": [int(v) for v in chunks], "grid": list(chunk_grid(shape, chunks)),
             "core": _encode_counts({i: c[0] for i, c in counts.items()}, order),
             "haloed": _encode_counts({i: c[1] for i, c in counts.items()}, order)}
 
@@ -113,14 +118,14 @@ def decode(value, shape, chunks) -> tuple[dict | None, str]:
     if value.get("shape") != shape or value.get("chunks") != chunks:
         return None, (f"written for shape {value.get('shape')} and chunks {value.get('chunks')}, "
                       f"the array has {shape} and {chunks}")
-    grid = chunk_grid(shape, chunks)
-    n = int(np.prod(grid))
+    order = chunk_indices(shape, chunks)
+    n = len(order)
     parts = [value.get("core"), value.get("haloed")]
     if any(not isinstance(p, dict) or not isinstance(p.get(f), list) or len(p[f]) != n
            for p in parts for f in _FIELDS):
         return None, f"expected {n} entries per field, one per chunk"
     counts = {}
-    for k, index in enumerate(itertools.product(*[range(m) for m in grid])):
+    for k, index in enumerate(order):
         counts[index] = tuple(FiniteCounts(*(p[f][k] for f in _FIELDS)) for p in parts)
     return counts, ""
 
@@ -142,9 +147,8 @@ def volume_counts(counts: dict) -> FiniteCounts:
 def compute(volume, indices=None) -> dict:
     """Chunk index -> ``(core, haloed)`` for ``indices`` (default every chunk) of a
     :class:`~mitvol.io.zarr_store.ZarrVolume`, read chunk by chunk in this process."""
-    grid = chunk_grid(volume.shape, volume.chunks)
     if indices is None:
-        indices = list(itertools.product(*[range(n) for n in grid]))
+        indices = chunk_indices(volume.shape, volume.chunks)
     return {tuple(i): chunk_counts(volume.read_region, i, volume.shape, volume.chunks) for i in indices}
 
 

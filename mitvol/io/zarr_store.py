@@ -70,7 +70,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import itertools
 import math
 import os
 import shutil
@@ -598,10 +597,9 @@ def write(path, volume: VolumeData, progress=None, chunks=64) -> None:
             # Each chunk's statistics, and its haloed ones, while its slab is at hand
             # (mitvol.io.chunk_stats): sort-last rendering skips the bricks a transfer
             # function empties unread
-            grid = chunk_stats.chunk_grid(part.shape, array.chunks)
-            for index in itertools.product(range(z0 // array.chunks[0], z0 // array.chunks[0] + grid[0]),
-                                           *[range(n) for n in grid[1:]]):
-                counts[index] = chunk_stats.chunk_counts(lambda zyx: data[zyx], index, data.shape, array.chunks)
+            for i, y, x in chunk_stats.chunk_indices(part.shape, array.chunks):
+                index = (z0 // array.chunks[0] + i, y, x)       # the slab: whole chunks along z
+                counts[index] = chunk_stats.chunk_counts(data.__getitem__, index, data.shape, array.chunks)
             if progress is not None:
                 progress(part.nbytes)
         array.attrs[chunk_stats.KEY] = chunk_stats.encode(data.shape, array.chunks, counts)
