@@ -42,6 +42,7 @@ not follow them: there the bound's step is taken alone.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -173,7 +174,7 @@ def in_view(axis, half_angle: float) -> np.ndarray:
     its view ``axis``: the directions within that plus :data:`COVERING` (every ray's
     direction then has a probe direction within ``COVERING`` taken)."""
     axis = np.asarray(axis, np.float64) / np.linalg.norm(axis)
-    return np.arccos(np.clip(PROBE_DIRECTIONS @ axis, -1.0, 1.0)) <= half_angle + COVERING
+    return np.arccos(np.clip(PROBE_DIRECTIONS @ axis, -1.0, 1.0)) <= half_angle + _covering()
 
 
 def lengthen(table: Table, step: float, allowed: float, taken: np.ndarray):
@@ -235,6 +236,18 @@ def view_cone(sensor) -> tuple[np.ndarray, float]:
     return _CONES[key]
 
 
-#: The probe directions and their covering angle.
+#: The probe directions.
 PROBE_DIRECTIONS = fibonacci_directions(DIRECTIONS)
-COVERING = covering_angle(PROBE_DIRECTIONS)
+
+
+@functools.cache
+def _covering() -> float:
+    return covering_angle(PROBE_DIRECTIONS)
+
+
+def __getattr__(name):
+    # COVERING, the directions' covering angle, on first use: its sample of the sphere
+    # takes 19 ms, which importing mitvol would otherwise pay
+    if name == "COVERING":
+        return _covering()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
