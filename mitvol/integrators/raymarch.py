@@ -348,10 +348,7 @@ class RayMarchIntegrator(RBIntegrator):
         if self.auto_step:
             # Re-derived at every render (the grid may have been replaced by one of
             # another resolution), in place: mi.traverse() handed out this object
-            default = min(v.default_step for v in volumes)
-            if float(dr.slice(self.step_size)) != default:
-                mi.set_property(self.step_size, mi.Float(default))
-                dr.make_opaque(self.step_size)
+            _write_opaque(self.step_size, min(v.default_step for v in volumes))
         elif self.tolerance is None:           # tolerance: chosen and checked below
             self._check_step_count(float(dr.slice(self.step_size)))
 
@@ -389,9 +386,7 @@ class RayMarchIntegrator(RBIntegrator):
         self._tol.choice = choose(volumes, tolerance, background_bound(scene, self.hide_emitters), self._tol.bounds,
                                   anywhere)
         # The step is written once the probes have lengthened it (_lengthen_by_probes)
-        if float(dr.slice(self.opacity_threshold)) != float(np.float32(self.choice.threshold)):
-            mi.set_property(self.opacity_threshold, mi.Float(self.choice.threshold))
-            dr.make_opaque(self.opacity_threshold)
+        _write_opaque(self.opacity_threshold, self.choice.threshold)
         try:
             self._check_step_count(self.choice.step)
         except ValueError as e:
@@ -411,10 +406,8 @@ class RayMarchIntegrator(RBIntegrator):
         c = self.choice
         if math.isfinite(c.step) and not c.entry_anywhere:
             self._probe(scene, c)
-        for target, value in ((self.step_size, c.step), (self.opacity_threshold, c.threshold)):
-            if float(dr.slice(target)) != float(np.float32(value)):
-                mi.set_property(target, mi.Float(value))
-                dr.make_opaque(target)
+        _write_opaque(self.step_size, c.step)
+        _write_opaque(self.opacity_threshold, c.threshold)
 
     def _probe(self, scene, c):
         allowed = float(dr.slice(self.tolerance)) - c.reference_bound
@@ -445,11 +438,9 @@ class RayMarchIntegrator(RBIntegrator):
 
         def radiance(step, reference=False):
             # The reference terminates later than the image (its bound's share, see choose())
-            threshold = self.choice.reference_threshold if reference else self.choice.threshold
-            for target, value in ((self.step_size, step), (self.opacity_threshold, threshold)):
-                if float(dr.slice(target)) != float(np.float32(value)):
-                    mi.set_property(target, mi.Float(value))
-                    dr.make_opaque(target)
+            _write_opaque(self.step_size, step)
+            _write_opaque(self.opacity_threshold,
+                          self.choice.reference_threshold if reference else self.choice.threshold)
             whole, self._whole_rays = self._whole_rays, False     # as the image: with termination
             try:
                 with dr.suspend_grad():
@@ -708,18 +699,12 @@ class RayMarchIntegrator(RBIntegrator):
         else:
             while dr.hint(march, label="raymarch"):
 
-                # ----------- Step end: a full step, cut at the next event -----------
+                # ----------- Step end: a full step, cut at the next event, or a leap
+                # over empty bricks to the next step sampled beyond (and the lattice's
+                # place after it, u_seg and k)
 
-                u_b, u_event, in_any = step_end(u, u_seg, k, Δt, u_end, u0s, u1s)
-                Δ = u_b - u
-                u_s = u + ξ * Δ                           # where this step is sampled
-
-                # ----------- Leap: over empty bricks, to the next step sampled beyond
-
-                skip = mi.Bool(False)
-                if dr.hint(bricks is not None, mode="scalar"):
-                    skip, u_b, k = leap(bricks, ray_local, u_s, u_seg, k, Δt, inv_Δt, ξ, u_b, u_event,
-                                        march, in_any)
+                u_s, Δ, skip, u_b, u_seg, k = self._step_plan(bricks, ray_local, u, u_seg, k, Δt, inv_Δt, ξ,
+                                                              u_end, u0s, u1s, march)
 
                 # ----------- Sample the media: the step's emission and transmittance
 
@@ -745,9 +730,6 @@ class RayMarchIntegrator(RBIntegrator):
                 # ----------- Update loop variables ----------------------------------
 
                 T *= dr.detach(T_step)
-                at_event = u_b >= u_event
-                u_seg = dr.select(at_event, u_b, u_seg)
-                k = dr.select(at_event, 0.0, k + 1.0)
                 u = mi.Float(u_b)
                 if dr.hint(count_steps, mode="scalar"):
                     n_steps += 1
@@ -849,6 +831,15 @@ class RayMarchIntegrator(RBIntegrator):
         return (f"RayMarchIntegrator[step_size={self.step_size}, "
                 f"opacity_threshold={self.opacity_threshold}, jitter={self.jitter}, "
                 f"aovs={self.aovs}, nested={self.nested}]")
+
+
+def _write_opaque(target: mi.Float, value: float) -> None:
+    """Write ``value`` into the scalar parameter ``target`` in place (``mi.traverse``
+    handles stay live), opaque (a new value compiles nothing), and only where its
+    float32 differs (an unchanged value allocates no new variable)."""
+    if float(dr.slice(target)) != float(np.float32(value)):
+        mi.set_property(target, mi.Float(value))
+        dr.make_opaque(target)
 
 
 #: The probes' tables kept (the latest: a viewer's edits back and forth find theirs).
