@@ -110,9 +110,7 @@ def _sort_last_in_process(data, brick, frame, to_world, source="<array>", stats=
     fill = S.volume_fill([b.summary() for b in bricks.values()], f"sort-last: {source}")
     order = S.visibility_order(frame, to_world, layout)
     ranges = [S.brick_range(bricks[i].region, fill) for i in order]
-    window = None if frame.mode == "composite" else (frame.window or S.default_window(ranges, frame.value_range))
-    empty = (S.empty_bricks(ranges, frame) if frame.mode in ("composite", "additive")
-             else S.projection_skips(ranges, frame, window))
+    empty, window = S.left_out(ranges, frame)
     if stats is not None:
         stats["skipped"] = int(np.count_nonzero(empty))
     acc = None

@@ -342,6 +342,21 @@ def empty_bricks(ranges: np.ndarray, frame: Frame) -> np.ndarray:
     return np.atleast_1d(np.asarray(tf.max_extinction(u[:, 0], u[:, 1]), np.float64)) == 0.0
 
 
+#: The modes whose bricks the transfer function's extinction empties (:func:`empty_bricks`;
+#: additive too: a sample of zero extinction adds α = 0); the others are projections.
+EXTINCTION_MODES = ("composite", "additive")
+
+
+def left_out(ranges, frame: Frame) -> tuple[np.ndarray, tuple | None]:
+    """``(empty, window)`` for bricks of value ranges ``ranges`` (data units): which get
+    no task (:func:`empty_bricks`, or in a projection :func:`projection_skips`), and a
+    projection's window (the frame's, or :func:`default_window`; None in the other modes)."""
+    if frame.mode in EXTINCTION_MODES:
+        return empty_bricks(ranges, frame), None
+    window = frame.window if frame.window is not None else default_window(ranges, frame.value_range)
+    return projection_skips(ranges, frame, window), window
+
+
 def projection_skips(ranges, frame: Frame, window) -> np.ndarray:
     """Which bricks, of value ranges ``ranges`` ``(n, 2)`` in data units, a projection
     leaves out with the image unchanged on every ray (the criteria of the single
@@ -516,7 +531,7 @@ def skips(frame: Frame) -> bool:
     """Whether a brick skips empty space inside it: in the modes whose skipping the
     extinction decides (``brick_grid``); projections' skipping would need each piece's
     value ranges on the whole lattice, which are not built."""
-    return bool(frame.skip_empty) and frame.mode in ("composite", "additive")
+    return bool(frame.skip_empty) and frame.mode in EXTINCTION_MODES
 
 
 def part_scene(brick: Brick, frame: Frame, to_world, step: float, fill=None, aovs: str = "a:opacity") -> dict:
@@ -939,14 +954,7 @@ class SortLastRenderer:
         # Once per frame, on the client: no task, no conversion (no read, with the
         # store's statistics) for a brick the transfer function empties, or a projection
         # leaves unchanged (projection_skips)
-        ranges = [self.ranges[i] for i in order]
-        window = None
-        if frame.mode in ("composite", "additive"):
-            # additive too: a sample of zero extinction adds α = 0
-            empty = empty_bricks(ranges, frame)
-        else:
-            window = frame.window if frame.window is not None else default_window(ranges, frame.value_range)
-            empty = projection_skips(ranges, frame, window)
+        empty, window = left_out([self.ranges[i] for i in order], frame)
         needed = [self._brick(i) for rank, i in enumerate(order) if not empty[rank]]
         where = self.client.who_has(needed) if needed else {}
         partials = []
