@@ -71,9 +71,9 @@ def _reduce_axis(values: np.ndarray, axis: int, brick: int, reduce) -> np.ndarra
     return np.moveaxis(block, 0, axis)
 
 
-def piece_bricks(offset, shape, whole, brick: int = BRICK_SIZE) -> tuple:
-    """The bricks of a grid of ``whole`` voxels (z, y, x; bricks cut from its first
-    voxel) that a *piece* of it, ``shape`` voxels from voxel ``offset``, can classify:
+def piece_bricks(offset, shape, brick: int = BRICK_SIZE) -> tuple:
+    """The bricks of a grid (z, y, x; bricks cut from its first voxel) that a *piece* of
+    it, ``shape`` voxels from voxel ``offset``, can classify:
     those that meet the part of the grid where the piece's trilinear lookups are the
     whole grid's (voxel coordinates ``[offset + ½, offset + shape − ½]``, to the grid's
     face where the piece reaches it; a sort-last brick's core lies a voxel inside its
@@ -84,8 +84,8 @@ def piece_bricks(offset, shape, whole, brick: int = BRICK_SIZE) -> tuple:
     return first, end
 
 
-def piece_brick_reduce(data: np.ndarray, offset, whole, brick: int = BRICK_SIZE, reduce=np.maximum):
-    """For a piece ``data`` (z, y, x) at voxel ``offset`` of a grid of ``whole`` voxels,
+def piece_brick_reduce(data: np.ndarray, offset, brick: int = BRICK_SIZE, reduce=np.maximum):
+    """For a piece ``data`` (z, y, x) at voxel ``offset`` of a grid,
     :func:`dilated_brick_reduce` of each brick of :func:`piece_bricks` over its
     footprint ``[b·brick − 1, (b + 1)·brick]`` *clipped to the piece*: the voxels that
     the brick's points in the piece's exact part blend. Where the footprint lies inside
@@ -97,7 +97,7 @@ def piece_brick_reduce(data: np.ndarray, offset, whole, brick: int = BRICK_SIZE,
     it is exact for the steps sampled there (a sort-last brick's own), and only those.
     """
     data = np.asarray(data)
-    first, end = piece_bricks(offset, data.shape, whole, brick)
+    first, end = piece_bricks(offset, data.shape, brick)
     values = data
     for axis, (f, e, o, r) in enumerate(zip(first, end, offset, data.shape)):
         moved = np.moveaxis(values, axis, 0)

@@ -67,9 +67,9 @@ def test_a_piece_reduces_each_brick_over_its_footprint_clipped_to_the_piece(whol
               if b * BRICK_SIZE < o + r - 0.5 and (b + 1) * BRICK_SIZE > (o + 0.5 if o > 0 else 0)]
              for o, r, n in zip(offset, shape, whole)]
     for reduce in (np.minimum, np.maximum):
-        first, got = piece_brick_reduce(piece, offset, whole, BRICK_SIZE, reduce)
+        first, got = piece_brick_reduce(piece, offset, BRICK_SIZE, reduce)
         assert first == tuple(m[0] for m in meets) and got.shape == tuple(len(m) for m in meets)
-        assert piece_bricks(offset, shape, whole) == (first, tuple(m[-1] + 1 for m in meets))
+        assert piece_bricks(offset, shape) == (first, tuple(m[-1] + 1 for m in meets))
         whole_reduced = dilated_brick_reduce(data, BRICK_SIZE, reduce)
         for i, bz in enumerate(meets[0]):
             for j, by in enumerate(meets[1]):

@@ -588,7 +588,7 @@ class ClassifiedMedium(mi.Medium):
             origin, end = (0, 0, 0), tuple(-(-n // BRICK_SIZE) for n in whole)
         elif self._is_piece_of(box_to_world):
             whole = self.piece[1]
-            origin, end = piece_bricks(self.piece[0], self._data().shape[:3], whole)
+            origin, end = piece_bricks(self.piece[0], self._data().shape[:3])
         else:
             return None
         key = np.asarray(box_to_world, np.float64).tobytes()
@@ -607,7 +607,7 @@ class ClassifiedMedium(mi.Medium):
         (:func:`~mitvol.skipping.piece_brick_reduce`)."""
         if self.piece is None:
             return dilated_brick_reduce(values, BRICK_SIZE, reduce, progress)
-        out = piece_brick_reduce(values, self.piece[0], self.piece[1], BRICK_SIZE, reduce)[1]
+        out = piece_brick_reduce(values, self.piece[0], BRICK_SIZE, reduce)[1]
         if progress is not None:
             progress(values.nbytes)
         return out
