@@ -897,16 +897,20 @@ class SortLastRenderer:
         self.last = None
         self.fill = None             # the volume's non-finite fill, once the bricks are read
         self.ranges = None           # brick index -> its value range, filled (from its first read)
-        self._workers = workers
         self._place = {index: workers[k % len(workers)] for k, index in enumerate(self.layout.indices())}
         # With the store's per-chunk statistics no brick is read before a frame needs it
         # (and one the transfer function empties never is); without, every brick is read
         # now, for its range and the volume's fill
         self._stats = source.chunk_stats()
-        self.from_stats = self._stats is not None
         if self._stats is None:
             for index in self.layout.indices():
                 self._brick(index)
+
+    @property
+    def from_stats(self) -> bool:
+        """Whether the bricks' ranges and the volume's fill come from the store's per-chunk
+        statistics (no brick read for them)."""
+        return self._stats is not None
 
     def _brick(self, index):
         """The future of brick ``index``'s voxels, read by its worker when first asked for."""
