@@ -30,7 +30,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .scenexml import set_property
+from .scenexml import remove_properties, set_property
 from .state import StateError, number, shortest_float32, vector3
 from .transfer import check_colour, floats32, opaque
 
@@ -327,9 +327,7 @@ class ModeAdapter:
         if viewer:
             state = self.canonical(state)
         mode, clip = state["mode"], state["clip"]
-        for child in list(integrator):
-            if child.get("name") in MODE_PROPERTIES + CUT_PROPERTIES:
-                integrator.remove(child)
+        remove_properties(integrator, MODE_PROPERTIES + CUT_PROPERTIES)
         if mode["name"] != "composite":
             set_property(integrator, "string", "mode", mode["name"])
             for key in ("window_min", "window_max", "attenuation"):

@@ -29,7 +29,7 @@ import drjit as dr
 import numpy as np
 
 from ..transfer import presets
-from .scenexml import set_property
+from .scenexml import remove_properties, set_property
 from .state import shortest_float32
 
 #: The medium's properties that only a preset reads.
@@ -112,9 +112,7 @@ class PresetMenu:
         """Write ``t`` (a state made from a preset) into the scene's ``<medium>``."""
         name = t["preset"]
         e = self.entries[name]
-        for child in list(medium):
-            if child.get("name") in ("transfer_function", "preset", "scale", "shading", *PRESET_OPTIONS):
-                medium.remove(child)
+        remove_properties(medium, ("transfer_function", "preset", "scale", "shading", *PRESET_OPTIONS))
         if self.is_own(t):
             set_property(medium, "string", "preset", name)
             for key, value in self.options.items():

@@ -141,9 +141,7 @@ def _check_defines(path: str, root: ET.Element, defaults: dict, defines: dict) -
 def set_property(parent: ET.Element, tag: str, name: str, value: str) -> ET.Element:
     """Set the ``<tag name=... value=...>`` child of ``parent``, replacing one of the
     same name whatever its type tag was."""
-    for child in list(parent):
-        if child.get("name") == name and child.tag not in ("transform",):
-            parent.remove(child)
+    remove_properties(parent, (name,))
     el = ET.SubElement(parent, tag, {"name": name, "value": value})
     return el
 
