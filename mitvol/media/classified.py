@@ -472,16 +472,16 @@ class ClassifiedMedium(mi.Medium):
         return self.order.name == "post" and self.shading is None
 
     def ea_value(self, p, ctx, active):
-        """The first half of :meth:`eval_ea` (where :meth:`splits_ea`): the raw intensity
-        at ``p``, interpolated as ``eval_ea`` interpolates it (the float32 texture or the
-        packed texels)."""
+        """The first half of :meth:`eval_ea` for post-classification (which
+        :meth:`splits_ea` offers ``raymarch`` to pipeline where unshaded): the raw
+        intensity at ``p`` (the float32 texture or the packed texels)."""
         with allowed():
             texels = self.compact_texels(getattr(ctx, "to_grid", None))
             return self.raw_intensity(p, active) if texels is None else texels.lookup(ctx.to_grid, p, active)
 
     def eval_ea_from(self, p, v, ctx, active):
-        """The rest of :meth:`eval_ea` from the value ``v = ea_value(p, ctx, active)``:
-        ``eval_ea(p, ctx, active)`` bit for bit."""
+        """The rest of :meth:`eval_ea` from the value ``v = ea_value(p, ctx, active)``
+        (``eval_ea`` is the two in turn, for post-classification)."""
         with allowed():
             σ, c = self.order.classify(p, active, v)
             if self.shading is None:
@@ -489,18 +489,12 @@ class ClassifiedMedium(mi.Medium):
             return σ, self._shade(σ, c, p, ctx, active, v, self.compact_texels(getattr(ctx, "to_grid", None)))
 
     def _eval_ea(self, p, ctx, active):
-        texels = self.compact_texels(getattr(ctx, "to_grid", None))      # callers may pass no context
+        if self.order.name == "post":      # the raw intensity read, then classified (and shaded)
+            return self.eval_ea_from(p, self.ea_value(p, ctx, active), ctx, active)
+        σ, c = self.order.classify(p, active)
         if self.shading is None:           # Python-side: without shading nothing more is traced
-            if texels is None:
-                return self.classify(p, active)
-            return self.order.classify(p, active, texels.lookup(ctx.to_grid, p, active))
-        # Post-classification keeps the raw intensity for forward-difference gradients
-        if texels is not None:
-            v = texels.lookup(ctx.to_grid, p, active)
-        else:
-            v = self.raw_intensity(p, active) if self.order.name == "post" else None
-        σ, c = self.order.classify(p, active, v)
-        return σ, self._shade(σ, c, p, ctx, active, v, texels)
+            return σ, c
+        return σ, self._shade(σ, c, p, ctx, active)
 
     def compact_texels(self, to_grid):
         """The packed voxels :meth:`eval_ea` reads in the box whose grid frame is
