@@ -702,10 +702,9 @@ def render_brick(brick: Brick, frame: Frame, to_world, step: float, rank: int, f
             dr.sync_thread()
             history = dr.kernel_history()
         hashes = {k["hash"] for k in history if k["type"] == dr.KernelType.JIT}
-        if frame.mode == "composite":
-            out = Partial(np.array(L, np.float32).T.copy(), np.array(T, np.float32).copy(), (rank,))
-        elif frame.mode == "additive":
-            out = Sums(np.array(L, np.float32).T.copy(), np.array(T, np.float32).copy(), (rank,))
+        if frame.mode in EXTINCTION_MODES:
+            kind = Partial if frame.mode == "composite" else Sums
+            out = kind(np.array(L, np.float32).T.copy(), np.array(T, np.float32).copy(), (rank,))
         else:
             out = Projection(np.array(L, np.float32).copy(), np.array(T, bool).copy(), (rank,), frame.mode)
         out.new_kernels = len(hashes - _KERNELS)
@@ -751,7 +750,7 @@ def combine(front, back):
                       composite=front.composite + back.composite + dt)
 
 
-def finish(partial: Partial | Projection | None, frame: Frame, window=None) -> np.ndarray:
+def finish(partial: Partial | Sums | Projection | None, frame: Frame, window=None) -> np.ndarray:
     """The image of ``frame`` from the composite of every brick: the background behind
     it (a projection: its value through ``window`` and coloured by the transfer function
     where the ray crosses the volume, as ``raymarch`` colours it, the background
@@ -770,17 +769,16 @@ def finish(partial: Partial | Projection | None, frame: Frame, window=None) -> n
             T = mi.Float(0.0)
         elif partial is None:
             L, T = mi.Spectrum(0.0), mi.Float(1.0)
-        elif isinstance(partial, Sums):
-            # raymarch's additive image: the colour sum, the background behind 1 - min(Σα, 1)
-            L = mi.Spectrum(*[mi.Float(np.ascontiguousarray(partial.L[:, i])) for i in range(3)])
-            T = 1.0 - dr.minimum(mi.Float(np.ascontiguousarray(partial.A)), 1.0)
-            if len(partial.A) != n:
-                raise ValueError(f"sort-last: the partial image has {len(partial.A)} samples, the frame {n}")
         else:
+            sums = isinstance(partial, Sums)
+            t_or_a = partial.A if sums else partial.T            # Σα, or the transmittance
+            if len(t_or_a) != n:
+                raise ValueError(f"sort-last: the partial image has {len(t_or_a)} samples, the frame {n}")
             L = mi.Spectrum(*[mi.Float(np.ascontiguousarray(partial.L[:, i])) for i in range(3)])
-            T = mi.Float(np.ascontiguousarray(partial.T))
-            if len(partial.T) != n:
-                raise ValueError(f"sort-last: the partial image has {len(partial.T)} samples, the frame {n}")
+            T = mi.Float(np.ascontiguousarray(t_or_a))
+            if sums:
+                # raymarch's additive image: the colour sum, the background behind 1 - min(Σα, 1)
+                T = 1.0 - dr.minimum(T, 1.0)
         active = mi.Bool(True)
         L_bg, _ = integrator.background(scene, sampler, ray, None, active)
         L = L + T * L_bg
