@@ -125,15 +125,14 @@ def add_stats_parser(sub) -> None:
 
 
 def cmd_stats(args) -> int:
-    if args.scheduler is not None:
-        if parse_scheduler(args.scheduler) is None:      # one line, exit status 2
-            args.stats_parser.error(f"--scheduler {args.scheduler!r} is invalid: expected tcp://HOST:PORT "
-                                    "(a running Dask scheduler) or local[:N] with N >= 1")
-    if args.scheduler is None:
+    scheduler = None if args.scheduler is None else parse_scheduler(args.scheduler)
+    if args.scheduler is not None and scheduler is None:      # one line, exit status 2
+        args.stats_parser.error(f"--scheduler {args.scheduler!r} is invalid: expected tcp://HOST:PORT "
+                                "(a running Dask scheduler) or local[:N] with N >= 1")
+    if scheduler is None:
         counts = zarr_store.write_chunk_stats(args.store, level=args.level)
     else:
         from .stats import write_on_workers
-        scheduler = parse_scheduler(args.scheduler)
         import distributed
         if scheduler[0] == "local":
             with distributed.LocalCluster(n_workers=scheduler[1], threads_per_worker=1, dashboard_address=None,
