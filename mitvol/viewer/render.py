@@ -348,13 +348,11 @@ class RenderService:
         shrink = max(1.0, max(size) / Schema.MAX_SIDE, math.sqrt(size[0] * size[1] / Schema.MAX_PIXELS))
         size = [min(Schema.MAX_SIDE, max(8, round(x / shrink))) for x in size]
         spp = min(spp, Schema.MAX_SPP)
-        if self.marches:
+        if self.marches or self.tolerates:
+            # raymarch's step and jitter; with a tolerance, the step it chose (prepare_scene
+            # ran) and jitter off, as a tolerance has it: the hand ones should it be switched off
             step = float(dr.slice(self.integrator_params["step_size"]))
             jitter = bool(dr.slice(self.integrator_params["jitter"]))
-        elif self.tolerates:
-            # The step the tolerance chose (prepare_scene ran): the hand step should
-            # the tolerance be switched off, jitter off as the tolerance had it
-            step, jitter = float(dr.slice(self.integrator_params["step_size"])), False
         else:
             step, jitter = self.schema.step_range[1], False
         step = min(max(step, self.schema.step_range[0]), self.schema.step_range[1])
