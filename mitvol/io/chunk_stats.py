@@ -146,10 +146,27 @@ def volume_counts(counts: dict) -> FiniteCounts:
 
 def compute(volume, indices=None) -> dict:
     """Chunk index -> ``(core, haloed)`` for ``indices`` (default every chunk) of a
-    :class:`~mitvol.io.zarr_store.ZarrVolume`, read chunk by chunk in this process."""
-    if indices is None:
-        indices = chunk_indices(volume.shape, volume.chunks)
-    return {tuple(i): chunk_counts(volume.read_region, i, volume.shape, volume.chunks) for i in indices}
+    :class:`~mitvol.io.zarr_store.ZarrVolume`, read in this process a row of chunks along
+    x at a time: the row's chunks and their halo in one read (a chunk read by itself with
+    its halo would decode up to 26 neighbours: measured 6× the reads of whole chunks)."""
+    shape, chunks = volume.shape, volume.chunks
+    indices = chunk_indices(shape, chunks) if indices is None else [tuple(i) for i in indices]
+    rows = {}
+    for index in indices:
+        rows.setdefault(index[:2], []).append(index[2])
+    out = {}
+    for (z, y), xs in rows.items():
+        first = chunk_slices((z, y, min(xs)), shape, chunks, HALO)
+        last = chunk_slices((z, y, max(xs)), shape, chunks, HALO)
+        box = first[:2] + (slice(first[2].start, last[2].stop),)
+        values = volume.read_region(box)
+
+        def read(zyx, values=values, box=box):
+            return values[tuple(slice(s.start - b.start, s.stop - b.start) for s, b in zip(zyx, box))]
+
+        for x in xs:
+            out[z, y, x] = chunk_counts(read, (z, y, x), shape, chunks)
+    return {index: out[index] for index in indices}
 
 
 def check_spatial(volume, path) -> None:
