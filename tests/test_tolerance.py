@@ -5,6 +5,7 @@ The benchmark (benchmarks/accuracy/tolerance.py) runs the same contract on the
 full-size scenes with times; here small versions of its scenes and hard cases."""
 
 import math
+import warnings
 
 import drjit as dr
 import mitsuba as mi
@@ -14,9 +15,10 @@ import pytest
 from benchmarks.accuracy import references, scenes
 from benchmarks.accuracy.tolerance import SMALL, TOLERANCES, errors
 from conftest import new_kernels
-from mitvol import classified_volume
+from mitvol import classified_volume, datasets
 from mitvol import reference as R
 from mitvol.integrators import probes
+from mitvol.io.finite import filled, nonfinite_fill
 from mitvol.integrators import tolerance as tol
 from raytools import T, float32_rays, march, to_matrix
 
@@ -586,3 +588,49 @@ def test_the_same_scene_loaded_again_compiles_no_probe_kernel(kernel_history):
         mi.render(_scene({"tolerance": 3e-3}), spp=1)
     n_probes = probes.DIRECTIONS * probes.RAYS_PER_SIDE ** 2
     assert not [k for k in new_kernels(kernels) if k["size"] == n_probes]
+
+
+def _seen_from(eye, data, opacity, tolerance, value_range, box=BOX, n=300, seed=4):
+    """``hard_case`` for a camera outside at ``eye`` (the probes lengthen the step): the
+    largest error over ``n`` rays from the eye through the volume's inner part, and the
+    choice."""
+    rng = np.random.default_rng(seed)
+    m = to_matrix(box)
+    o, d = float32_rays(np.tile(eye, (n, 1)), rng.uniform(-0.6, 0.6, (n, 3)) @ m[:3, :3].T + m[:3, 3] - eye)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")            # the fill's warning, as the medium's below
+        ref_data = filled(data, nonfinite_fill(data, "the test's data")) if not np.all(np.isfinite(data)) else data
+    ref = R.integrate(R.ClassifiedMedium(ref_data, m, R.TransferFunction(*opacity, *COLOUR), data_range=value_range),
+                      o, d, background=1.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")            # the non-finite voxels' warning
+        sc = mi.load_dict({
+            "type": "scene", "integrator": {"type": "raymarch", "tolerance": tolerance},
+            "sensor": {"type": "perspective", "fov": 45,
+                       "to_world": T().look_at(list(eye), list(m[:3, 3]), [0, 0, 1])},
+            "box": classified_volume(data, tf_dict(opacity), to_world=box, value_range=value_range),
+            "env": {"type": "constant", "radiance": 1.0}})
+    L, _ = march(sc, o, d)
+    assert np.all(np.isfinite(L))
+    return float(np.abs(L - ref.L).max()), sc.integrator().choice
+
+
+@pytest.mark.parametrize("case", ["prime_sized_with_nan_and_inf", "mni152", "one_voxel_thin"])
+def test_probes_meet_the_tolerance_on_what_users_bring(case):
+    # The step the probe rays take, on data users bring: a prime-sized grid with NaN and
+    # ±inf voxels, the MNI152 scan (197×233×189, uint8) and a grid one voxel thin
+    opacity = ([0.0, 0.3, 1.0], [0.0, 6.0, 2.0])
+    value_range = (0.0, 1.0)
+    if case == "prime_sized_with_nan_and_inf":
+        z, y, x = np.meshgrid(*[np.linspace(-1, 1, k) for k in (23, 29, 19)], indexing="ij")
+        data = (0.5 + 0.4 * np.cos(2.3 * x) * np.sin(1.9 * y + 0.4) * np.cos(1.7 * z)).astype(np.float32)
+        data[5, 7, 3], data[11, 20, 9], data[17, 2, 14] = np.nan, np.inf, -np.inf
+    elif case == "mni152":
+        data, value_range = datasets.load("mni152_t1").data, (0.0, 255.0)
+        opacity = ([0.0, 0.35, 1.0], [0.0, 0.0, 3.0])
+    else:
+        data = smooth_field()[:, :, 11:12].copy()
+    for tolerance in (1e-2, 1e-3):
+        e, choice = _seen_from(np.array([0.4, -3.0, 1.2]), data, opacity, tolerance, value_range)
+        assert e <= tolerance, (case, tolerance, e, choice)
+        assert choice.probed is not None and choice.step > choice.bound_step, (case, tolerance, choice)
