@@ -319,9 +319,9 @@ class RenderService:
         if not changed:
             return "state", None
         name, value = changed[0]
-        if name == "render.tolerance":
-            return name, state["render"].get("tolerance")
-        return name, (state["clip"] if name == "clip" else value)
+        # The clip section and the tolerance as asked for, not what of them is structural
+        asked = {"clip": state.get("clip"), "render.tolerance": state["render"].get("tolerance")}
+        return name, asked.get(name, value)
 
     def _structure(self, state: dict | None = None) -> tuple:
         """What of ``state`` (default: the loaded scene) is fixed when the scene loads."""
