@@ -668,19 +668,6 @@ def _part(brick: Brick, frame: Frame, to_world, step: float, fill=None) -> _Part
     return part
 
 
-def brick_is_empty(brick: Brick, frame: Frame) -> bool:
-    """Whether the transfer function gives zero extinction over the brick's whole value
-    range (its trilinear footprint): it adds nothing to any ray."""
-    import mitsuba as mi
-    if frame.scale == 0.0:
-        return True
-    lo, hi = frame.value_range
-    u0 = min(max((brick.vmin - lo) / (hi - lo), 0.0), 1.0)
-    u1 = min(max((brick.vmax - lo) / (hi - lo), 0.0), 1.0)
-    tf = mi.load_dict(frame.transfer_function)
-    return float(tf.max_extinction(u0, u1)) == 0.0
-
-
 def render_brick(brick: Brick, frame: Frame, to_world, step: float, rank: int, fill=None) -> Partial | Projection | Sums:
     """The partial image of ``brick`` for ``frame`` (a Dask task; the client submits none
     for a brick the transfer function makes empty in composite and additive mode,
