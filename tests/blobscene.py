@@ -26,8 +26,10 @@ def blob_data(shape=(13, 17, 11), top=None):
 
 
 def blob_scene(data, texels="float", shading=False, eye=OUTSIDE, skip_empty=True, value_range=(0.0, 1.0),
-               classification="post"):
-    """The scene around ``data`` (a classified volume, 29×23 pixels, jitter off)."""
+               classification="post", film=None, integrator=None, sample_count=1):
+    """The scene around ``data`` (a classified volume, 29×23 pixels, jitter off);
+    ``film`` and ``integrator``: entries that replace or add to the film's and the
+    integrator's."""
     tf = transfer.Piecewise(colour=[(0.0, (0.9, 0.6, 0.3)), (1.0, (0.3, 0.6, 0.9))],
                             opacity=[(0.0, 0.0), (0.25, 0.0), (1.0, 40.0)])
     volume = classified_volume(data, tf, to_world=T().scale([0.8, 0.6, 0.5]), value_range=value_range)
@@ -40,10 +42,11 @@ def blob_scene(data, texels="float", shading=False, eye=OUTSIDE, skip_empty=True
         warnings.simplefilter("ignore")            # the non-finite voxels' warning
         return mi.load_dict({
             "type": "scene", "volume": volume,
-            "integrator": {"type": "raymarch", "jitter": False, "skip_empty": skip_empty},
+            "integrator": {"type": "raymarch", "jitter": False, "skip_empty": skip_empty, **(integrator or {})},
             "light": {"type": "directional", "direction": [-0.4, -0.6, -0.7]},
             "sensor": {"type": "perspective", "fov": 70,
                        "to_world": T().look_at(eye, [0.05, 0.02, 0.0], [0, 0, 1]),
-                       "film": {"type": "hdrfilm", "width": 29, "height": 23, "rfilter": {"type": "box"}},
-                       "sampler": {"type": "independent", "sample_count": 1}},
+                       "film": {"type": "hdrfilm", "width": 29, "height": 23, "rfilter": {"type": "box"},
+                                **(film or {})},
+                       "sampler": {"type": "independent", "sample_count": sample_count}},
         })

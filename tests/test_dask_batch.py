@@ -91,11 +91,14 @@ def test_frames_equal_single_process_renders_and_no_kernel_after_the_first(clien
             assert np.array_equal(got, want), job.name
         else:
             np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-7, err_msg=job.name)
-    # After a worker's first job on this scene, mi.render launched only kernels it had launched
+    # After a worker's first job on this scene with one sample per pixel and its first with
+    # several, mi.render launched only kernels it had launched
     results = report.results.values()
     firsts = [r for r in results if r.first]
     assert 1 <= len(firsts) <= 2 and len({r.worker for r in firsts}) == len(firsts)
-    assert all(r.new_render_kernels == 0 for r in results if not r.first), \
+    assert all(r.first_sampling for r in firsts)
+    assert sum(r.first_sampling for r in results) <= 2 * len(firsts)      # each worker: both samplings at most
+    assert all(r.new_render_kernels == 0 for r in results if not r.first_sampling), \
         [(r.name, r.new_render_kernels) for r in results]
     assert all(r.new_render_kernels > 0 for r in firsts)
     # Dr.Jit's thread count on each worker: its share of this host's cores

@@ -23,7 +23,9 @@ How it runs, all of it Dask's own machinery:
   does not is put back to the scene's own value. Every value is evaluated into memory
   before it is assigned (a literal would be traced into kernels, and a variable made
   from a numpy array keeps that array's alignment, which a kernel bakes in too). So
-  after a scene's first job ``mi.render`` traces no new kernel; a plugin's update may
+  after a scene's first job ``mi.render`` traces no new kernel (after its first job of
+  each sampling, that is: one sample per pixel writes the film directly, several splat
+  it, two kernels; :mod:`mitvol.integrators.pixels`); a plugin's update may
   launch a small kernel of its own the first time a kind of parameter is edited (a
   medium's ``scale``), and never again for new values. Every job reports the JIT
   kernels it launched that the worker had not launched for that scene before
@@ -80,6 +82,7 @@ class FrameResult:
     worker: str
     pid: int
     first: bool              # the scene was loaded for this job
+    first_sampling: bool     # the scene's first job with its sampling: one sample per pixel, or several
     new_kernels: int         # JIT kernels launched that this worker had not launched for this scene
     new_render_kernels: int  # of those, launched by mi.render (not by the parameters' update)
     compiled: int            # JIT kernels not found in Dr.Jit's caches (memory or disk)
@@ -182,6 +185,7 @@ class _LoadedScene:
         self.originals: dict = {}         # key -> (type, numpy snapshot) of the scene's own value
         self.overridden: set = set()      # keys the last job set
         self.kernels: set = set()         # hashes of the JIT kernels launched for this scene
+        self.samplings: set = set()       # one sample per pixel (True), several (False): each its kernel
 
     def apply(self, job: Job) -> None:
         import drjit as dr
@@ -339,13 +343,16 @@ def render_job(job: Job) -> FrameResult:
         new_render = len(render_hashes - entry.kernels)
         entry.kernels |= hashes
         compiled = sum(1 for k in jit if not k.get("cache_hit", False))
+        one_per_pixel = (job.spp or entry.sensor.sampler().sample_count()) == 1
+        first_sampling = one_per_pixel not in entry.samplings
+        entry.samplings.add(one_per_pixel)
         bitmap = entry.sensor.film().bitmap()
         pixels = np.array(bitmap, np.float32, copy=True)
         if pixels.ndim == 2:
             pixels = pixels[..., None]
         channels = tuple(f.name for f in bitmap.struct_())
         return FrameResult(job.name, pixels, bitmap.pixel_format().name, channels, address, os.getpid(),
-                           first, new, new_render, compiled, time.perf_counter() - t0)
+                           first, first_sampling, new, new_render, compiled, time.perf_counter() - t0)
 
 
 # ----------------------------------------------------------------- on the client

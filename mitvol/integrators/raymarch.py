@@ -18,7 +18,7 @@ from ..shading.lights import SceneLights
 from ..skipping import leap
 from .aovs import AOV_CHANNELS, aov_names, aov_values, parse_aovs
 from .segment_integration import check_segment_medium, march_segments
-from . import probes
+from . import pixels, probes
 from .tolerance import FLOAT32_FLOOR, background_bound, choose, rays_start_outside
 from .modes import ModeSettings, march_iso, march_projection, window_value
 from .pose import Pose
@@ -262,7 +262,7 @@ class RayMarchIntegrator(RBIntegrator):
         refuse_unread(props, "raymarch", PROPERTIES)   # hide_emitters, max_depth, rr_depth: read by the base
 
         self._volumes = None
-        self._with_alpha = False   # sample() appends the alpha (see _render_with_alpha)
+        self._with_alpha = False   # sample() appends the alpha (see render)
         self._whole_rays = False   # gradient passes: no early termination (see render_backward)
         self._boundaries = {}      # shape id -> one-shape scene for its own intersection
         self._media = {}           # medium id -> Mitsuba medium behind the EA interface (with its caches)
@@ -453,12 +453,37 @@ class RayMarchIntegrator(RBIntegrator):
         return radiance
 
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+        """``ADIntegrator.render`` with two changes: a film with alpha gets the volumes'
+        opacity as its alpha (Mitsuba's splats the ``valid`` mask, 0 or 1; ``sample()``
+        appends the opacity as a last AOV while this runs), and one ray per pixel
+        writes the film's block directly (:mod:`.pixels`) instead of splatting it."""
+        if not develop:
+            raise ValueError("raymarch: develop = False is invalid: expected develop = True (an AD integrator "
+                             "develops its film)")
         self.prepare_scene(scene)
         if isinstance(sensor, int):
             sensor = scene.sensors()[sensor]
-        if not mi.has_flag(sensor.film().flags(), mi.FilmFlags.Alpha):
-            return super().render(scene, sensor, seed, spp, develop, evaluate)
-        return self._render_with_alpha(scene, sensor, seed, spp)
+        film = sensor.film()
+        with_alpha = mi.has_flag(film.flags(), mi.FilmFlags.Alpha)
+        with dr.suspend_grad():
+            sampler, spp = self.prepare(sensor=sensor, seed=seed, spp=spp, aovs=self.aov_names())
+            ray, weight, pos = self.sample_rays(scene, sensor, sampler)
+            self._with_alpha = with_alpha
+            try:
+                L, valid, aovs, _ = self.sample(mode=dr.ADMode.Primal, scene=scene, sampler=sampler,
+                                                ray=ray, δL=None, state_in=None, active=mi.Bool(True))
+            finally:
+                self._with_alpha = False
+            alpha = dr.select(valid, aovs.pop() if with_alpha else 1.0, 0.0)
+            if pixels.writes_directly(film, spp):
+                block = pixels.block(film, pixels.channels(film, L * weight, alpha, aovs))
+            else:
+                block = film.create_block()
+                block.set_coalesce(block.coalesce() and spp >= 4)      # as ADIntegrator.render
+                ADIntegrator._splat_to_block(block, film, pos, value=L * weight, weight=1.0, alpha=alpha,
+                                             aovs=aovs, wavelengths=ray.wavelengths)
+            film.put_block(block)
+            return film.develop()
 
     # Gradients of the image without early termination. A ray stopped at the step where
     # its opacity passes the threshold drops what lies behind; the stopped image's own
@@ -481,29 +506,6 @@ class RayMarchIntegrator(RBIntegrator):
             yield
         finally:
             self._whole_rays = False
-
-    def _render_with_alpha(self, scene, sensor, seed, spp):
-        """``ADIntegrator.render`` with a fractional alpha: Mitsuba's splats the
-        ``valid`` mask (0 or 1); a volume's alpha is its opacity, which ``sample()``
-        appends as a last AOV while this runs."""
-        film = sensor.film()
-        with dr.suspend_grad():
-            sampler, spp = self.prepare(sensor=sensor, seed=seed, spp=spp, aovs=self.aov_names())
-            ray, weight, pos = self.sample_rays(scene, sensor, sampler)
-            self._with_alpha = True
-            try:
-                L, valid, aovs, _ = self.sample(mode=dr.ADMode.Primal, scene=scene, sampler=sampler,
-                                                ray=ray, δL=None, state_in=None, active=mi.Bool(True))
-            finally:
-                self._with_alpha = False
-            alpha = aovs.pop()
-            block = film.create_block()
-            block.set_coalesce(block.coalesce() and spp >= 4)
-            ADIntegrator._splat_to_block(block, film, pos, value=L * weight, weight=1.0,
-                                         alpha=dr.select(valid, alpha, 0.0), aovs=aovs,
-                                         wavelengths=ray.wavelengths)
-            film.put_block(block)
-            return film.develop()
 
     # ------------------------------------------------------------------ light transport
 
@@ -868,4 +870,4 @@ def _lit(volumes) -> bool:
 
 mi.register_integrator("raymarch", lambda props: RayMarchIntegrator(props))
 
-del RBIntegrator    # ADIntegrator stays: _render_with_alpha splats through it
+del RBIntegrator    # ADIntegrator stays: render splats through it
