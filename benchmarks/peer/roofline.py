@@ -95,13 +95,16 @@ def measure(width: str) -> dict:
     frames, steps = {}, {}
     scenes = {"unshaded": unshaded, "shaded": shaded,
               "unshaded, 16-bit texels": peer_scene(data, texels="uint16"),
-              "shaded, 16-bit texels": shaded_peer_scene(data, RES, texels="uint16")}
+              "shaded, 16-bit texels": shaded_peer_scene(data, RES, texels="uint16"),
+              # uint8 quads: 2 gathers a lookup (the float data quantised to 256 levels), a frame only
+              "unshaded, 8-bit texels": peer_scene(data, texels="uint8")}
     import mitvol.integrators.raymarch as raymarch
     masked, identical, plain, plain_identical = {}, {}, {}, {}
     # (gathers unmasked, march pipelined): the default, masked gathers, and the plain
     # march (unshaded scenes only: the shaded march is not pipelined)
     variants = {name: [(True, True), (False, True)] + ([(True, False)] if name.startswith("unshaded") else [])
                 for name in scenes}
+    variants["unshaded, 8-bit texels"] = [(True, True)]
 
     def setting(on, pipelined):
         gathers.set_enabled(on)
@@ -112,7 +115,8 @@ def measure(width: str) -> dict:
         for v in variants[name]:
             setting(*v)
             images[v] = time_frame(scene)[0].numpy()
-        identical[name] = bool(np.array_equal(images[True, True], images[False, True], equal_nan=True))
+        if (False, True) in images:
+            identical[name] = bool(np.array_equal(images[True, True], images[False, True], equal_nan=True))
         if (True, False) in images:
             plain_identical[name] = bool(np.array_equal(images[True, True], images[True, False], equal_nan=True))
     for i in range(RUNS):                        # frames alternate: each scene sees the same load
@@ -217,7 +221,7 @@ def measure(width: str) -> dict:
         if name in plain:
             rows[name].update(plain_frame_s=plain[name], plain_identical=plain_identical[name])
     return {"machine": machine.describe(), "lanes": lanes, "cores": cores, "loop_s": nothing / (n * K),
-            "parts_s": parts, "rows": rows}
+            "parts_s": parts, "rows": rows, "frames_s": frames}
 
 
 def fragment(results: list[dict]) -> str:
@@ -225,7 +229,7 @@ def fragment(results: list[dict]) -> str:
     lines = ["## The limit: a roofline of the peer frame", "", markdown(results[0]["machine"]), "",
              "Each part of a march step timed alone (a kernel doing only that part 64 times for every ray of "
              "the 512² frame, less the same loop doing nothing; the best of 15 runs in 5 rounds over all "
-             "parts, frames the best of 9 alternating between the four scenes, as the machine is shared), in nanoseconds per sample of the whole "
+             "parts, frames the best of 9 alternating between the scenes, as the machine is shared), in nanoseconds per sample of the whole "
              "machine (2 cores: a core takes twice as long). The roofline is the frame's steps (the "
              "`n:steps` AOV summed) times the parts it needs: the frame time of a march with no loop control, "
              "empty-space leaps, masks or divergence. Width 8 is forced on the same CPU "
@@ -318,6 +322,15 @@ def packed_reading(results: list[dict]) -> str:
                       f"{ms(r, 'shaded'):.0f} → {ms(r, 'shaded, 16-bit texels'):.0f} ms shaded "
                       f"({gain(r, 'shaded')})" for r in results)
     narrow = min(results, key=lambda r: r["lanes"])["rows"]["unshaded, 16-bit texels"]
+    quads = "; ".join(f"{r['lanes']} lanes: {ms(r, 'unshaded'):.0f}, {ms(r, 'unshaded, 16-bit texels'):.0f} and "
+                      f"{r['frames_s']['unshaded, 8-bit texels'] * 1e3:.0f} ms" for r in results
+                      if "unshaded, 8-bit texels" in r.get("frames_s", {}))
+    changes = ", ".join(
+        f"{(r['frames_s']['unshaded, 8-bit texels'] / r['frames_s']['unshaded, 16-bit texels'] - 1) * 100:+.0f} % "
+        f"at {r['lanes']}" for r in results if "unshaded, 8-bit texels" in r.get("frames_s", {}))
+    quads = (f" The unshaded frame with 8, 4 and 2 gathers a lookup (float32, 16-bit and 8-bit texels, the last "
+             f"quantised to 256 levels), same runs: {quads}: halving the gathers again changes the frame by "
+             f"{changes} lanes, so the gathers' count no longer sets the 8-lane step.") if quads else ""
     return ("**Fewer gathers: packed texels.** With `texels = \"uint16\"` (`mitvol/media/texels.py`) a lookup "
             "reads 4 words of two 16-bit voxels instead of 8 floats and the gradient 18 instead of 27 (the float "
             "data quantised to 65536 levels; uint8 quads, exact for 8-bit data, read 2 and 12). Float `min` and "
@@ -325,7 +338,7 @@ def packed_reading(results: list[dict]) -> str:
             f"several instructions on AVX2. Measured in the same runs: {parts}. The unshaded march at "
             f"{min(r['lanes'] for r in results)} lanes still runs at {narrow['frame_s'] / narrow['roofline_s']:.1f}× "
             "the sum of its parts: fewer instructions did not make it faster, as the step is bound by the "
-            "latency of its chain of dependent operations, not by how many there are (next paragraph).")
+            "latency of its chain of dependent operations, not by how many there are (next paragraph)." + quads)
 
 
 def pipelined_reading(results: list[dict]) -> str:
