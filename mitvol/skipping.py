@@ -209,6 +209,20 @@ def fine_distance_bound(coarse_distance: np.ndarray, fine_shape) -> np.ndarray:
 _DILATIONS = 4
 
 
+def aligned_floats(values: np.ndarray) -> mi.Float:
+    """``values`` as a ``Float`` on a 64-byte aligned buffer. Dr.Jit maps a numpy array
+    rather than copying it, and a kernel bakes into its loads whether the mapped buffer
+    is 64-byte aligned: a one-brick grid's distance, read as a scalar, compiled a second
+    march kernel whenever numpy placed a rebuilt array elsewhere (every other
+    transfer-function edit, measured)."""
+    values = np.ascontiguousarray(values, np.float32).ravel()
+    buffer = np.empty(values.nbytes + 64, np.uint8)
+    start = -buffer.ctypes.data % 64
+    out = buffer[start:start + values.nbytes].view(np.float32)
+    out[...] = values
+    return mi.Float(out)
+
+
 class BrickGrid:
     """Which bricks of a volume that fills its box's ``[-1, 1]³`` are empty, and how
     far empty space reaches around them.
@@ -264,7 +278,7 @@ class BrickGrid:
         self.bricks_per_unit = mi.Vector3f(*(0.5 * n / brick for n in (nx, ny, nz)))
         # A lower bound of the distance (empty_distance) holds for the grid as given, unpadded
         at_least = distance_at_least if not any(before + after) else None
-        self.distance = mi.Float(empty_distance(occupied, at_least).ravel())
+        self.distance = aligned_floats(empty_distance(occupied, at_least))
         dr.make_opaque(self.distance, self.origin, self.res_v, self.brick_extent, self.bricks_per_unit)
 
     @staticmethod

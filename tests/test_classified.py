@@ -316,6 +316,34 @@ def closed_form_box(c, σ, ell, L_bg):
     return np.asarray(c) * (1.0 - tr) + tr * np.asarray(L_bg)
 
 
+@pytest.mark.parametrize("shape", [(4, 4, 4), (1, 1, 1), (3, 5, 2)])
+def test_edits_of_a_one_brick_grid_keep_one_march_kernel(kernel_history, shape):
+    """A grid of one brick reads its brick's distance as a scalar, whose load the kernel
+    compiles for the buffer's alignment: rebuilt after every edit from numpy, it once
+    alternated between two march kernels (``mitvol.skipping.aligned_floats``)."""
+    volume = classified_volume(np.full(shape, 0.42), transfer.ThreeColour(low=LOW, mid=MID, high=HIGH,
+                               mid_position=0.3, opacity=OPACITY), value_range=(0.0, 1.0), scale=0.8)
+    sc = scene(volume, orthographic_along_x(res=8), background=(0.2, 0.5, 0.9))
+    params = mi.traverse(sc)
+    marches = set()
+    for i in range(8):
+        params["volume.interior_medium.scale"] = 0.8 + 0.3 * i
+        params["volume.interior_medium.transfer_function.mid_position"] = 0.3 + 0.05 * i
+        params.update()
+        with kernel_history() as kernels:
+            rgb(mi.render(sc))
+        marches |= {k["hash"] for k in kernels if k["type"] == dr.KernelType.JIT and k["operation_count"] > 500}
+    assert len(marches) == 1, marches
+
+
+def test_aligned_floats_holds_the_values_on_an_aligned_buffer():
+    from mitvol.skipping import aligned_floats
+    for n in (1, 2, 7, 4097):
+        values = np.random.default_rng(n).random((n, 1)).astype(np.float64)
+        got = aligned_floats(values)
+        assert np.array_equal(np.array(got), values.ravel().astype(np.float32))
+
+
 @pytest.mark.parametrize("classification", ["post", "pre"])
 def test_edits_between_renders_compile_nothing_new_and_show(kernel_history, classification):
     v, L_bg = 0.42, (0.2, 0.5, 0.9)
@@ -342,12 +370,12 @@ def test_edits_between_renders_compile_nothing_new_and_show(kernel_history, clas
     # kernel does on its first render: run the edits once on another copy first.
     warm = build()
     warm_params = mi.traverse(warm)
-    mi.render(warm)
+    rgb(mi.render(warm))
     for values, _ in edits:
         for key, value in values.items():
             warm_params[prefix + key] = value
         warm_params.update()
-        mi.render(warm)
+        rgb(mi.render(warm))         # evaluated as below: the same kernels, none fused with the next edit's
 
     sc = build()
     params = mi.traverse(sc)
