@@ -373,6 +373,34 @@ def test_bad_input_is_refused_in_one_line(client, volume):
         renderer.close()
 
 
+def test_a_cluster_without_workers_is_waited_for_then_refused_in_one_line(volume, monkeypatch):
+    """A renderer made while the cluster has no worker (starting, or a nanny restarting
+    the last one) waits for one through Dask (``Client.wait_for_workers``); a cluster
+    that gets none in time is refused in one line."""
+    import threading
+
+    import distributed
+
+    import mitvol.dask.sortlast as sortlast
+
+    data, npy, _ = volume
+    monkeypatch.setattr(sortlast, "WAIT_FOR_WORKERS_S", 0.5)
+    with distributed.LocalCluster(n_workers=0, processes=True, dashboard_address=":0", silence_logs=40) as cluster, \
+            distributed.Client(cluster) as empty:
+        with pytest.raises(ValueError, match=r"^sort-last: the cluster has no worker after 0.5 s: "
+                                             r"expected at least one$"):
+            SortLastRenderer(empty, VolumeSource(npy), BOX, 32)
+        monkeypatch.setattr(sortlast, "WAIT_FOR_WORKERS_S", 120.0)
+        threading.Timer(1.0, cluster.scale, args=(1,)).start()         # a worker joins a second later
+        renderer = SortLastRenderer(empty, VolumeSource(npy), BOX, 32)
+        try:
+            assert len(set(renderer._place.values())) == 1
+            f = frame()
+            np.testing.assert_allclose(renderer.render(f), single_process(f, data), atol=1e-5)
+        finally:
+            renderer.close()
+
+
 def _counted(client):
     return {k: sum(s[k] for s in client.run(worker_loads).values()) for k in ("bricks", "grids")}
 

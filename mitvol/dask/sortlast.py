@@ -515,6 +515,10 @@ def frame_rays(frame: Frame):
 #: again when it is next rendered).
 PART_SHARE = 0.1
 
+#: Seconds a renderer waits for a cluster that has no worker yet (workers starting, or a
+#: nanny restarting the last one) before it refuses the cluster.
+WAIT_FOR_WORKERS_S = 60.0
+
 
 def part_budget() -> float:
     """Bytes of float32 grids this worker keeps between frames: ``PART_SHARE`` of its
@@ -873,6 +877,13 @@ class SortLastRenderer:
         self.layout = Layout(tuple(int(v) for v in shape), tuple(int(v) for v in brick))
         from .batch import MitvolWorker, PLUGIN_NAME, _host
         workers = sorted(client.scheduler_info()["workers"])
+        if not workers:                 # starting, or restarted by its nanny: Dask's own wait
+            try:
+                client.wait_for_workers(1, timeout=WAIT_FOR_WORKERS_S)
+            except TimeoutError:
+                raise ValueError(f"sort-last: the cluster has no worker after {WAIT_FOR_WORKERS_S:g} s: "
+                                 "expected at least one") from None
+            workers = sorted(client.scheduler_info()["workers"])
         hosts = {}
         for address in workers:
             hosts[_host(address)] = hosts.get(_host(address), 0) + 1
