@@ -56,3 +56,23 @@ def test_only_unshaded_post_classified_media_split():
     assert medium().splits_ea()
     assert not medium(shading=True).splits_ea()
     assert not medium(classification="pre").splits_ea()
+
+
+def test_the_loop_is_traced_once_per_render(monkeypatch):
+    """What the loop only reads stays out of its state (``march_pipelined``'s namespace),
+    so Dr.Jit has no redundant loop variable to drop and records the loop body once, not
+    twice: the composite step is traced once per render (it was twice)."""
+    scene = _scene(_data())
+    mi.render(scene)
+    calls = []
+    original = raymarch.step_terms
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(raymarch, "step_terms", counted)
+    for integrator in (None, mi.load_dict({"type": "raymarch", "jitter": False, "aovs": "n:steps"})):
+        calls.clear()
+        np.array(mi.render(scene, integrator=integrator))
+        assert len(calls) == 1

@@ -3,6 +3,7 @@ from __future__ import annotations  # Delayed parsing of type annotations
 import contextlib
 import math
 import time
+import types
 
 import drjit as dr
 import mitsuba as mi
@@ -612,28 +613,36 @@ class RayMarchIntegrator(RBIntegrator):
             bricks, ray_local, u, u_seg, k, Δt, inv_Δt, ξ, u_end, u0s, u1s, march)
         sampled = march & ~skip
         v = medium.ea_value(o + u_s * d, ctx, sampled)
+        # What the loop only reads, behind one namespace (not traversed): @dr.syntax makes
+        # every name the loop reads loop state, and Dr.Jit then recorded the loop twice to
+        # drop the 56 of its 69 variables that never change
+        fixed = types.SimpleNamespace(plan=self._step_plan, medium=medium, ctx=ctx, o=o, d=d, ξ=ξ, Δt=Δt,
+                                      inv_Δt=inv_Δt, u_end=u_end, bricks=bricks, ray_local=ray_local,
+                                      threshold=threshold, u0s=u0s, u1s=u1s, count_steps=count_steps)
+        counted = n_steps if count_steps else None      # loop state only where the AOV counts
         while dr.hint(march, label="raymarch"):
             u = mi.Float(u_next)                      # where step n ends (the exit AOV's, at the last)
             # ----------- Plan step n + 1 (where step n does not end the segment)
-            ahead = march & (u < u_end)
-            u_s1, Δ1, skip1, u_next, u_seg_next, k_next = self._step_plan(
-                bricks, ray_local, u_next, u_seg_next, k_next, Δt, inv_Δt, ξ, u_end, u0s, u1s, ahead)
+            ahead = march & (u < fixed.u_end)
+            u_s1, Δ1, skip1, u_next, u_seg_next, k_next = fixed.plan(
+                fixed.bricks, fixed.ray_local, u_next, u_seg_next, k_next, fixed.Δt, fixed.inv_Δt, fixed.ξ,
+                fixed.u_end, fixed.u0s, fixed.u1s, ahead)
             sampled1 = ahead & ~skip1
             v1 = mi.Float(0.0)
             T_step = mi.Float(1.0)
             if sampled | sampled1:
                 # ------- Step n + 1's value, and step n classified and composited
-                v1 = medium.ea_value(o + u_s1 * d, ctx, sampled1)
-                σ, c = medium.eval_ea_from(o + u_s * d, v, ctx, sampled)
+                v1 = fixed.medium.ea_value(fixed.o + u_s1 * fixed.d, fixed.ctx, sampled1)
+                σ, c = fixed.medium.eval_ea_from(fixed.o + u_s * fixed.d, v, fixed.ctx, sampled)
                 Le, T_s = step_terms(T, dr.select(sampled, mi.Float(σ), 0.0), colour_to_spectrum(c), Δ)
                 L = dr.select(sampled, L + Le, L)
                 T_step = dr.select(sampled, T_s, T_step)
             T *= T_step
-            if dr.hint(count_steps, mode="scalar"):
-                n_steps += 1
-            march &= (u < u_end) & (1.0 - T < threshold)
+            if dr.hint(fixed.count_steps, mode="scalar"):
+                counted += 1
+            march &= (u < fixed.u_end) & (1.0 - T < fixed.threshold)
             sampled, Δ, u_s, v = sampled1 & march, Δ1, u_s1, v1
-        return L, T, u, n_steps
+        return L, T, u, (counted if count_steps else n_steps)
 
     @dr.syntax
     def sample(self,
