@@ -82,7 +82,7 @@ class FrameResult:
     worker: str
     pid: int
     first: bool              # the scene was loaded for this job
-    first_sampling: bool     # the scene's first job with its sampling: one sample per pixel, or several
+    first_sampling: bool     # the scene's first job whose film is written so: directly, or splatted
     new_kernels: int         # JIT kernels launched that this worker had not launched for this scene
     new_render_kernels: int  # of those, launched by mi.render (not by the parameters' update)
     compiled: int            # JIT kernels not found in Dr.Jit's caches (memory or disk)
@@ -185,7 +185,7 @@ class _LoadedScene:
         self.originals: dict = {}         # key -> (type, numpy snapshot) of the scene's own value
         self.overridden: set = set()      # keys the last job set
         self.kernels: set = set()         # hashes of the JIT kernels launched for this scene
-        self.samplings: set = set()       # one sample per pixel (True), several (False): each its kernel
+        self.samplings: set = set()       # film written directly (True) or splatted (False): each its kernel
 
     def apply(self, job: Job) -> None:
         import drjit as dr
@@ -343,9 +343,10 @@ def render_job(job: Job) -> FrameResult:
         new_render = len(render_hashes - entry.kernels)
         entry.kernels |= hashes
         compiled = sum(1 for k in jit if not k.get("cache_hit", False))
-        one_per_pixel = (job.spp or entry.sensor.sampler().sample_count()) == 1
-        first_sampling = one_per_pixel not in entry.samplings
-        entry.samplings.add(one_per_pixel)
+        from mitvol.integrators.pixels import writes_directly      # after the variant is set
+        direct = writes_directly(entry.sensor.film(), job.spp or entry.sensor.sampler().sample_count())
+        first_sampling = direct not in entry.samplings
+        entry.samplings.add(direct)
         bitmap = entry.sensor.film().bitmap()
         pixels = np.array(bitmap, np.float32, copy=True)
         if pixels.ndim == 2:
