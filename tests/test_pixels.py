@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import mitvol.integrators.pixels as pixels
-from blobscene import blob_data, blob_scene
+from blobscene import INSIDE, blob_data, blob_scene
 
 CASES = {
     "rgb": {},
@@ -20,6 +20,7 @@ CASES = {
     "crop": {"film": {"crop_offset_x": 5, "crop_offset_y": 3, "crop_width": 17, "crop_height": 13}},
     "jitter": {"integrator": {"jitter": True}},
     "shaded": {"shading": True},
+    "inside": {"eye": INSIDE, "shading": True},
 }
 
 
