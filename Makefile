@@ -44,11 +44,12 @@ fuzz: $(STAMP)
 
 # The benchmarks (benchmarks/README.md), one folder per suite: `bench` runs the accuracy
 # suite (speed against error, scaling), the peer suite (VTK, which it installs with OSMesa
-# first; sparse volumes) and the viewer's frame time, rewriting docs/benchmarks/ and
+# first, and LLVM 19's tools for the loop's machine models; sparse volumes) and the
+# viewer's frame time, rewriting docs/benchmarks/ and
 # docs/performance.md; `bench-quick` (CI smoke) runs the accuracy suite into out/bench-quick.
 bench: $(STAMP)
-	@ls /usr/lib/*-linux-gnu/libOSMesa.so* >/dev/null 2>&1 || \
-	  ( $(SUDO) apt-get update && $(SUDO) apt-get install -y libosmesa6 )
+	@( ls /usr/lib/*-linux-gnu/libOSMesa.so* && command -v llvm-mca-19 ) >/dev/null 2>&1 || \
+	  ( $(SUDO) apt-get update && $(SUDO) apt-get install -y libosmesa6 llvm-19 )
 	$(BIN)/pip install --quiet -e '.[test,bench]'
 	$(BIN)/python benchmarks/accuracy/run.py
 	$(BIN)/python -m benchmarks.accuracy.tolerance
@@ -57,6 +58,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/peer/first_image.py
 	$(BIN)/python benchmarks/peer/roofline.py
 	$(BIN)/python benchmarks/peer/avx2_codegen.py
+	$(BIN)/python benchmarks/peer/loop_model.py
 	$(BIN)/python benchmarks/peer/sparse_widths.py
 	$(BIN)/python benchmarks/viewer/viewer_frame_time.py
 	$(BIN)/python benchmarks/data/dicom_load.py
