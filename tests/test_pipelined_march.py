@@ -76,3 +76,38 @@ def test_the_loop_is_traced_once_per_render(monkeypatch):
         calls.clear()
         np.array(mi.render(scene, integrator=integrator))
         assert len(calls) == 1
+
+
+def test_the_plain_march_is_traced_once_too(monkeypatch):
+    """The plain march (here: shaded) keeps its invariants, the integrator included, out
+    of its loop state, and ``δL`` too where backward mode only reads it: the composite
+    step is traced once per render, primal with and without the steps AOV, and in a
+    gradient's differential phase (twice before: Dr.Jit recorded the loop again to drop
+    the variables that never change)."""
+    import drjit as dr
+
+    scene = _scene(_data(), shading=True)
+    mi.render(scene)
+    calls = []
+    original = raymarch.step_terms
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(raymarch, "step_terms", counted)
+    for integrator in (None, mi.load_dict({"type": "raymarch", "jitter": False, "aovs": "n:steps"})):
+        calls.clear()
+        np.array(mi.render(scene, integrator=integrator))
+        assert len(calls) == 1
+    params = mi.traverse(scene)
+    key = next(k for k in params.keys() if k.endswith(".data"))
+    params.keep([key])
+    dr.enable_grad(params[key])
+    params.update()
+    calls.clear()
+    # The image, then render_backward's primal pass and its replay: one trace each
+    image = mi.render(scene, params, seed=1, seed_grad=7)
+    dr.backward(dr.mean(image, axis=None))
+    assert len(calls) == 3
+    assert np.any(np.array(dr.grad(params[key])) != 0.0)

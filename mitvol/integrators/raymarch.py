@@ -598,6 +598,75 @@ class RayMarchIntegrator(RBIntegrator):
         return u_s, Δ, skip, u_b, u_seg, k
 
     @dr.syntax
+    def march(self, mode, volumes, o, d, ξ, Δt, inv_Δt, u0s, u1s, u_end, ctx, bricks, ray_local, threshold, grey,
+              count_steps, k_stop, march, L, δL, T, u, u_seg, k, n_steps):
+        """The march of any media, primal or the differential phase of radiative
+        backpropagation (``mode``): each step planned, sampled and composited in turn.
+        Returns ``(L, δL, T, u, n_steps)``. Its loop state is what changes (``δL`` only
+        where forward mode accumulates it), so that Dr.Jit records the loop once."""
+        primal = mode == dr.ADMode.Primal
+        # What the loop only reads, behind one namespace (not traversed): @dr.syntax makes
+        # every name the loop reads loop state (the integrator too, whose opaque step,
+        # threshold and jitter Dr.Jit traverses), and Dr.Jit then recorded the loop twice
+        # to drop the 34 of its 42 variables that never change
+        fixed = types.SimpleNamespace(plan=self._step_plan, contribution=self.step_contribution,
+                                      replay=self.replay_step, pose=self.pose, own=self.cuts.own, mode=mode,
+                                      volumes=volumes, o=o, d=d, ξ=ξ, Δt=Δt, inv_Δt=inv_Δt, u0s=u0s, u1s=u1s,
+                                      u_end=u_end, ctx=ctx, bricks=bricks, ray_local=ray_local, threshold=threshold,
+                                      k_stop=k_stop, δL=δL)
+        counted = n_steps if count_steps else None      # loop state only where the AOV counts
+        accumulated = mode == dr.ADMode.Forward         # δL: loop state only where it accumulates
+        δL = δL if accumulated else None
+        while dr.hint(march, label="raymarch"):
+
+            # ----------- Step end: a full step, cut at the next event, or a leap
+            # over empty bricks to the next step sampled beyond (and the lattice's
+            # place after it, u_seg and k)
+
+            u_s, Δ, skip, u_b, u_seg, k = fixed.plan(fixed.bricks, fixed.ray_local, u, u_seg, k, fixed.Δt,
+                                                     fixed.inv_Δt, fixed.ξ, fixed.u_end, fixed.u0s, fixed.u1s, march)
+
+            # ----------- Sample the media: the step's emission and transmittance
+
+            p = fixed.o + u_s * fixed.d
+            sampled = march & ~skip
+            if dr.hint(fixed.own is not None, mode="scalar"):
+                sampled &= owned(fixed.volumes[0], fixed.own, p)   # sort-last: this part's steps only
+            T_step = mi.Float(1.0) if grey else mi.Spectrum(1.0)
+            if dr.hint(primal, mode="scalar"):
+                if sampled:        # a symbolic branch: packets leaping through empty space pass it by
+                    Le, T_step = fixed.contribution(fixed.volumes, fixed.u0s, fixed.u1s, p, u, fixed.ctx, sampled,
+                                                    grey, T, Δ)
+                    L += Le
+
+            # ----------- Differential phase (radiative backpropagation) ---------
+
+            else:
+                with dr.resume_grad():
+                    if dr.hint(fixed.pose is not None, mode="scalar"):
+                        p = fixed.pose.reattach(p)     # the sample's point as a function of the pose
+                    Le, T_step = fixed.contribution(fixed.volumes, fixed.u0s, fixed.u1s, p, u, fixed.ctx, sampled,
+                                                    grey, T, Δ)
+                    if dr.hint(accumulated, mode="scalar"):
+                        L, δL = fixed.replay(fixed.mode, Le, T_step, L, δL, march)
+                    else:                     # backward: δL only weights what propagates
+                        L, _ = fixed.replay(fixed.mode, Le, T_step, L, fixed.δL, march)
+
+            # ----------- Update loop variables ----------------------------------
+
+            T *= dr.detach(T_step)
+            u = mi.Float(u_b)
+            if dr.hint(count_steps, mode="scalar"):
+                counted += 1
+
+            # ----------- Stop: end of the last segment, or early ray termination
+
+            march &= (u < fixed.u_end) & (1.0 - (T if grey else dr.max(T)) < fixed.threshold)
+            if dr.hint(fixed.k_stop is not None, mode="scalar"):
+                march &= k < fixed.k_stop
+        return L, (δL if accumulated else fixed.δL), T, u, (counted if count_steps else n_steps)
+
+    @dr.syntax
     def march_pipelined(self, volume, o, d, ξ, Δt, inv_Δt, u_end, ctx, bricks, ray_local,
                         threshold, count_steps, march, L, T, u, u_seg, k, n_steps):
         """The primal composite march of one grey volume whose medium splits its sample
@@ -709,48 +778,9 @@ class RayMarchIntegrator(RBIntegrator):
                                                     ray_local, threshold, count_steps, march, L, T, u, u_seg, k,
                                                     n_steps)
         else:
-            while dr.hint(march, label="raymarch"):
-
-                # ----------- Step end: a full step, cut at the next event, or a leap
-                # over empty bricks to the next step sampled beyond (and the lattice's
-                # place after it, u_seg and k)
-
-                u_s, Δ, skip, u_b, u_seg, k = self._step_plan(bricks, ray_local, u, u_seg, k, Δt, inv_Δt, ξ,
-                                                              u_end, u0s, u1s, march)
-
-                # ----------- Sample the media: the step's emission and transmittance
-
-                p = o + u_s * ray.d
-                sampled = march & ~skip
-                if dr.hint(self.cuts.own is not None, mode="scalar"):
-                    sampled &= owned(volumes[0], self.cuts.own, p)   # sort-last: this part's steps only
-                T_step = mi.Float(1.0) if grey else mi.Spectrum(1.0)
-                if dr.hint(primal, mode="scalar"):
-                    if sampled:        # a symbolic branch: packets leaping through empty space pass it by
-                        Le, T_step = self.step_contribution(volumes, u0s, u1s, p, u, ctx, sampled, grey, T, Δ)
-                        L += Le
-
-                # ----------- Differential phase (radiative backpropagation) ---------
-
-                else:
-                    with dr.resume_grad():
-                        if dr.hint(self.pose is not None, mode="scalar"):
-                            p = self.pose.reattach(p)     # the sample's point as a function of the pose
-                        Le, T_step = self.step_contribution(volumes, u0s, u1s, p, u, ctx, sampled, grey, T, Δ)
-                        L, δL = self.replay_step(mode, Le, T_step, L, δL, march)
-
-                # ----------- Update loop variables ----------------------------------
-
-                T *= dr.detach(T_step)
-                u = mi.Float(u_b)
-                if dr.hint(count_steps, mode="scalar"):
-                    n_steps += 1
-
-                # ----------- Stop: end of the last segment, or early ray termination
-
-                march &= (u < u_end) & (1.0 - (T if grey else dr.max(T)) < threshold)
-                if dr.hint(k_stop is not None, mode="scalar"):
-                    march &= k < k_stop
+            L, δL, T, u, n_steps = self.march(mode, volumes, o, ray.d, ξ, Δt, inv_Δt, u0s, u1s, u_end, ctx, bricks,
+                                              ray_local, threshold, grey, count_steps, k_stop, march, L, δL, T, u,
+                                              u_seg, k, n_steps)
 
         # --------------------- Background and outputs ----------------------
 
