@@ -230,3 +230,29 @@ def test_window_and_iso_edits_compile_nothing(kernel_history):
                 images.append(np.array(mi.render(sc, spp=1)))
             assert not new_kernels(kernels), mode
         assert not np.array_equal(images[0], images[1])
+
+
+@pytest.mark.parametrize("mode", ["mip", "minip", "average", "attenuated_mip", "additive", "iso"])
+def test_each_mode_traces_its_loop_once(mode, monkeypatch):
+    """A mode's loop state is what it changes (its own sums, not the other modes'), and
+    what it only reads stays out of it, so Dr.Jit records the loop once: the step's end
+    is traced once per render (twice before, when Dr.Jit recorded the loop again to
+    drop the variables that never change)."""
+    import mitvol.integrators.modes as modes
+    from blobscene import blob_data, blob_scene
+
+    settings = {"iso_value": 0.5} if mode == "iso" else {}
+    s = blob_scene(blob_data())
+    integrator = mi.load_dict({"type": "raymarch", "mode": mode, "jitter": False, **settings})
+    image = np.array(mi.render(s, integrator=integrator))
+    calls = []
+    original = modes.step_end
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(modes, "step_end", counted)
+    assert np.array_equal(np.array(mi.render(s, integrator=integrator)), image)
+    assert len(calls) == 1
+    assert np.any(image != image[0, 0])                  # the volume is in view

@@ -44,6 +44,7 @@ before a skipped brick and the first after it).
 from __future__ import annotations
 
 import math
+import types
 
 import drjit as dr
 import mitsuba as mi
@@ -107,8 +108,6 @@ def march_projection(mode, volume, ray, ξ, Δt, t_surface, active, ctx, bricks,
     march, t_begin, o, u0s, u1s, u_end = segments([volume], ray, active, t_surface, clipping)
     u, u_seg, k = mi.Float(0.0), mi.Float(0.0), mi.Float(0.0)
     m = mi.Float(math.inf if mode == "minip" else (0.0 if mode == "average" else -math.inf))
-    W = mi.Float(0.0)                         # attenuated_mip: ∫ w ds so far, in voxels
-    L, A = mi.Spectrum(0.0), mi.Float(0.0)    # additive
     ray_local = bricks.local_ray(volume.to_local, o, ray.d) if bricks is not None else None
     inv_Δt = 1.0 / Δt
     inv_voxel = 1.0 / voxel
@@ -131,42 +130,58 @@ def march_projection(mode, volume, ray, ξ, Δt, t_surface, active, ctx, bricks,
         u = dr.minimum(k * Δt, u_end)
         march &= owns
 
+    # The loop's state is what it changes: the lattice's place, the mask and the mode's
+    # own sums (``acc``). What it only reads sits behind one namespace (not traversed):
+    # @dr.syntax makes every name the loop reads loop state, and Dr.Jit then recorded the
+    # loop twice to drop the 56 of its 61 variables that never change.
+    if dr.hint(mode == "additive", mode="scalar"):
+        acc = (mi.Spectrum(0.0), mi.Float(0.0))            # L, A: the colour and opacity sums
+    elif dr.hint(mode == "attenuated_mip", mode="scalar"):
+        acc = (m, mi.Float(0.0))                           # m, W: ∫ w ds so far, in voxels
+    else:
+        acc = (m,)
+    fixed = types.SimpleNamespace(u_end=u_end, u0s=u0s, u1s=u1s, Δt=Δt, ξ=ξ, bricks=bricks, ray_local=ray_local,
+                                  inv_Δt=inv_Δt, o=o, d=ray.d, own=own, volume=volume, medium=medium,
+                                  window_min=window_min, window_max=window_max, attenuation=attenuation,
+                                  inv_voxel=inv_voxel, ctx=ctx, k_stop=k_stop)
     while dr.hint(march, label=f"raymarch ({mode})"):
-        u_b, u_event, in_any = step_end(u, u_seg, k, Δt, u_end, u0s, u1s)
+        u_b, u_event, in_any = step_end(u, u_seg, k, fixed.Δt, fixed.u_end, fixed.u0s, fixed.u1s)
         Δ = u_b - u
-        u_s = u + ξ * Δ
+        u_s = u + fixed.ξ * Δ
         skip = mi.Bool(False)
-        if dr.hint(bricks is not None, mode="scalar"):
-            skip, u_b, k = leap(bricks, ray_local, u_s, u_seg, k, Δt, inv_Δt, ξ, u_b, u_event, march, in_any)
-        p = o + u_s * ray.d
+        if dr.hint(fixed.bricks is not None, mode="scalar"):
+            skip, u_b, k = leap(fixed.bricks, fixed.ray_local, u_s, u_seg, k, fixed.Δt, fixed.inv_Δt, fixed.ξ, u_b,
+                                u_event, march, in_any)
+        p = fixed.o + u_s * fixed.d
         sampled = march & ~skip
-        if dr.hint(own is not None, mode="scalar"):
-            sampled &= owned(volume, own.own, p)
+        if dr.hint(fixed.own is not None, mode="scalar"):
+            sampled &= owned(fixed.volume, fixed.own.own, p)
         if sampled:
             if dr.hint(mode == "additive", mode="scalar"):
-                σ, c = sample_media([volume], u0s, u1s, p, u, ctx, sampled, False)
+                σ, c = sample_media([fixed.volume], fixed.u0s, fixed.u1s, p, u, fixed.ctx, sampled, False)
                 α = step_opacity(σ * Δ)
-                L += α * c
-                A += dr.mean(α)
+                acc = (acc[0] + α * c, acc[1] + dr.mean(α))
             else:
-                s = medium.eval_value(p, sampled)
+                s = fixed.medium.eval_value(p, sampled)
                 if dr.hint(mode == "mip", mode="scalar"):
-                    m = dr.maximum(m, s)
+                    acc = (dr.maximum(acc[0], s),)
                 elif dr.hint(mode == "minip", mode="scalar"):
-                    m = dr.minimum(m, s)
+                    acc = (dr.minimum(acc[0], s),)
                 elif dr.hint(mode == "average", mode="scalar"):
-                    m += s * Δ
+                    acc = (acc[0] + s * Δ,)
                 else:                         # attenuated_mip
-                    m = dr.maximum(m, s * dr.exp(-attenuation * W))
-                    W += window_value(s, window_min, window_max) * Δ * inv_voxel
+                    acc = (dr.maximum(acc[0], s * dr.exp(-fixed.attenuation * acc[1])),
+                           acc[1] + window_value(s, fixed.window_min, fixed.window_max) * Δ * fixed.inv_voxel)
         at_event = u_b >= u_event
         u_seg = dr.select(at_event, u_b, u_seg)
         k = dr.select(at_event, 0.0, k + 1.0)
         u = mi.Float(u_b)
-        march &= u < u_end
-        if dr.hint(k_stop is not None, mode="scalar"):
-            march &= k < k_stop
+        march &= u < fixed.u_end
+        if dr.hint(fixed.k_stop is not None, mode="scalar"):
+            march &= k < fixed.k_stop
 
+    L, A = (acc[0], acc[1]) if mode == "additive" else (mi.Spectrum(0.0), mi.Float(0.0))
+    m = m if mode == "additive" else acc[0]
     entered = u_end > 0.0
     if dr.hint(mode == "average", mode="scalar"):
         m = m / dr.select(entered, u_end, 1.0)
@@ -197,14 +212,17 @@ def march_iso(volume, ray, ξ, Δt, t_surface, active, surfaces, ctx, threshold,
     s_prev = medium.eval_value(o, march)
     L, T = mi.Spectrum(0.0), mi.Float(1.0)
     hit, u_first = mi.Bool(False), mi.Float(0.0)
+    # What the loop only reads, behind one namespace (not traversed): see march_projection
+    fixed = types.SimpleNamespace(u_end=u_end, u0s=u0s, u1s=u1s, Δt=Δt, ξ=ξ, o=o, d=ray.d, medium=medium,
+                                  surfaces=surfaces, ctx=ctx, threshold=threshold)
     while dr.hint(march, label="raymarch (iso)"):
-        u_b, u_event, in_any = step_end(u, u_seg, k, Δt, u_end, u0s, u1s)
-        u_s = dr.select(u_b >= u_end, u_end, u + ξ * (u_b - u))   # the last sample at the exit
-        s = medium.eval_value(o + u_s * ray.d, march)
+        u_b, u_event, in_any = step_end(u, u_seg, k, fixed.Δt, fixed.u_end, fixed.u0s, fixed.u1s)
+        u_s = dr.select(u_b >= fixed.u_end, fixed.u_end, u + fixed.ξ * (u_b - u))   # the last sample: at the exit
+        s = fixed.medium.eval_value(fixed.o + u_s * fixed.d, march)
 
         # ----------- Crossings in this step, each refined and shaded
         hits = []
-        for level, colour, opacity in surfaces:
+        for level, colour, opacity in fixed.surfaces:
             below_prev, below = s_prev - level, s - level
             crossed = march & (((below_prev <= 0.0) & (below > 0.0)) | ((below_prev >= 0.0) & (below < 0.0)))
             u_x, c_x = mi.Float(math.inf), mi.Spectrum(0.0)
@@ -212,15 +230,15 @@ def march_iso(volume, ray, ξ, Δt, t_surface, active, surfaces, ctx, threshold,
                 lo, hi, s_lo = mi.Float(u_prev), mi.Float(u_s), mi.Float(below_prev)
                 for _ in range(ISO_BISECTIONS):          # unrolled: a fixed refinement
                     mid = 0.5 * (lo + hi)
-                    s_mid = medium.eval_value(o + mid * ray.d, crossed) - level
+                    s_mid = fixed.medium.eval_value(fixed.o + mid * fixed.d, crossed) - level
                     left = (s_mid > 0.0) != (s_lo > 0.0)
                     hi = dr.select(left, mid, hi)
                     lo = dr.select(left, lo, mid)
                     s_lo = dr.select(left, s_lo, s_mid)
                 u_x = 0.5 * (lo + hi)
-                p = o + u_x * ray.d
-                g = medium.eval_value_gradient(p, crossed)[1]
-                c_x = colour_to_spectrum(medium.shade_surface(colour, g, p, ctx, crossed))
+                p = fixed.o + u_x * fixed.d
+                g = fixed.medium.eval_value_gradient(p, crossed)[1]
+                c_x = colour_to_spectrum(fixed.medium.shade_surface(colour, g, p, fixed.ctx, crossed))
             hits.append([u_x, c_x, dr.select(crossed, opacity, 0.0)])
 
         # ----------- Nearest first: a compare-swap network on the crossings' positions
@@ -240,7 +258,7 @@ def march_iso(volume, ray, ξ, Δt, t_surface, active, surfaces, ctx, threshold,
         u = mi.Float(u_b)
         u_prev = mi.Float(u_s)
         s_prev = mi.Float(s)
-        march &= (u < u_end) & (1.0 - T < threshold)
+        march &= (u < fixed.u_end) & (1.0 - T < fixed.threshold)
     return L, T, t_begin + u_first, hit
 
 
