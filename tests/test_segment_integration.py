@@ -81,6 +81,18 @@ def test_convergence_order_of_the_linear_value_model():
     assert order > 1.5, (e, order)
 
 
+def test_a_field_flat_at_a_breakpoint():
+    # Air in a CT scan: exact zeros over whole regions, and the transfer function's first
+    # point at 0. A step there has both ends at the breakpoint; it once counted -1
+    # breakpoints crossed (unsigned: four billion) and read the table out of bounds,
+    # giving errors of 0.16 or non-finite pixels, a different image in every process.
+    data = np.clip(field("smooth") - 0.4, 0.0, 1.0).astype(np.float32)
+    assert np.mean(data == 0.0) > 0.1                 # 13 % of the voxels
+    seg = errors(data, "segments", 0.5)
+    assert seg.max() < 1e-4                     # measured 1.8e-5 (the midpoint rule: 2.0e-5)
+    assert np.array_equal(seg, errors(data, "segments", 0.5))
+
+
 def test_a_step_transfer_function_and_many_points():
     # Two control points at one intensity (a jump): 3.3x lower max error than the
     # midpoint rule (1.1e-2 against 3.7e-2). 30 smooth points: finite, and within 2x
@@ -130,3 +142,24 @@ def test_gradients_of_the_segment_rule_are_refused_by_name():
     while cause.__cause__ is not None:
         cause = cause.__cause__
     assert 'integration = "segments" is not differentiable' in str(cause)
+
+
+def test_the_loop_is_traced_once_per_render(monkeypatch):
+    """What the loop only reads stays out of its state, so Dr.Jit records it once: the
+    step's end is traced once per render (twice before: Dr.Jit recorded the loop again
+    to drop the 44 of its 57 variables that never change)."""
+    import mitvol.integrators.segment_integration as segment_integration
+    from blobscene import blob_data, blob_scene
+
+    scene = blob_scene(blob_data(), integrator={"integration": "segments"})
+    image = np.array(mi.render(scene))
+    calls = []
+    original = segment_integration.step_end
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(segment_integration, "step_end", counted)
+    assert np.array_equal(np.array(mi.render(scene)), image)
+    assert len(calls) == 1

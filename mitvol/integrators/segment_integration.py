@@ -32,6 +32,8 @@ benchmark's convergence orders measure.
 
 from __future__ import annotations
 
+import types
+
 import drjit as dr
 import mitsuba as mi
 
@@ -69,21 +71,28 @@ def march_segments(volume, ray, Δt, t_surface, active, threshold, clipping=None
     s_a = medium.eval_value(o, march)
     σ_a, c_a = medium.classify_value(s_a, march)
     L, T = mi.Color3f(0.0), mi.Float(1.0)
+    # What the loop only reads, behind one namespace (not traversed): @dr.syntax makes
+    # every name the loop reads loop state, and Dr.Jit then recorded the loop twice to
+    # drop the 44 of its 57 variables that never change
+    fixed = types.SimpleNamespace(Δt=Δt, u_end=u_end, u0s=u0s, u1s=u1s, medium=medium, o=o, d=ray.d, table=table,
+                                  n=n, threshold=threshold)
     while dr.hint(march, label="raymarch (segments)"):
-        u_b, u_event, in_any = step_end(u, u_seg, k, Δt, u_end, u0s, u1s)
+        u_b, u_event, in_any = step_end(u, u_seg, k, fixed.Δt, fixed.u_end, fixed.u0s, fixed.u1s)
         Δ = u_b - u
-        s_b = medium.eval_value(o + u_b * ray.d, march)
-        σ_b, c_b = medium.classify_value(s_b, march)
+        s_b = fixed.medium.eval_value(fixed.o + u_b * fixed.d, march)
+        σ_b, c_b = fixed.medium.classify_value(s_b, march)
 
         # ----------- Pieces: the step cut where s(x) crosses the breakpoints
         x_p, σ_p, c_p = mi.Float(0.0), mi.Float(σ_a), mi.Color3f(c_a)
-        if dr.hint(n > 0, mode="scalar"):
-            positions, σ_table, c_table = table
+        if dr.hint(fixed.n > 0, mode="scalar"):
+            positions, σ_table, c_table = fixed.table
             lo, hi = dr.minimum(s_a, s_b), dr.maximum(s_a, s_b)
             # First breakpoint above lo, first at or above hi: those between cross the step
-            i_lo = dr.binary_search(0, n, lambda i: dr.gather(mi.Float, positions, i) <= lo)
-            i_hi = dr.binary_search(0, n, lambda i: dr.gather(mi.Float, positions, i) < hi)
-            count = mi.UInt32(i_hi - i_lo)
+            i_lo = dr.binary_search(0, fixed.n, lambda i: dr.gather(mi.Float, positions, i) <= lo)
+            i_hi = dr.binary_search(0, fixed.n, lambda i: dr.gather(mi.Float, positions, i) < hi)
+            # None where the value is flat at a breakpoint (lo = hi = b: i_hi = i_lo - 1), where
+            # the unsigned difference wrapped round and read the table far out of bounds
+            count = dr.select(i_hi > i_lo, mi.UInt32(i_hi - i_lo), 0)
             rising = s_b > s_a
             inv = 1.0 / dr.select(s_b != s_a, s_b - s_a, 1.0)
             for j in range(MAX_CROSSINGS):
@@ -108,7 +117,7 @@ def march_segments(volume, ray, Δt, t_surface, active, threshold, clipping=None
         u_seg = dr.select(at_event, u_b, u_seg)
         k = dr.select(at_event, 0.0, k + 1.0)
         u = mi.Float(u_b)
-        march &= (u < u_end) & (1.0 - T < threshold)
+        march &= (u < fixed.u_end) & (1.0 - T < fixed.threshold)
     return colour_to_spectrum(L), T, o, u_end, t_begin, u
 
 
