@@ -5,6 +5,8 @@ the float64 reference, which integrates the exact trilinear field."""
 import mitsuba as mi
 import numpy as np
 import pytest
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
 
 from mitvol import classified_volume
 from mitvol import reference as R
@@ -163,3 +165,34 @@ def test_the_loop_is_traced_once_per_render(monkeypatch):
     monkeypatch.setattr(segment_integration, "step_end", counted)
     assert np.array_equal(np.array(mi.render(scene)), image)
     assert len(calls) == 1
+
+
+def _crossings(positions, lo, hi):
+    """``crossed_breakpoints`` in numpy: the indices of the positions strictly inside (lo, hi)."""
+    return [i for i, b in enumerate(positions) if lo < b < hi]
+
+
+# Breakpoints on a coarse float32 lattice, and step ends drawn from the same lattice or from
+# the breakpoints themselves, so that ends fall exactly on breakpoints (flat steps included)
+_grid = st.integers(0, 16).map(lambda k: float(np.float32(k / 16)))
+
+
+@settings(max_examples=300, deadline=None, derandomize=True)
+@given(positions=st.lists(_grid, min_size=1, max_size=9).map(sorted), a=st.data())
+@example(positions=[0.0, 0.25, 1.0], a=None)
+def test_crossed_breakpoints_are_those_strictly_between_the_ends(positions, a):
+    from mitvol.integrators.segment_integration import crossed_breakpoints
+
+    if a is None:                                  # the flat step on a breakpoint that once wrapped round
+        ends = [(0.0, 0.0), (0.25, 0.25), (0.0, 1.0)]
+    else:
+        end = st.one_of(_grid, st.sampled_from(positions))
+        ends = a.draw(st.lists(st.tuples(end, end), min_size=1, max_size=16))
+    lo = [min(e) for e in ends]
+    hi = [max(e) for e in ends]
+    first, count = crossed_breakpoints(mi.Float(positions), len(positions), mi.Float(lo), mi.Float(hi))
+    first, count = np.array(first), np.array(count)
+    for k in range(len(ends)):
+        expected = _crossings(positions, lo[k], hi[k])
+        assert count[k] <= len(positions), (positions, lo[k], hi[k], count[k])
+        assert list(range(first[k], first[k] + count[k])) == expected, (positions, lo[k], hi[k])

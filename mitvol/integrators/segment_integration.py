@@ -57,6 +57,18 @@ def piece_terms(σ0, σ1, c0, c1, ℓ):
     return E * ℓ, ℓ * 0.5 * (σ0 + σ1)
 
 
+def crossed_breakpoints(positions, n: int, lo, hi):
+    """The breakpoints a step whose value runs between ``lo`` and ``hi`` crosses: those
+    with ``lo < b < hi``, of the ``n`` sorted ``positions``. Returns ``(first, count)``:
+    their indices are ``first … first + count − 1``. A breakpoint at ``lo`` or ``hi``
+    is the step's end, not a crossing, and a flat step (``lo = hi``) crosses none."""
+    first = dr.binary_search(0, n, lambda i: dr.gather(mi.Float, positions, i) <= lo)
+    end = dr.binary_search(0, n, lambda i: dr.gather(mi.Float, positions, i) < hi)
+    # A flat step on a breakpoint b has end = first - 1: the unsigned difference wrapped
+    # round there and read the table four billion entries out (fixed, tested)
+    return first, dr.select(end > first, mi.UInt32(end - first), 0)
+
+
 @dr.syntax
 def march_segments(volume, ray, Δt, t_surface, active, threshold, clipping=None):
     """Composite along ``ray`` through ``volume`` with exact integration per step:
@@ -86,18 +98,12 @@ def march_segments(volume, ray, Δt, t_surface, active, threshold, clipping=None
         x_p, σ_p, c_p = mi.Float(0.0), mi.Float(σ_a), mi.Color3f(c_a)
         if dr.hint(fixed.n > 0, mode="scalar"):
             positions, σ_table, c_table = fixed.table
-            lo, hi = dr.minimum(s_a, s_b), dr.maximum(s_a, s_b)
-            # First breakpoint above lo, first at or above hi: those between cross the step
-            i_lo = dr.binary_search(0, fixed.n, lambda i: dr.gather(mi.Float, positions, i) <= lo)
-            i_hi = dr.binary_search(0, fixed.n, lambda i: dr.gather(mi.Float, positions, i) < hi)
-            # None where the value is flat at a breakpoint (lo = hi = b: i_hi = i_lo - 1), where
-            # the unsigned difference wrapped round and read the table far out of bounds
-            count = dr.select(i_hi > i_lo, mi.UInt32(i_hi - i_lo), 0)
+            i_lo, count = crossed_breakpoints(positions, fixed.n, dr.minimum(s_a, s_b), dr.maximum(s_a, s_b))
             rising = s_b > s_a
             inv = 1.0 / dr.select(s_b != s_a, s_b - s_a, 1.0)
             for j in range(MAX_CROSSINGS):
                 take = march & (count > j)
-                index = dr.select(rising, i_lo + j, i_hi - 1 - j)
+                index = dr.select(rising, i_lo + j, i_lo + count - 1 - j)
                 b = dr.gather(mi.Float, positions, index, take)
                 σ_j = dr.gather(mi.Float, σ_table, index, take)
                 c_j = dr.gather(mi.Color3f, c_table, index, take)
