@@ -37,6 +37,20 @@ def new_kernels(kernels):
     return [k for k in kernels if k["type"] == dr.KernelType.JIT and (not k["cache_hit"] or k["cache_disk"])]
 
 
+def traces_of(monkeypatch, module, name) -> list:
+    """A list that grows by one each time ``module.name`` (a function the march calls
+    while Dr.Jit traces it) is called: how often a render traced its loop body."""
+    calls = []
+    original = getattr(module, name)
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(module, name, counted)
+    return calls
+
+
 class FakeTerminal:
     """A stderr that says it is a terminal and keeps what is written to it (tqdm bars
     show only on terminals)."""

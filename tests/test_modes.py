@@ -10,7 +10,7 @@ import pytest
 
 from mitvol import reference as R
 from raytools import T, float32_rays, march, to_matrix
-from conftest import new_kernels
+from conftest import new_kernels, traces_of
 
 SHAPE = (17, 19, 23)                     # z, y, x: odd, not multiples of 8
 BOX = T().translate([0.1, -0.05, 0.2]).rotate([0, 0, 1], 20).scale([0.9, 0.7, 0.8])
@@ -245,14 +245,7 @@ def test_each_mode_traces_its_loop_once(mode, monkeypatch):
     s = blob_scene(blob_data())
     integrator = mi.load_dict({"type": "raymarch", "mode": mode, "jitter": False, **settings})
     image = np.array(mi.render(s, integrator=integrator))
-    calls = []
-    original = modes.step_end
-
-    def counted(*args, **kwargs):
-        calls.append(1)
-        return original(*args, **kwargs)
-
-    monkeypatch.setattr(modes, "step_end", counted)
+    calls = traces_of(monkeypatch, modes, "step_end")
     assert np.array_equal(np.array(mi.render(s, integrator=integrator)), image)
     assert len(calls) == 1
     assert np.any(image != image[0, 0])                  # the volume is in view

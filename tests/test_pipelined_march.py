@@ -11,6 +11,7 @@ import pytest
 
 import mitvol.integrators.raymarch as raymarch
 from blobscene import INSIDE, OUTSIDE, blob_data, blob_scene
+from conftest import traces_of
 
 _data, _scene = blob_data, blob_scene
 
@@ -64,14 +65,7 @@ def test_the_loop_is_traced_once_per_render(monkeypatch):
     twice: the composite step is traced once per render (it was twice)."""
     scene = _scene(_data())
     mi.render(scene)
-    calls = []
-    original = raymarch.step_terms
-
-    def counted(*args, **kwargs):
-        calls.append(1)
-        return original(*args, **kwargs)
-
-    monkeypatch.setattr(raymarch, "step_terms", counted)
+    calls = traces_of(monkeypatch, raymarch, "step_terms")
     for integrator in (None, mi.load_dict({"type": "raymarch", "jitter": False, "aovs": "n:steps"})):
         calls.clear()
         np.array(mi.render(scene, integrator=integrator))
@@ -88,14 +82,7 @@ def test_the_plain_march_is_traced_once_too(monkeypatch):
 
     scene = _scene(_data(), shading=True)
     mi.render(scene)
-    calls = []
-    original = raymarch.step_terms
-
-    def counted(*args, **kwargs):
-        calls.append(1)
-        return original(*args, **kwargs)
-
-    monkeypatch.setattr(raymarch, "step_terms", counted)
+    calls = traces_of(monkeypatch, raymarch, "step_terms")
     for integrator in (None, mi.load_dict({"type": "raymarch", "jitter": False, "aovs": "n:steps"})):
         calls.clear()
         np.array(mi.render(scene, integrator=integrator))

@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from mitvol import classified_volume
 from mitvol import reference as R
 from raytools import T, float32_rays, march, to_matrix
+from conftest import traces_of
 
 BOX = T().translate([0.1, -0.05, 0.2]).rotate([0, 0, 1], 20).scale([0.9, 0.7, 0.8])
 SHAPE = (21, 27, 23)
@@ -155,14 +156,7 @@ def test_the_loop_is_traced_once_per_render(monkeypatch):
 
     scene = blob_scene(blob_data(), integrator={"integration": "segments"})
     image = np.array(mi.render(scene))
-    calls = []
-    original = segment_integration.step_end
-
-    def counted(*args, **kwargs):
-        calls.append(1)
-        return original(*args, **kwargs)
-
-    monkeypatch.setattr(segment_integration, "step_end", counted)
+    calls = traces_of(monkeypatch, segment_integration, "step_end")
     assert np.array_equal(np.array(mi.render(scene)), image)
     assert len(calls) == 1
 
