@@ -64,8 +64,8 @@ def crossed_breakpoints(positions, n: int, lo, hi):
     is the step's end, not a crossing, and a flat step (``lo = hi``) crosses none."""
     first = dr.binary_search(0, n, lambda i: dr.gather(mi.Float, positions, i) <= lo)
     end = dr.binary_search(0, n, lambda i: dr.gather(mi.Float, positions, i) < hi)
-    # A flat step on a breakpoint b has end = first - 1: the unsigned difference wrapped
-    # round there and read the table four billion entries out (fixed, tested)
+    # A flat step on a breakpoint b gives end = first - 1: the unsigned difference would
+    # wrap round to four billion crossings, read from far outside the table
     return first, dr.select(end > first, mi.UInt32(end - first), 0)
 
 
