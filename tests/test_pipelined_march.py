@@ -59,6 +59,15 @@ def test_only_unshaded_post_classified_media_split():
     assert not medium(classification="pre").splits_ea()
 
 
+def _traced_once_per_render(scene, calls):
+    """``calls`` (:func:`conftest.traces_of`) grows by one per render of ``scene``, with
+    and without the steps AOV (which adds the step counter to the loop's state)."""
+    for integrator in (None, mi.load_dict({"type": "raymarch", "jitter": False, "aovs": "n:steps"})):
+        calls.clear()
+        np.array(mi.render(scene, integrator=integrator))
+        assert len(calls) == 1
+
+
 def test_the_loop_is_traced_once_per_render(monkeypatch):
     """What the loop only reads stays out of its state (``march_pipelined``'s namespace),
     so Dr.Jit has no redundant loop variable to drop and records the loop body once, not
@@ -66,10 +75,7 @@ def test_the_loop_is_traced_once_per_render(monkeypatch):
     scene = _scene(_data())
     mi.render(scene)
     calls = traces_of(monkeypatch, raymarch, "step_terms")
-    for integrator in (None, mi.load_dict({"type": "raymarch", "jitter": False, "aovs": "n:steps"})):
-        calls.clear()
-        np.array(mi.render(scene, integrator=integrator))
-        assert len(calls) == 1
+    _traced_once_per_render(scene, calls)
 
 
 def test_the_plain_march_is_traced_once_too(monkeypatch):
@@ -83,10 +89,7 @@ def test_the_plain_march_is_traced_once_too(monkeypatch):
     scene = _scene(_data(), shading=True)
     mi.render(scene)
     calls = traces_of(monkeypatch, raymarch, "step_terms")
-    for integrator in (None, mi.load_dict({"type": "raymarch", "jitter": False, "aovs": "n:steps"})):
-        calls.clear()
-        np.array(mi.render(scene, integrator=integrator))
-        assert len(calls) == 1
+    _traced_once_per_render(scene, calls)
     params = mi.traverse(scene)
     key = next(k for k in params.keys() if k.endswith(".data"))
     params.keep([key])

@@ -90,6 +90,20 @@ def assemble(directory: Path, output: Path) -> Path:
     return output
 
 
+def write_fragment(out, json_name: str, name: str, results, fragment) -> str:
+    """A benchmark's result files in ``out``: ``results`` as ``json_name`` and the
+    fragment ``name`` (``fragment(results)``), which is also printed and returned."""
+    import json
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / json_name).write_text(json.dumps(results, indent=1))
+    text = fragment(results)
+    (out / name).write_text(text)
+    print(text)
+    return text
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description="Assemble the performance report from its fragments")
     p.add_argument("--fragments", type=Path, default=ROOT / "docs/benchmarks")

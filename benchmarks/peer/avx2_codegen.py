@@ -21,7 +21,6 @@ this CPU.
 
 from __future__ import annotations
 
-import argparse
 import json
 import subprocess
 import sys
@@ -100,30 +99,8 @@ def fragment(results: dict) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--runs", type=int, default=7)
-    ap.add_argument("--res", type=int, default=512)
-    ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks"))
-    ap.add_argument("--child", help=argparse.SUPPRESS)          # this process's code generation
-    ap.add_argument("--json", help=argparse.SUPPRESS)
-    args = ap.parse_args(argv)
-    from mitvol.llvm import select_libllvm
-    select_libllvm()
-    import mitsuba as mi
-    mi.set_variant("llvm_ad_rgb")
-    import mitvol  # noqa: F401  (registers the plugins)
-
-    if args.child:
-        path = Path(args.json)
-        path.write_text(json.dumps(child(args.child, args.runs, args.res, path.parent)))
-        return 0
-    results = measure(args.runs, args.res)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "avx2_codegen.json").write_text(json.dumps(results, indent=1))
-    (out / "33-avx2-codegen.md").write_text(fragment(results))
-    print(fragment(results))
-    return 0
+    from benchmarks.common import children
+    return children.main(argv, __doc__, child, measure, fragment, "avx2_codegen.json", "33-avx2-codegen.md")
 
 
 if __name__ == "__main__":

@@ -29,7 +29,6 @@ iteration beside the modelled cycles give the clock the model would need to matc
 
 from __future__ import annotations
 
-import argparse
 import json
 import re
 import shutil
@@ -75,7 +74,6 @@ def child(codegen: str, runs: int, res: int, out: Path) -> dict:
     import mitsuba as mi
     import numpy as np
 
-    from benchmarks.common.timing import time_render
     from benchmarks.common.width import force_vector_width
     from benchmarks.peer.peer import N
     from benchmarks.peer.peer_mitvol import peer_scene
@@ -87,7 +85,8 @@ def child(codegen: str, runs: int, res: int, out: Path) -> dict:
     rows = []
     for texels in TEXELS:
         scene = peer_scene(data, res=res, texels=texels)
-        time_render(scene, runs=2)                              # compiled, and warm
+        for _ in range(3):                                      # compiled, and warm
+            dr.eval(mi.render(scene))
         dr.set_flag(dr.JitFlag.KernelHistory, True)
         march_s = []
         for _ in range(runs):
@@ -278,30 +277,8 @@ def reading(results: dict) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--runs", type=int, default=7)
-    ap.add_argument("--res", type=int, default=512)
-    ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks"))
-    ap.add_argument("--child", help=argparse.SUPPRESS)          # this process's code generation
-    ap.add_argument("--json", help=argparse.SUPPRESS)
-    args = ap.parse_args(argv)
-    from mitvol.llvm import select_libllvm
-    select_libllvm()
-    import mitsuba as mi
-    mi.set_variant("llvm_ad_rgb")
-    import mitvol  # noqa: F401  (registers the plugins)
-
-    if args.child:
-        path = Path(args.json)
-        path.write_text(json.dumps(child(args.child, args.runs, args.res, path.parent)))
-        return 0
-    results = measure(args.runs, args.res)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "loop_model.json").write_text(json.dumps(results, indent=1))
-    (out / "34-loop-model.md").write_text(fragment(results))
-    print(fragment(results))
-    return 0
+    from benchmarks.common import children
+    return children.main(argv, __doc__, child, measure, fragment, "loop_model.json", "34-loop-model.md")
 
 
 if __name__ == "__main__":

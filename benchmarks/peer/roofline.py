@@ -428,11 +428,8 @@ def main(argv=None) -> int:
             results.append(json.loads(Path(path).read_text()))
             if results[-1]["lanes"] == 8:
                 break                                  # an 8-wide CPU: one run is both
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "roofline.json").write_text(json.dumps(results, indent=1))
-    (out / "31-roofline.md").write_text(fragment(results))
-    print(fragment(results))
+    from benchmarks.common.report import write_fragment
+    write_fragment(args.out, "roofline.json", "31-roofline.md", results, fragment)
     return 0
 
 

@@ -129,11 +129,8 @@ def main(argv=None) -> int:
         results["widths"][str(res["lanes"]) if width == "8" else "native"] = res
     if results["widths"]["native"]["lanes"] == 8:           # an AVX2 machine: its native width is 8
         results["widths"] = {"8": results["widths"]["native"]}
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "sparse_widths.json").write_text(json.dumps(results, indent=1))
-    (out / "41-sparse-widths.md").write_text(fragment(results))
-    print(fragment(results))
+    from benchmarks.common.report import write_fragment
+    write_fragment(args.out, "sparse_widths.json", "41-sparse-widths.md", results, fragment)
     return 0
 
 

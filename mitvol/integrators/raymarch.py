@@ -687,7 +687,7 @@ class RayMarchIntegrator(RBIntegrator):
         # drop the 56 of its 69 variables that never change
         fixed = types.SimpleNamespace(plan=self._step_plan, medium=medium, ctx=ctx, o=o, d=d, ξ=ξ, Δt=Δt,
                                       inv_Δt=inv_Δt, u_end=u_end, bricks=bricks, ray_local=ray_local,
-                                      threshold=threshold, u0s=u0s, u1s=u1s, count_steps=count_steps)
+                                      threshold=threshold, u0s=u0s, u1s=u1s)
         counted = n_steps if count_steps else None      # loop state only where the AOV counts
         while dr.hint(march, label="raymarch"):
             u = mi.Float(u_next)                      # where step n ends (the exit AOV's, at the last)
@@ -707,7 +707,7 @@ class RayMarchIntegrator(RBIntegrator):
                 L = dr.select(sampled, L + Le, L)
                 T_step = dr.select(sampled, T_s, T_step)
             T *= T_step
-            if dr.hint(fixed.count_steps, mode="scalar"):
+            if dr.hint(count_steps, mode="scalar"):
                 counted += 1
             march &= (u < fixed.u_end) & (1.0 - T < fixed.threshold)
             sampled, Δ, u_s, v = sampled1 & march, Δ1, u_s1, v1
